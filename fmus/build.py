@@ -1,0 +1,143 @@
+"""Build the project's FMUs with pythonfmu and complete their model descriptions.
+
+Each FMU carries the model core (`fmus/pmp_model`, as the top-level package `pmp_model`) and the
+FMI glue in its resources: on the host it needs Python with numpy and scipy, nothing of this
+project. pythonfmu writes neither units nor ModelStructure dependencies nor InitialUnknowns
+(FMI-NOTES: issue #131); `complete_model_description` adds them from the scripts' own `SPECS` and
+`DEPENDENCIES`, so `fmpy validate` reports no problem.
+"""
+import importlib
+import shutil
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+HERE = Path(__file__).resolve().parent
+CORE = HERE / "pmp_model"
+WRAPPERS = HERE / "wrappers"
+GLUE = WRAPPERS / "pmp_fmi_glue.py"
+DEFAULT_OUT = Path("build") / "fmus"
+
+# name -> (script, build options). Script module names are unique (pythonfmu issue #228).
+FMUS = {
+    "PmpPlant": (WRAPPERS / "pmp_plant_fmu.py", {"canHandleVariableCommunicationStepSize": True}),
+    "PmpController": (WRAPPERS / "pmp_controller_fmu.py",
+                      {"canHandleVariableCommunicationStepSize": False}),
+}
+
+# Unit definitions in SI base-unit exponents (FMI 2.0 section 2.2.2). "um" is the ASCII spelling
+# Modelica and most FMI tools use for micrometre.
+UNITS = {
+    "V": dict(kg=1, m=2, s=-3, A=-1),
+    "um": dict(m=1, factor=1e-6),
+    "s": dict(s=1),
+    "Hz": dict(s=-1),
+    "1": dict(),
+    "1/s": dict(s=-1),
+    "1/V": dict(kg=-1, m=-2, s=3, A=1),
+    "um/V": dict(kg=-1, m=-1, s=3, A=1, factor=1e-6),
+    "V/um": dict(kg=1, m=1, s=-3, A=-1, factor=1e6),
+    "1/um": dict(m=-1, factor=1e6),
+    "1/(um2.s)": dict(m=-2, s=-1, factor=1e12),
+}
+
+
+def _wrapper_module(script):
+    """Import a wrapper script the way the FMU will (pmp_model and the glue as top-level)."""
+    for p in (str(HERE), str(WRAPPERS)):
+        if p not in sys.path:
+            sys.path.insert(0, p)
+    return importlib.import_module(Path(script).stem)
+
+
+def complete_model_description(xml_bytes, specs, dependencies):
+    """Units, UnitDefinitions, ModelStructure/Outputs dependencies and InitialUnknowns."""
+    root = ET.fromstring(xml_bytes)
+    spec_by_name = {s.name: s for s in specs}
+    variables = root.find("ModelVariables")
+    index = {}
+    used_units = []
+    for i, sv in enumerate(variables.findall("ScalarVariable"), start=1):
+        name = sv.get("name")
+        index[name] = i
+        spec = spec_by_name.get(name)
+        real = sv.find("Real")
+        if spec is not None and spec.unit and real is not None:
+            real.set("unit", spec.unit)
+            if spec.unit not in used_units:
+                used_units.append(spec.unit)
+    unknown = sorted(set(used_units) - set(UNITS))
+    if unknown:
+        raise ValueError(f"units without a definition in fmus/build.py UNITS: {unknown}")
+
+    # UnitDefinitions go right after CoSimulation (the schema fixes the order of elements)
+    units_el = ET.Element("UnitDefinitions")
+    for u in used_units:
+        unit_el = ET.SubElement(units_el, "Unit", name=u)
+        base = UNITS[u]
+        if base:
+            ET.SubElement(unit_el, "BaseUnit", {k: repr(v) if k == "factor" else str(v)
+                                                for k, v in base.items()})
+    children = list(root)
+    cs_pos = [i for i, c in enumerate(children) if c.tag == "CoSimulation"][0]
+    root.insert(cs_pos + 1, units_el)
+
+    old = root.find("ModelStructure")
+    if old is not None:
+        root.remove(old)
+    ms = ET.SubElement(root, "ModelStructure")
+    outputs = [s.name for s in specs if s.causality == "output"]
+    missing = set(outputs) ^ set(dependencies)
+    if missing:
+        raise ValueError(f"DEPENDENCIES and the outputs differ: {sorted(missing)}")
+    outs = ET.SubElement(ms, "Outputs")
+    for name in outputs:
+        deps = " ".join(str(index[d]) for d in dependencies[name])
+        attrib = {"index": str(index[name]), "dependencies": deps}
+        if deps:
+            attrib["dependenciesKind"] = " ".join("dependent" for _ in dependencies[name])
+        ET.SubElement(outs, "Unknown", attrib)
+    # every output is initial="calculated" (the default), so each is an initial unknown; it
+    # depends on the parameters and inputs that are known at initialisation: say so
+    # by omitting "dependencies" (FMI 2.0: depends on all of them)
+    inits = ET.SubElement(ms, "InitialUnknowns")
+    for name in outputs:
+        ET.SubElement(inits, "Unknown", index=str(index[name]))
+    ET.indent(root, space="  ")
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def _rewrite_zip(fmu_path, member, data):
+    tmp = Path(str(fmu_path) + ".tmp")
+    with zipfile.ZipFile(fmu_path) as zin, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            zout.writestr(item, data if item.filename == member else zin.read(item.filename))
+    tmp.replace(fmu_path)
+
+
+def build_fmu(name, out_dir=DEFAULT_OUT):
+    """Build one FMU of FMUS into out_dir; returns its path."""
+    from pythonfmu.builder import FmuBuilder
+
+    script, options = FMUS[name]
+    module = _wrapper_module(script)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="pmp_build_") as tmp:
+        # copy the core without caches: the FMU's resources hold sources only
+        core = Path(tmp) / "pmp_model"
+        shutil.copytree(CORE, core, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=[core, GLUE],
+                                   canGetAndSetFMUstate=True, canSerializeFMUstate=True, **options)
+    with zipfile.ZipFile(fmu) as z:
+        xml = z.read("modelDescription.xml")
+    _rewrite_zip(fmu, "modelDescription.xml",
+                 complete_model_description(xml, module.SPECS, module.DEPENDENCIES))
+    return Path(fmu)
+
+
+def build_all(out_dir=DEFAULT_OUT, names=None):
+    """Build every FMU (or those named); returns {name: path}."""
+    return {n: build_fmu(n, out_dir) for n in (names or FMUS)}

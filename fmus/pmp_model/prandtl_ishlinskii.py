@@ -1,0 +1,132 @@
+"""Prandtl-Ishlinskii (PI) hysteresis model of play operators and its analytic inverse.
+
+Play operator with threshold r (Krasnosel'skii-Pokrovskii):
+
+    z[k] = max(v[k] - r, min(v[k] + r, z[k-1])),   z[-1] = 0
+
+PI model: y[k] = sum_i w_i * z_i[k], thresholds 0 = r_0 < r_1 < ... (r_0 = 0 makes z_0 = v, the
+linear part). Its inverse is again a PI model (Kuhnen 2003, "Modeling, identification and
+compensation of complex hysteretic nonlinearities"):
+
+    r'_j = sum_{i<=j} w_i (r_j - r_i),   w'_0 = 1/w_0,
+    w'_j = -w_j / ((w_0 + ... + w_j)(w_0 + ... + w_{j-1}))
+
+valid while every partial sum w_0 + ... + w_j is positive (the loop is monotone).
+"""
+import numpy as np
+from scipy.optimize import nnls
+
+from ._check import finite
+
+
+def play_operators(v, thresholds, z0=None):
+    """Outputs of play operators over an input sequence: array of shape (len(v), len(thresholds))."""
+    v = np.asarray(v, dtype=float)
+    r = np.asarray(thresholds, dtype=float)
+    z = np.zeros(len(r)) if z0 is None else np.array(z0, dtype=float)
+    out = np.empty((len(v), len(r)))
+    for k in range(len(v)):
+        z = np.maximum(v[k] - r, np.minimum(v[k] + r, z))
+        out[k] = z
+    return out
+
+
+def check_pi(thresholds, weights, prefix="pi_"):
+    r = [finite(f"{prefix}r[{i + 1}]", x) for i, x in enumerate(thresholds)]
+    w = [finite(f"{prefix}w[{i + 1}]", x) for i, x in enumerate(weights)]
+    if len(r) != len(w) or not r:
+        raise ValueError(f"parameters {prefix}r and {prefix}w: need the same non-zero count "
+                         f"(got {len(r)} and {len(w)})")
+    if r[0] != 0.0:
+        raise ValueError(f"parameter {prefix}r[1] = {r[0]!r}: must be 0 (the linear operator)")
+    for i in range(1, len(r)):
+        if not r[i] > r[i - 1]:
+            raise ValueError(f"parameter {prefix}r[{i + 1}] = {r[i]!r}: thresholds must increase")
+    s = 0.0
+    for i, wi in enumerate(w):
+        s += wi
+        if not s > 0.0:
+            raise ValueError(f"parameter {prefix}w[{i + 1}] = {wi!r}: the partial sum w[1]+...+w[{i + 1}] "
+                             f"= {s!r} must be > 0 for the PI model to be invertible")
+    return r, w
+
+
+class PrandtlIshlinskii:
+    """PI model y = sum w_i * Play_{r_i}[v], stepping sample by sample."""
+
+    def __init__(self, thresholds, weights, prefix="pi_"):
+        self.r, self.w = check_pi(thresholds, weights, prefix)
+        self.reset()
+
+    def reset(self):
+        self.z = [0.0] * len(self.r)
+
+    def step(self, v):
+        z, r, w = self.z, self.r, self.w
+        y = 0.0
+        for i in range(len(r)):
+            lo = v - r[i]
+            hi = v + r[i]
+            zi = z[i]
+            zi = hi if zi > hi else (lo if zi < lo else zi)
+            z[i] = zi
+            y += w[i] * zi
+        return y
+
+    def simulate(self, v):
+        return np.array([self.step(x) for x in np.asarray(v, float).tolist()])
+
+    def inverse(self):
+        """The analytic inverse as a PrandtlIshlinskii object (Kuhnen's formulas above)."""
+        r, w = self.r, self.w
+        n = len(r)
+        r_inv = [sum(w[i] * (r[j] - r[i]) for i in range(j + 1)) for j in range(n)]
+        w_inv = [1.0 / w[0]]
+        for j in range(1, n):
+            sj = sum(w[:j + 1])
+            sj1 = sum(w[:j])
+            w_inv.append(-w[j] / (sj * sj1))
+        return PrandtlIshlinskii(r_inv, w_inv, prefix="pi_inverse_")
+
+    def get_state(self):
+        return {"z": list(self.z)}
+
+    def set_state(self, state):
+        self.z = [float(x) for x in state["z"]]
+
+
+def uniform_thresholds(v_max, n):
+    """n thresholds r_i = i * v_max / n, i = 0..n-1 (the usual equal spacing over the input span)."""
+    return [i * float(v_max) / n for i in range(n)]
+
+
+def fit_weights(v, y, thresholds, skip=0):
+    """PI weights by non-negative least squares on the play-operator outputs (y ~ Z @ w, w >= 0).
+
+    The operators run over the whole input (they need its history); the first `skip` samples
+    (the initial transient, first period) are left out of the fit.
+    """
+    Z = play_operators(v, thresholds)[skip:]
+    w, residual = nnls(Z, np.asarray(y, dtype=float)[skip:])
+    return w, residual
+
+
+# Default PI model of the default platform's static loop: 10 operators 0.4 V apart (the BW loop
+# turns within a few volts of a reversal, so wider spacing fits it poorly), weights fitted by
+# fit_weights to BoucWen() on the identification sine (regenerate with
+# `python -m fmus.pmp_model.prandtl_ishlinskii`; a test checks these against a fresh fit).
+PI_DEFAULT_THRESHOLDS = uniform_thresholds(4.0, 10)
+PI_DEFAULT_WEIGHTS = [0.4147477449156826, 0.45088869479236765, 0.1348258563751254, 0.06485783058284042, 0.020016920260426858, 0.008736497709565274, 0.0027481320581850288, 0.0017976847063259703, 0.00020325482526609105, 0.0]
+
+
+def default_fit():
+    """Refit the default weights: 3 s of the identification sine through the default BoucWen."""
+    from .bouc_wen import BoucWen
+    t = np.arange(30000) * 1e-4
+    v = 18.0 * np.sin(2 * np.pi * t + 1.5 * np.pi) + 18.0
+    y = BoucWen().simulate(v)
+    return fit_weights(v, y, PI_DEFAULT_THRESHOLDS, skip=10000)[0]
+
+
+if __name__ == "__main__":
+    print(list(default_fit()))

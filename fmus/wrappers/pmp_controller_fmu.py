@@ -1,0 +1,100 @@
+"""PmpController.fmu: hysteresis compensation and feedback for the PMP platform (FMI 2.0 CS).
+
+Inputs r, y [um] at the start of the step and r_next [um] (the reference one sample ahead, for
+the rate-dependent inverse's preview); outputs u [V], ym [um], kc [1], e [um], computed in
+doStep(t, h) from the inputs at t and held over the step (direct feedthrough: a sampled-data
+controller). The Integer parameter `mode` picks the structure:
+
+    0 ICC, 1 IBW+PID, 2 IPI+PID, 3 IBW+MRAC (the paper's), 4 RDI+PID, 5 RDI+MRAC
+
+The Prandtl-Ishlinskii operators are indexed scalar parameters pi_r[1..10] (thresholds, V) and
+pi_w[1..10] (weights), so that any FMI tool can set them without files.
+"""
+from pythonfmu import Fmi2Slave
+from pythonfmu.default_experiment import DefaultExperiment
+
+import pmp_fmi_glue as glue
+from pmp_fmi_glue import Var
+from pmp_model import (FN_DEFAULT, IBW_DEFAULTS, MODES, PI_DEFAULT_THRESHOLDS, PI_DEFAULT_WEIGHTS,
+                       ZETA_DEFAULT, Controller)
+
+N_PI = len(PI_DEFAULT_THRESHOLDS)
+_modes = ", ".join(f"{v} {k}" for k, v in MODES.items())
+SPECS = [
+    Var("r", "input", "real", 0.0, "um", "desired displacement r[k]"),
+    Var("y", "input", "real", 0.0, "um", "measured displacement y[k]"),
+    Var("r_next", "input", "real", 0.0, "um", "desired displacement one sample ahead r[k+1] (preview)"),
+    Var("u", "output", "real", 0.0, "V", "drive voltage u[k]"),
+    Var("ym", "output", "real", 0.0, "um", "reference model output ym[k] = km*Gm{r} (eq. 14)"),
+    Var("kc", "output", "real", 1.0, "1", "adaptive controller gain kc[k] (eq. 20)"),
+    Var("e", "output", "real", 0.0, "um", "error the controller acts on: ym - y under MRAC, r - y otherwise"),
+    Var("mode", "parameter", "integer", MODES["ibw_mrac"], None, f"controller structure: {_modes}"),
+    Var("d", "parameter", "real", IBW_DEFAULTS["d"], "V/um", "inverse Bouc-Wen d' (eq. 12)"),
+    Var("alpha", "parameter", "real", IBW_DEFAULTS["alpha"], "V/um", "inverse Bouc-Wen alpha' (eq. 12)"),
+    Var("beta", "parameter", "real", IBW_DEFAULTS["beta"], "1/um", "inverse Bouc-Wen beta' (eq. 12); must exceed |gamma'|"),
+    Var("gamma", "parameter", "real", IBW_DEFAULTS["gamma"], "1/um", "inverse Bouc-Wen gamma' (eq. 12)"),
+    Var("fn", "parameter", "real", FN_DEFAULT, "Hz", "natural frequency of the identified linear block (reference model, inverse)"),
+    Var("zeta", "parameter", "real", ZETA_DEFAULT, "1", "damping ratio of the identified linear block"),
+    Var("kp", "parameter", "real", 0.0, "1", "PID proportional gain"),
+    Var("ki", "parameter", "real", 0.0, "1/s", "PID integral gain"),
+    Var("kd", "parameter", "real", 0.0, "s", "PID derivative gain"),
+    Var("tf", "parameter", "real", 1e-3, "s", "PID derivative filter time constant"),
+    Var("pid_limit", "parameter", "real", 10.0, "um", "limit of the PID correction (anti-windup)"),
+    Var("mu", "parameter", "real", 0.0, "1/(um2.s)", "MRAC adaptation rate mu (eq. 20)"),
+    Var("km", "parameter", "real", 1.0, "1", "reference model gain km (eq. 14)"),
+    Var("kc0", "parameter", "real", 1.0, "1", "initial adaptive gain kc[0]"),
+    Var("kc_min", "parameter", "real", 0.5, "1", "lower bound of kc"),
+    Var("kc_max", "parameter", "real", 2.0, "1", "upper bound of kc"),
+    Var("u_min", "parameter", "real", 0.0, "V", "lower limit of the drive voltage"),
+    Var("u_max", "parameter", "real", 150.0, "V", "upper limit of the drive voltage"),
+] + [Var(f"pi_r[{i + 1}]", "parameter", "real", PI_DEFAULT_THRESHOLDS[i], "V",
+         f"Prandtl-Ishlinskii play threshold {i + 1} (pi_r[1] = 0)") for i in range(N_PI)] \
+  + [Var(f"pi_w[{i + 1}]", "parameter", "real", PI_DEFAULT_WEIGHTS[i], "um/V",
+         f"Prandtl-Ishlinskii weight {i + 1}") for i in range(N_PI)]
+DEPENDENCIES = {"u": ["r", "y", "r_next"], "ym": ["r"], "kc": ["r", "y"], "e": ["r", "y"]}
+SCALARS = ["mode", "d", "alpha", "beta", "gamma", "fn", "zeta", "kp", "ki", "kd", "tf", "pid_limit",
+           "mu", "km", "kc0", "kc_min", "kc_max", "u_min", "u_max"]
+
+
+class PmpController(Fmi2Slave):
+    author = "pmp-cosim"
+    description = "Hysteresis inverse compensation (IBW / IPI / rate-dependent) with PID or MRAC feedback"
+    version = glue.MODEL_VERSION
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-4)
+    SPECS = SPECS
+
+    get_real = glue.get_real
+    set_real = glue.set_real
+    get_integer = glue.get_integer
+    set_integer = glue.set_integer
+    exit_initialization_mode = glue.exit_initialization_mode
+    _get_fmu_state = glue.get_fmu_state
+    _set_fmu_state = glue.set_fmu_state
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        glue.declare(self, SPECS)
+        self.model = None
+
+    def make_model(self):
+        p = {n: getattr(self, n) for n in SCALARS}
+        p["pi_r"] = [getattr(self, f"pi_r_{i + 1}") for i in range(N_PI)]
+        p["pi_w"] = [getattr(self, f"pi_w_{i + 1}") for i in range(N_PI)]
+        return Controller.from_parameters(**p)
+
+    def publish(self):
+        m = self.model
+        self.u, self.e, self.ym, self.kc = m.u, m.e, m.ym, m.kc
+
+    def do_step(self, current_time, step_size):
+        m = self.model
+        if step_size != m.pid.dt:
+            # a sampled-data controller at 10 kHz: its step is one sample, nothing else
+            if glue.substeps(self, step_size, m.pid.dt) is not None:
+                self.log(f"PmpController '{self.instance_name}': communication step {step_size!r} s; "
+                         f"this controller samples at {m.pid.dt!r} s and steps one sample at a time",
+                         glue.Fmi2Status.error)
+            return False
+        self.u = m.step(self.r, self.y, self.r_next)
+        self.e, self.ym, self.kc = m.e, m.ym, m.kc
+        return True

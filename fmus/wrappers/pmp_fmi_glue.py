@@ -1,0 +1,133 @@
+"""FMI glue shared by the PmpPlant and PmpController scripts (shipped in each FMU's resources).
+
+pythonfmu finds an FMU's class by the text `class X(Fmi2Slave):` in its script, so the scripts
+subclass Fmi2Slave directly and take their methods from here by assignment.
+
+What this adds to pythonfmu:
+- variables declared once as `Var` specs (name, causality, type, start, unit, description); the
+  build reads the same specs to write units and ModelStructure into the model description;
+- get_real / set_real by a value-reference table (pythonfmu's own do isinstance checks and call
+  lambdas: measurably slower at 10 kHz);
+- the model built from the parameters at exitInitializationMode, where bad values are logged
+  with the parameter's name (pythonfmu turns the exception that follows into fmi2Fatal);
+- FMU state that holds the model's internal state (H, filter states, integrator, kc), not only
+  the registered variables.
+"""
+from collections import namedtuple
+
+from pythonfmu import Fmi2Causality, Fmi2Variability, Integer, Real
+from pythonfmu.enums import Fmi2Status
+
+# kind: "real" or "integer"; causality: "parameter", "input", "output"
+Var = namedtuple("Var", "name causality kind start unit description")
+
+MODEL_VERSION = "0.1.0"  # the pmp_model this glue was built with (checked against the shipped one)
+
+
+def attr_name(name):
+    """pi_r[3] -> pi_r_3: indexed FMI names live in plain attributes."""
+    return name.replace("[", "_").replace("]", "")
+
+
+def declare(slave, specs):
+    """Register every Var with pythonfmu and build the value-reference tables."""
+    slave._real_attrs = {}
+    slave._int_attrs = {}
+    for spec in specs:
+        a = attr_name(spec.name)
+        setattr(slave, a, spec.start)
+        causality = getattr(Fmi2Causality, spec.causality)
+        if spec.causality == "parameter":
+            variability = Fmi2Variability.fixed
+        elif spec.kind == "integer":
+            variability = Fmi2Variability.discrete
+        else:
+            variability = Fmi2Variability.continuous
+        cls = Real if spec.kind == "real" else Integer
+        getter = (lambda a=a: getattr(slave, a))
+        setter = (lambda v, a=a: setattr(slave, a, v))
+        var = cls(spec.name, causality=causality, variability=variability,
+                  description=spec.description, getter=getter, setter=setter)
+        slave.register_variable(var)
+        table = slave._real_attrs if spec.kind == "real" else slave._int_attrs
+        table[var.value_reference] = a
+
+
+def get_real(self, vrs):
+    try:
+        names = [self._real_attrs[vr] for vr in vrs]
+    except KeyError as exc:
+        raise TypeError(f"{self.modelName}: value reference {exc.args[0]} is not a Real variable") from None
+    return [float(getattr(self, n)) for n in names]
+
+
+def set_real(self, vrs, values):
+    table = self._real_attrs
+    for vr, v in zip(vrs, values):
+        try:
+            setattr(self, table[vr], v)
+        except KeyError:
+            raise TypeError(f"{self.modelName}: value reference {vr} is not a Real variable") from None
+
+
+def get_integer(self, vrs):
+    try:
+        return [int(getattr(self, self._int_attrs[vr])) for vr in vrs]
+    except KeyError as exc:
+        raise TypeError(f"{self.modelName}: value reference {exc.args[0]} is not an Integer variable") from None
+
+
+def set_integer(self, vrs, values):
+    for vr, v in zip(vrs, values):
+        try:
+            setattr(self, self._int_attrs[vr], int(v))
+        except KeyError:
+            raise TypeError(f"{self.modelName}: value reference {vr} is not an Integer variable") from None
+
+
+def build_model(self):
+    """Make the model from the parameters; a bad value is logged by name before the failure."""
+    try:
+        self.model = self.make_model()
+    except ValueError as exc:
+        self.log(f"{self.modelName} '{self.instance_name}': {exc}", Fmi2Status.error)
+        raise
+    self.publish()
+
+
+def exit_initialization_mode(self):
+    import pmp_model
+    shipped = getattr(pmp_model, "__version__", None)
+    if shipped is not None and shipped != MODEL_VERSION:
+        self.log(f"{self.modelName}: the pmp_model package loaded in this process is version "
+                 f"{shipped}, this FMU was built with {MODEL_VERSION} (another FMU loaded it first)",
+                 Fmi2Status.warning)
+    build_model(self)
+
+
+def substeps(self, step_size, dt):
+    """The model is discrete at dt: a communication step must be a whole number of samples."""
+    n = round(step_size / dt)
+    if n < 1 or abs(n * dt - step_size) > 1e-9 * dt:
+        self.log(f"{self.modelName} '{self.instance_name}': communication step {step_size!r} s is "
+                 f"not a whole number of the model's {dt!r} s samples", Fmi2Status.error)
+        return None
+    return n
+
+
+def get_fmu_state(self):
+    """Registered variables (parameters included) and the model's inner state, as JSON types."""
+    model = getattr(self, "model", None)
+    return {"variables": {attr_name(s.name): getattr(self, attr_name(s.name)) for s in self.SPECS},
+            "model": model.get_state() if model is not None else None}
+
+
+def set_fmu_state(self, state):
+    for a, v in state["variables"].items():
+        setattr(self, a, v)
+    if state["model"] is None:
+        self.model = None
+        return
+    # the parameters just restored are those the saved model was made of
+    self.model = self.make_model()
+    self.model.set_state(state["model"])

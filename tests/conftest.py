@@ -1,0 +1,84 @@
+"""Shared fixtures: the project's FMUs built once per test session, and an fmpy opener that keeps
+the FMU's log messages."""
+from ctypes import byref
+
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import (FMU2Slave, addLoggerProxy, calloc, fmi2CallbackAllocateMemoryTYPE,
+                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
+                       free)
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory):
+    """PmpPlant.fmu, PmpController.fmu (and the others of fmus.build.FMUS), built for this session."""
+    from fmus.build import build_all
+    out = tmp_path_factory.mktemp("fmus")
+    build_all(out)
+    return out
+
+
+class OpenFMU:
+    """An instantiated FMU through fmpy, with its variables by name and its log messages."""
+
+    def __init__(self, path, instance="inst"):
+        self.md = read_model_description(str(path))
+        self.unzipped = extract(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.types = {v.name: v.type for v in self.md.modelVariables}
+        self.messages = []
+
+        def log(env, name, status, category, message):
+            self.messages.append((status, message.decode("utf-8", "replace")))
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(log)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(cb))
+        self._cb = cb  # keep the ctypes callbacks alive
+        self.s = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipped,
+                           modelIdentifier=self.md.coSimulation.modelIdentifier,
+                           instanceName=instance)
+        self.s.instantiate(callbacks=cb, loggingOn=True)
+
+    def init(self, **params):
+        self.s.setupExperiment(startTime=0.0)
+        self.s.enterInitializationMode()
+        self.set(**params)
+        self.s.exitInitializationMode()
+        return self
+
+    def set(self, **values):
+        for name, v in values.items():
+            if self.types[name] == "Integer":
+                self.s.setInteger([self.vr[name]], [int(v)])
+            else:
+                self.s.setReal([self.vr[name]], [float(v)])
+
+    def get(self, *names):
+        return self.s.getReal([self.vr[n] for n in names])
+
+    def close(self):
+        try:
+            self.s.terminate()
+        except Exception:
+            pass
+        self.s.freeInstance()
+
+
+@pytest.fixture
+def open_fmu():
+    opened = []
+
+    def _open(path, instance="inst"):
+        f = OpenFMU(path, instance)
+        opened.append(f)
+        return f
+
+    yield _open
+    for f in opened:
+        try:
+            f.close()
+        except Exception:
+            pass
