@@ -24,15 +24,38 @@ BW_DEFAULTS = {"d": 1.0988, "alpha": -0.5257, "beta": 1.0185, "gamma": -0.2077}
 IBW_DEFAULTS = {"d": 0.9050, "alpha": -0.4448, "beta": 1.0806, "gamma": -0.1527}
 
 
+# Largest input increment taken in one go. The one-step recursion is explicit Euler in v and
+# diverges once |dv| > 2/(beta + |gamma|) (about 1.6 V with the defaults, while a 100 Hz sine of
+# 18 V moves 1.1 V a sample and a saturating controller 150 V): a larger increment is split into
+# equal parts, i.e. the same recursion on a finer grid of v. Below it the recursion is DESIGN's,
+# to the bit (the 1 Hz identification sine moves at most 0.011 V a sample).
+DV_SPLIT = 0.25
+
+
 def bw_increment(H, dv, alpha, beta, gamma):
-    """One sample of the n = 1 Bouc-Wen recursion (eq. 3, DESIGN.md): returns H[k] from H[k-1]."""
-    return H + alpha * dv - beta * abs(dv) * H - gamma * dv * abs(H)
+    """One sample of the n = 1 Bouc-Wen recursion (eq. 3, DESIGN.md): returns H[k] from H[k-1].
+
+    dv is a scalar; H and the parameters may be arrays (a population evaluated at once).
+    """
+    adv = abs(dv)
+    if adv > DV_SPLIT:
+        m = int(adv / DV_SPLIT) + 1
+        h = dv / m
+        ah = abs(h)
+        for _ in range(m):
+            H = H + alpha * h - beta * ah * H - gamma * h * abs(H)
+        return H
+    return H + alpha * dv - beta * adv * H - gamma * dv * abs(H)
 
 
 def bw_increment_n(H, dv, alpha, beta, gamma, n):
     """The general-n recursion (eq. 1): |H|^(n-1)*H and |H|^n; equals bw_increment for n = 1."""
-    aH = abs(H)
-    return H + alpha * dv - beta * abs(dv) * aH ** (n - 1.0) * H - gamma * dv * aH ** n
+    m = int(abs(dv) / DV_SPLIT) + 1 if abs(dv) > DV_SPLIT else 1
+    h = dv / m
+    for _ in range(m):
+        aH = abs(H)
+        H = H + alpha * h - beta * abs(h) * aH ** (n - 1.0) * H - gamma * h * aH ** n
+    return H
 
 
 def check_bw_parameters(d, alpha, beta, gamma, n=1.0, prefix=""):

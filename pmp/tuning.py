@@ -1,0 +1,113 @@
+"""Fair tuning: one procedure for every feedback controller's gains, on a reference that is not in
+the comparison, then frozen as data (`scenarios/gains.toml`).
+
+Procedure (the same for each controller):
+- tuning reference: three tones that the comparison never uses, slow to fast (a gain set that
+  is fast but unstable on slow motion, as a large MIT-rule rate can be, must not win),
+      r(t) = 18 - 9 cos(2 pi 3 t) - 5 cos(2 pi 20 t) - 4 cos(2 pi 70 t)  [um],  0.7 s,
+  on the default virtual platform with 10 nm sensor noise (seed 1), so that no gain set earns
+  its score by amplifying noise the comparison does not have;
+- cost: RMS tracking error r - y after the first 0.05 s, the worse of the gains as found and the
+  gains doubled: every controller keeps a 6 dB gain margin (without it the search walks the
+  MIT-rule rate up to where sensor noise alone sets off bursting);
+- search: Nelder-Mead over log10 of the gains (PID: kp, ki, kd; MRAC: mu) from one fixed start,
+  in the fast simulator (the same model code as the FMUs, without FMI);
+- ICC has no gains. Every controller gets the same budget of cost evaluations.
+"""
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import minimize
+
+from fmus.pmp_model import DT, Controller, RBWPlant, error_figures, simulate_closed_loop
+
+GAINS_FILE = Path(__file__).resolve().parents[1] / "scenarios" / "gains.toml"
+TUNED = {"ibw_pid": ("kp", "ki", "kd"), "ipi_pid": ("kp", "ki", "kd"),
+         "rdi_pid": ("kp", "ki", "kd"), "ibw_mrac": ("mu",), "rdi_mrac": ("mu",)}
+START = {"kp": 0.1, "ki": 300.0, "kd": 1e-5, "mu": 0.01}
+MAX_EVALUATIONS = 120
+T_TUNE = 0.7
+SKIP = 0.05
+
+
+def tuning_reference():
+    t = np.arange(int(round(T_TUNE / DT)) + 1) * DT
+    return (18.0 - 9.0 * np.cos(2 * np.pi * 3 * t) - 5.0 * np.cos(2 * np.pi * 20 * t)
+            - 4.0 * np.cos(2 * np.pi * 70 * t))
+
+
+def tuning_cost(mode, gains, plant_params=None, controller_params=None):
+    """The tuning cost: the worse RMS error of the gains and of the gains doubled."""
+    doubled = {k: 2.0 * v for k, v in gains.items()}
+    return max(tracking_rms(mode, gains, plant_params, controller_params),
+               tracking_rms(mode, doubled, plant_params, controller_params))
+
+
+def tracking_rms(mode, gains, plant_params=None, controller_params=None):
+    """RMS tracking error of one controller on the tuning reference."""
+    r = tuning_reference()
+    plant = RBWPlant.from_parameters(**{"noise_std": 0.01, "noise_seed": 1, **(plant_params or {})})
+    c = Controller.from_parameters(mode=mode, **{**(controller_params or {}), **gains})
+    with np.errstate(all="ignore"):  # a diverging trial gain set just scores badly
+        out = simulate_closed_loop(plant, c, r[:-1], r[1:])
+        rms = error_figures(r[:-1] - out["y"], r[:-1], skip=int(round(SKIP / DT)))[1]
+    return rms if math.isfinite(rms) else 1e9
+
+
+def tune(mode, plant_params=None, controller_params=None, max_evaluations=MAX_EVALUATIONS):
+    """Gains of one feedback controller by the procedure above: ({name: value}, cost)."""
+    names = TUNED[mode]
+    x0 = np.log10([START[n] for n in names])
+
+    def cost(x):
+        return tuning_cost(mode, dict(zip(names, (10.0 ** x).tolist())), plant_params,
+                           controller_params)
+
+    res = minimize(cost, x0, method="Nelder-Mead",
+                   options={"maxfev": max_evaluations, "xatol": 1e-3, "fatol": 1e-6,
+                            "initial_simplex": np.vstack([x0] + [x0 + 0.5 * e for e in np.eye(len(x0))])})
+    return {n: float(10.0 ** v) for n, v in zip(names, res.x)}, float(res.fun)
+
+
+def tune_all(plant_params=None, controller_params=None, max_evaluations=MAX_EVALUATIONS):
+    """{mode: {"gains": {...}, "tuning_rms_um": cost}} for every feedback controller."""
+    out = {}
+    for mode in TUNED:
+        gains, cost = tune(mode, plant_params, controller_params, max_evaluations)
+        out[mode] = {**gains, "tuning_rms_um": tracking_rms(mode, gains, plant_params, controller_params),
+                     "tuning_cost_um": cost}
+    return out
+
+
+def write_gains(gains, path=GAINS_FILE, note=""):
+    lines = ["# Frozen controller gains from pmp.tuning (see its docstring for the procedure).",
+             "# Regenerate with `pmp tune`; never edit by hand." + (f" {note}" if note else ""), ""]
+    for mode, values in gains.items():
+        lines.append(f"[{mode}]")
+        for k, v in values.items():
+            lines.append(f"{k} = {v!r}")
+        lines.append("")
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text("\n".join(lines))
+    tmp.replace(path)
+    return path
+
+
+def read_gains(path=GAINS_FILE):
+    """{mode: {gain: value}} without the tuning cost entries."""
+    import tomllib
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no frozen gains; run `pmp tune` to make them") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    gains = {}
+    for mode, values in data.items():
+        if mode not in TUNED:
+            raise ValueError(f"{path}: [{mode}]: unknown controller; accepted: {', '.join(TUNED)}")
+        gains[mode] = {k: float(v) for k, v in values.items() if k in TUNED[mode]}
+    return gains
