@@ -1,0 +1,17 @@
+"""The co-simulation master: runs FMI 2.0 co-simulation FMUs (any FMU; it knows no Bouc-Wen).
+
+    from cosim import Scenario, run
+    sc = Scenario.load("scenarios/x.toml").with_parameters({"controller.mode": 3})
+    res = run(sc.with_duration(0.5))
+    res.signals["plant.y"], res.t, res.metrics("plant.y"), res.write("out/")
+"""
+from . import references
+from .errors import FMUError, ScenarioError
+from .master import Master, Plan, run
+from .references import make_reference
+from .results import Metrics, Result, Shortfall
+from .scenario import Connection, Expectation, FmuSpec, ReferenceSpec, Scenario
+
+__all__ = ["Scenario", "run", "Master", "Plan", "Result", "Metrics", "Shortfall", "FMUError",
+           "ScenarioError", "FmuSpec", "Connection", "ReferenceSpec", "Expectation",
+           "references", "make_reference"]

@@ -1,0 +1,189 @@
+"""Real-time factor of the master against a raw-ctypes floor, on one two-FMU closed loop.
+
+    .venv/bin/python benchmarks/bench_master.py [--plant P.fmu --controller C.fmu | --fixtures]
+                                                [--duration 2] [--repeat 5] [--breakdown]
+
+Master: `cosim.run` on a scenario controller -> plant (Gauss-Seidel, 10 kHz), recording every input
+and output. Floor: the same fmi2 calls in the same order with the same value counts, on the same
+FMUs (same ctypes prototypes), against fixed preallocated arrays, with no recording, no status
+checks, no time bookkeeping: what any Python master must pay. Ratio = master time / floor time.
+
+FMUs: build/fmus/PmpPlant.fmu and build/fmus/PmpController.fmu when both exist, otherwise the test
+fixtures (a first-order plant and a P controller, built into build/fixtures). Wiring: every
+controller input named like a plant output is connected to it, and every plant input named like a
+controller output; the reference (an 18 µm, 10 Hz sine around 18 µm) drives the controller's
+input `--reference-input` (default r; an input r_next gets r[k+1]).
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from ctypes import addressof, c_double, c_int, c_uint
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from cosim import Master, Scenario  # noqa: E402
+from cosim.fmu import FmuInstance, read_model_info  # noqa: E402
+
+
+def default_fmus(fixtures=False):
+    plant, ctrl = ROOT / "build/fmus/PmpPlant.fmu", ROOT / "build/fmus/PmpController.fmu"
+    if plant.exists() and ctrl.exists() and not fixtures:
+        return plant, ctrl, "PmpPlant/PmpController"
+    sys.path.insert(0, str(ROOT / "tests/fixtures"))
+    from cosim_fixtures import build_fixture_fmus
+    fx = build_fixture_fmus(ROOT / "build/fixtures", ["cosim_fx_plant", "cosim_fx_pcontrol"])
+    return fx["cosim_fx_plant"], fx["cosim_fx_pcontrol"], "test fixtures"
+
+
+def scenario_text(plant, ctrl, duration, ref_input):
+    p, c = read_model_info(plant), read_model_info(ctrl)
+    conns = [(f"plant.{o}", f"controller.{o}") for o in p.outputs if o in c.inputs]
+    conns += [(f"controller.{o}", f"plant.{o}") for o in c.outputs if o in p.inputs]
+    if not conns:
+        raise SystemExit(f"no common names between {p.model_name} and {c.model_name}: "
+                         "give --scenario")
+    lines = [f"name = \"bench_master\"\nduration = {duration!r}\n",
+             f"[[fmu]]\nname = \"controller\"\npath = {str(ctrl)!r}\n",
+             f"[[fmu]]\nname = \"plant\"\npath = {str(plant)!r}\n"]
+    lines += [f"[[connection]]\nfrom = \"{a}\"\nto = \"{b}\"\n" for a, b in conns]
+    lines.append(f"[reference]\nkind = \"sine\"\namplitude = 18.0\nfrequency = 10.0\n"
+                 f"to = \"controller.{ref_input}\"\n")
+    return "\n".join(lines)
+
+
+def floor_loop(sc, calls, instances):
+    """Generate the master's per-step fmi2 call sequence as bare calls on fixed arrays."""
+    env, keep, body = {"times": [k * sc.step_size for k in range(sc.n_steps)],
+                       "h": sc.step_size}, [], []
+    for j, fname, vrs in calls:
+        inst = instances[j]
+        name = f"f{len(env)}"
+        env[name] = inst.raw(fname)
+        if fname == "fmi2DoStep":
+            body.append(f"{name}({inst.component}, t, h, 1)")
+            continue
+        vr = (c_uint * len(vrs))(*vrs)
+        val = (c_int * len(vrs))() if fname[-7:] in ("Integer", "Boolean") \
+            else (c_double * len(vrs))()
+        keep.extend([vr, val])
+        body.append(f"{name}({inst.component}, {addressof(vr)}, {len(vrs)}, {addressof(val)})")
+    src = ("def _factory(" + ", ".join(env) + "):\n    def _floor(n):\n"
+           "        for k in range(n):\n            t = times[k]\n"
+           + "".join(f"            {b}\n" for b in body) + "    return _floor\n")
+    ns = {}
+    exec(src, ns)
+    return ns["_factory"](**env), keep
+
+
+def _started(sc):
+    instances = [FmuInstance(f.name, f.model) for f in sc.fmus]
+    for inst, f in zip(instances, sc.fmus):
+        if f.parameters:
+            inst.set_values(f.parameters)
+        inst.setup(0.0, sc.duration)
+        inst.enter_initialization()
+        inst.exit_initialization()
+    return instances
+
+
+def run_floor(sc, calls):
+    instances = _started(sc)
+    try:
+        loop, keep = floor_loop(sc, calls, instances)
+        t0 = time.perf_counter()
+        loop(sc.n_steps)
+        return time.perf_counter() - t0
+    finally:
+        for inst in instances:
+            inst.free()
+
+
+def breakdown(sc, calls, reps=5000):
+    """Cost of each call of the step on its own (repeated at t = 0), in µs."""
+    instances = _started(sc)
+    out = []
+    try:
+        for j, fname, vrs in calls:
+            inst = instances[j]
+            f = inst.raw(fname)
+            if fname == "fmi2DoStep":
+                args = (inst.component, 0.0, sc.step_size, 1)
+            else:
+                vr = (c_uint * len(vrs))(*vrs)
+                val = (c_int * len(vrs))() if fname[-7:] in ("Integer", "Boolean") \
+                    else (c_double * len(vrs))()
+                args = (inst.component, addressof(vr), len(vrs), addressof(val))
+            best = float("inf")
+            for _ in range(3):
+                t0 = time.perf_counter()
+                for _ in range(reps):
+                    f(*args)
+                best = min(best, (time.perf_counter() - t0) / reps)
+            out.append((inst.name, fname, len(vrs), 1e6 * best))
+    finally:
+        for inst in instances:
+            inst.free()
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--plant", type=Path)
+    ap.add_argument("--controller", type=Path)
+    ap.add_argument("--scenario", type=Path, help="benchmark this scenario instead")
+    ap.add_argument("--reference-input", default="r")
+    ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per run")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--fixtures", action="store_true",
+                    help="use the test fixtures even when build/fmus has the Pmp FMUs")
+    ap.add_argument("--breakdown", action="store_true", help="also time each call on its own")
+    args = ap.parse_args(argv)
+    if args.scenario:
+        sc, what = Scenario.load(args.scenario), str(args.scenario)
+        sc = sc.with_duration(args.duration)
+    else:
+        if args.plant and args.controller:
+            plant, ctrl, what = args.plant, args.controller, "given FMUs"
+        else:
+            plant, ctrl, what = default_fmus(args.fixtures)
+        sc = Scenario.from_text(scenario_text(plant, ctrl, args.duration, args.reference_input),
+                                source="<bench>")
+    sim = sc.duration
+    m_times, f_times = [], []
+    calls = 0
+    for _ in range(args.repeat):  # interleaved, so load from other processes hits both alike
+        t0 = time.perf_counter()
+        master = Master(sc, progress=False)
+        res = master.run()
+        m_times.append((sim / res.metadata["real_time_factor"], time.perf_counter() - t0))
+        calls = len(master.calls)
+        f_times.append(run_floor(sc, master.calls))
+    loop_best = min(t for t, _ in m_times)
+    loop_med = statistics.median(t for t, _ in m_times)
+    whole_best = min(w for _, w in m_times)
+    f_best, f_med = min(f_times), statistics.median(f_times)
+    n = sc.n_steps
+    print(f"bench_master: {what}; {n} steps of {sc.step_size:g} s ({sim:g} s simulated), "
+          f"{calls} fmi2 calls per step, {len(res.names)} signals recorded, "
+          f"best/median of {args.repeat}")
+    print(f"  master (step loop)   {sim / loop_best:6.2f}x real time  "
+          f"(median {sim / loop_med:.2f}x)  {1e6 * loop_best / n:6.2f} µs/step")
+    print(f"  master (whole run)   {sim / whole_best:6.2f}x real time  "
+          "(incl. load, init, recording copy, teardown)")
+    print(f"  raw ctypes floor     {sim / f_best:6.2f}x real time  (median {sim / f_med:.2f}x)  "
+          f"{1e6 * f_best / n:6.2f} µs/step, {1e6 * f_best / n / calls:.2f} µs/call")
+    print(f"  ratio master/floor   {loop_best / f_best:6.3f}  (median {loop_med / f_med:.3f}; "
+          "target <= 1.25)")
+    if args.breakdown:
+        print("  each call alone (µs):")
+        for inst, fname, n, us in breakdown(sc, master.calls):
+            print(f"    {inst:12s} {fname:12s} {n:2d} values  {us:6.2f}")
+
+
+if __name__ == "__main__":
+    main()

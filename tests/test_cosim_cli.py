@@ -1,0 +1,121 @@
+"""`python -m cosim.cli run|check` and the functions pmp/cli.py calls."""
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent / "fixtures"))
+from cosim_fixtures import build_fixture_fmus, loop_text  # noqa: E402
+
+from cosim import ScenarioError  # noqa: E402
+from cosim.cli import (add_check_parser, add_run_parser, check, main, parse_overrides,  # noqa: E402
+                       run_scenario_cli)
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    return build_fixture_fmus(tmp_path_factory.getbasetemp() / "cosim_fmus")
+
+
+@pytest.fixture
+def scenarios(tmp_path, fmus):
+    """A folder with a passing scenario, a failing one, one without [expect] and a parameter
+    file (TOML, not a scenario)."""
+    d = tmp_path / "scenarios"
+    d.mkdir()
+    for f in fmus.values():
+        (d / f.name).symlink_to(f)
+    (d / "good.toml").write_text(loop_text(duration=0.03) +
+                                 '\n[expect]\nactual = "plant.y"\nrms_um = 50\nmax_percent = 90\n')
+    (d / "tight.toml").write_text(loop_text(duration=0.03) +
+                                  '\n[expect]\nactual = "plant.y"\nrms_um = 0.001\n')
+    (d / "plain.toml").write_text(loop_text(duration=0.01))
+    (d / "params").mkdir()
+    (d / "params" / "ident.toml").write_text("[first_order]\ntau = 1e-3\n")
+    return d
+
+
+def test_parse_overrides():
+    assert parse_overrides(["controller.mode=3", "plant.tau=2e-3", "x.on=true", "x.s=abc"]) == {
+        "controller.mode": 3, "plant.tau": 2e-3, "x.on": True, "x.s": "abc"}
+    with pytest.raises(ScenarioError, match="expected KEY=VALUE"):
+        parse_overrides(["controller.mode"])
+
+
+def test_run_scenario_cli(scenarios, tmp_path):
+    res = run_scenario_cli(scenarios / "good.toml", tmp_path / "out", duration=0.02,
+                           overrides=["controller.kp=0.8", "reference.frequency=50.0"])
+    assert res.n == 200 and res.scenario.fmu("controller").parameters["kp"] == 0.8
+    assert res.scenario.reference.signal.frequency == 50.0
+    assert (tmp_path / "out" / "loop.csv").exists() and (tmp_path / "out" / "loop.mat").exists()
+
+
+def test_main_run(scenarios, tmp_path, capsys):
+    code = main(["run", str(scenarios / "good.toml"), "--out", str(tmp_path / "o"), "-q",
+                 "--set", "controller.kp=0.7", "--format", "csv"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "loop: 300 samples" in out and "e = r - plant.y: MAX" in out
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["loop.csv", "loop.json"]
+
+
+def test_main_run_errors(scenarios, capsys):
+    assert main(["run", str(scenarios / "good.toml"), "--no-write", "--set",
+                 "controller.mdoe=3"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "override controller.mdoe: unknown variable 'mdoe'" in err
+    assert main(["run", str(scenarios / "good.toml"), "--no-write", "--set",
+                 "plant.fail_at=0.0105"]) == 1
+    assert "fmi2Fatal at t = 0.0105 s" in capsys.readouterr().err
+
+
+def test_check_lists_each_shortfall(scenarios, capsys):
+    found = check(scenarios)
+    out = capsys.readouterr().out
+    assert len(found) == 1
+    assert found[0].scenario.endswith("tight.toml") and found[0].what == "expect.rms_um"
+    assert "ok    " in out and "FAIL  " in out and "skip  " in out
+    assert "shortfall: " in out and "2 scenario(s) checked, 1 shortfall(s)" in out
+    assert "ident.toml" not in out, "parameter files are not scenarios"
+    assert main(["check", str(scenarios)]) == 1
+    capsys.readouterr()
+    assert main(["check", str(scenarios / "good.toml")]) == 0
+
+
+def test_check_json(scenarios, capsys):
+    found = check(scenarios, json=True)
+    report = json.loads(capsys.readouterr().out)
+    assert report["ok"] is False and len(report["shortfalls"]) == len(found) == 1
+    by = {Path(s["scenario"]).name: s for s in report["scenarios"]}
+    assert by["good.toml"]["ok"] and by["good.toml"]["metrics"][0]["rms_um"] < 50
+    assert by["plain.toml"]["skipped"] == "no [expect]"
+
+
+def test_check_reports_broken_scenarios(scenarios, capsys):
+    (scenarios / "broken.toml").write_text(loop_text().replace("CosimFxPlant.fmu", "Gone.fmu"))
+    found = check(scenarios)
+    capsys.readouterr()
+    assert any(s.what == "error" and "FMU file not found: 'Gone.fmu'" in s.detail for s in found)
+
+
+def test_parsers_plug_into_another_cli():
+    parser = argparse.ArgumentParser(prog="pmp")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_run_parser(sub)
+    add_check_parser(sub)
+    args = parser.parse_args(["run", "x.toml", "--set", "a.b=1", "--duration", "0.5"])
+    assert args.func.__name__ == "handle_run" and args.set == ["a.b=1"] and args.duration == 0.5
+    args = parser.parse_args(["check", "--json"])
+    assert args.directory == "scenarios" and args.json
+
+
+def test_standalone_module(scenarios, tmp_path):
+    p = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(scenarios / "good.toml"),
+                        "--out", str(tmp_path / "o"), "--duration", "0.01"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "loop: 100 samples" in p.stdout
+    assert "not computed (error figures: nothing left after skipping 100 samples)" in p.stdout

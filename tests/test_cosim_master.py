@@ -1,0 +1,355 @@
+"""The master on the fixture FMUs: step order, recording alignment, types, status, files."""
+import importlib.metadata
+import json
+import logging
+import math
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+
+sys.path.insert(0, str(Path(__file__).parent / "fixtures"))
+from cosim_fixtures import build_fixture_fmus, loop_text  # noqa: E402
+
+from cosim import FMUError, Master, Scenario, run  # noqa: E402
+from cosim.fmu import read_model_info  # noqa: E402
+
+H = 1e-4
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    return build_fixture_fmus(tmp_path_factory.getbasetemp() / "cosim_fmus")
+
+
+@pytest.fixture
+def scenario(tmp_path, fmus):
+    fmu_dir = fmus["cosim_fx_plant"].parent
+
+    def make(text, name="x.toml"):
+        path = tmp_path / name
+        path.write_text(text)
+        return Scenario.load(path, build_dir=fmu_dir)
+    return make
+
+
+def sampled_loop(n, kp, kff, kpre, tau, gain, freq, jacobi=False):
+    """The loop by hand: u[k] = kff r[k] + kpre (r[k+1] - r[k]) + kp (r[k] - y[k]);
+    y[k+1] = a y[k] + gain (1 - a) u (u[k], or u[k-1] with Jacobi)."""
+    t = np.arange(n + 1) * H
+    r = 18 * np.sin(2 * np.pi * freq * t - np.pi / 2) + 18
+    a = math.exp(-H / tau)
+    y = np.zeros(n + 1)
+    u = np.zeros(n)
+    for k in range(n):
+        u[k] = kff * r[k] + kpre * (r[k + 1] - r[k]) + kp * (r[k] - y[k])
+        held = (u[k - 1] if k > 0 else 0.0) if jacobi else u[k]
+        y[k + 1] = a * y[k] + gain * (1 - a) * held
+    return r[:n], r[1:n + 1], u, y[:n]
+
+
+P = dict(kp=0.5, kff=1.0, kpre=0.3, tau=1e-3, gain=0.8, freq=100.0)
+
+
+def test_gauss_seidel_is_sampled_data_order(scenario):
+    sc = scenario(loop_text(duration=0.05, gain=0.8))
+    res = run(sc)
+    r, r_next, u, y = sampled_loop(500, **P)
+    s = res.signals
+    assert res.n == 500 and res.complete
+    np.testing.assert_allclose(res.t, np.arange(500) * H)
+    np.testing.assert_allclose(s["r"], r, atol=1e-12)
+    np.testing.assert_allclose(s["controller.r"], r, atol=1e-12)
+    np.testing.assert_allclose(s["controller.r_next"], r_next, atol=1e-12)
+    np.testing.assert_allclose(s["controller.u"], u, atol=1e-10)
+    np.testing.assert_allclose(s["plant.u"], u, atol=1e-10)
+    np.testing.assert_allclose(s["plant.y"], y, atol=1e-10)
+    np.testing.assert_allclose(s["controller.e"], r - y, atol=1e-10)
+    np.testing.assert_array_equal(s["controller.y"], s["plant.y"])
+
+
+def test_jacobi_delays_the_plant_input(scenario):
+    res = run(scenario(loop_text(duration=0.05, gain=0.8, algorithm="jacobi")))
+    r, r_next, u, y = sampled_loop(500, **P, jacobi=True)
+    np.testing.assert_allclose(res.signals["controller.u"], u, atol=1e-10)
+    np.testing.assert_allclose(res.signals["plant.y"], y, atol=1e-10)
+    # the plant input shows the value it was given at step k: u[k-1]
+    np.testing.assert_allclose(res.signals["plant.u"][1:], u[:-1], atol=1e-10)
+
+
+def test_listed_order_is_the_stepping_order(scenario):
+    """Plant listed first: at step k it holds u[k-1]; the controller, stepped after it, then
+    reads the newest y, the plant's state at the end of that step (y[k+1])."""
+    text = loop_text(duration=0.05, gain=0.8)
+    c0, p0 = text.index("[[fmu]]"), text.index("[[fmu]]", text.index("[[fmu]]") + 1)
+    c1 = text.index("[[connection]]")
+    swapped = text[:c0] + text[p0:c1] + text[c0:p0] + text[c1:]
+    res = run(scenario(swapped))
+    n, a = 500, math.exp(-H / P["tau"])
+    r = 18 * np.sin(2 * np.pi * P["freq"] * np.arange(n + 1) * H - np.pi / 2) + 18
+    y, u = np.zeros(n + 1), np.zeros(n)
+    for k in range(n):
+        y[k + 1] = a * y[k] + P["gain"] * (1 - a) * (u[k - 1] if k else 0.0)
+        u[k] = P["kff"] * r[k] + P["kpre"] * (r[k + 1] - r[k]) + P["kp"] * (r[k] - y[k + 1])
+    np.testing.assert_allclose(res.signals["plant.y"], y[:n], atol=1e-10)
+    np.testing.assert_allclose(res.signals["controller.u"], u, atol=1e-10)
+    np.testing.assert_allclose(res.signals["controller.y"], y[1:], atol=1e-10)
+    np.testing.assert_allclose(res.signals["plant.u"][1:], u[:-1], atol=1e-10)
+
+
+PROBE = """
+duration = 0.002
+record = ["*"]
+[[fmu]]
+name = "probe"
+path = "CosimFxProbe.fmu"
+{timing}
+[fmu.parameters]
+threshold = 10.0
+offset = 3
+n_in = 4
+{more}
+[reference]
+kind = "step"
+initial = 0.0
+final = 18.0
+time = 0.0005
+to = "probe.x"
+"""
+
+
+def test_alignment_feedthrough_row_k_state_row_k_plus_1(scenario):
+    res = run(scenario(PROBE.format(timing="", more="")))
+    s = res.signals
+    r = s["r"]
+    np.testing.assert_array_equal(s["probe.x"], r)
+    np.testing.assert_array_equal(s["probe.echo"], r)  # depends on x: row k
+    np.testing.assert_array_equal(s["probe.prev"][1:], r[:-1])  # depends on nothing: row k+1
+    assert s["probe.prev"][0] == 0.0  # its value after initialization
+    np.testing.assert_array_equal(s["probe.flag"], (r > 10.0).astype(float))  # Boolean
+    np.testing.assert_array_equal(s["probe.n_out"], 7.0)  # Integer: n_in + offset
+    np.testing.assert_array_equal(s["probe.n_in"], 4.0)  # unconnected input, held
+    np.testing.assert_array_equal(s["probe.steps"], np.arange(res.n))  # local, state after step
+    assert res.metadata["alignment"]["probe.prev"] == "k+1"
+    assert res.metadata["alignment"]["probe.echo"] == "k"
+
+
+def test_alignment_override(scenario):
+    res = run(scenario(PROBE.format(timing='output_timing = { echo = "state" }', more="")))
+    s = res.signals
+    np.testing.assert_array_equal(s["probe.echo"][1:], s["r"][:-1])
+
+
+def test_parameters_of_every_type(scenario):
+    res = run(scenario(PROBE.format(timing="", more='enabled = false\nlabel = "other"')))
+    np.testing.assert_array_equal(res.signals["probe.echo"], 0.0)  # Boolean parameter off
+    assert res.metadata["fmus"]["probe"]["parameters"]["label"] == "other"
+
+
+def test_integer_connection_between_two_instances_of_one_fmu(scenario):
+    text = PROBE.format(timing="", more="") + """
+[[fmu]]
+name = "probe2"
+path = "CosimFxProbe.fmu"
+[fmu.parameters]
+offset = 10
+[[connection]]
+from = "probe.n_out"
+to = "probe2.n_in"
+[[connection]]
+from = "probe.echo"
+to = "probe2.x"
+"""
+    # [[fmu]] after [reference] is still an array entry of the top level
+    res = run(scenario(text))
+    np.testing.assert_array_equal(res.signals["probe2.n_out"], 17.0)
+    np.testing.assert_array_equal(res.signals["probe2.echo"], res.signals["r"])
+
+
+def test_shared_source_falls_back_to_a_gather(scenario):
+    """Two inputs of one FMU driven by one output cannot be read in place: staged."""
+    text = """
+duration = 0.003
+[[fmu]]
+name = "probe"
+path = "CosimFxProbe.fmu"
+[[fmu]]
+name = "controller"
+path = "CosimFxPControl.fmu"
+[fmu.parameters]
+kff = 2.0
+kpre = 0.5
+[[connection]]
+from = "probe.echo"
+to = "controller.y"
+[[connection]]
+from = "probe.echo"
+to = "controller.r"
+[reference]
+kind = "sine"
+amplitude = 1.0
+frequency = 100.0
+to = "probe.x"
+"""
+    sc = scenario(text)
+    master = Master(sc)
+    res = master.run()
+    assert "mv[" in master.source
+    r = res.signals["r"]
+    # r_next is unconnected (held at 0): u = kff r + kpre (0 - r) + kp (r - r)
+    np.testing.assert_allclose(res.signals["controller.u"], 1.5 * r, atol=1e-12)
+
+
+def test_mixed_output_timings_take_one_call(scenario):
+    text = PROBE.format(timing="", more="")
+    master = Master(scenario(text))
+    master.run()
+    assert [f for _, f, _ in master.calls].count("fmi2GetReal") == 1
+
+
+def test_reference_as_a_plain_input_signal(scenario):
+    """A modelling run: the generator drives the plant's voltage directly."""
+    text = """
+duration = 0.01
+[[fmu]]
+name = "plant"
+path = "CosimFxPlant.fmu"
+[fmu.parameters]
+tau = 1e-3
+[reference]
+name = "u"
+kind = "sine"
+amplitude = 18.0
+frequency = 100.0
+to = "plant.u"
+"""
+    res = run(scenario(text))
+    u = res.signals["u"]
+    a = math.exp(-H / 1e-3)
+    y = np.zeros(res.n)
+    for k in range(res.n - 1):
+        y[k + 1] = a * y[k] + (1 - a) * u[k]
+    np.testing.assert_allclose(res.signals["plant.y"], y, atol=1e-12)
+    assert res.names == ["u", "plant.u", "plant.y"]
+
+
+def test_metrics_follow_design(scenario):
+    sc = scenario(loop_text(duration=0.05) + '\n[expect]\nactual = "plant.y"\nrms_um = 100\n')
+    res = run(sc)
+    m = res.metrics("plant.y")
+    k0 = 100  # the first period of 100 Hz
+    e = res.signals["r"][k0:] - res.signals["plant.y"][k0:]
+    r = res.signals["r"][k0:]
+    assert m.skipped == k0 and m.samples == 400
+    assert math.isclose(m.rms_um, math.sqrt(np.mean(e ** 2)))
+    assert math.isclose(m.max_percent, 100 * np.abs(e).max() / (r.max() - r.min()))
+    assert res.metrics() == m, "no arguments: the first [expect]"
+    assert res.check() == []
+    tight = sc.with_parameters({})
+    object.__setattr__(tight.expect[0], "rms_um", 1e-6)
+    found = run(tight).check()
+    assert len(found) == 1 and found[0].what == "expect.rms_um" and "exceeds 1e-06" in str(found[0])
+
+
+def test_warning_is_logged_and_the_run_goes_on(scenario, caplog):
+    sc = scenario(loop_text(duration=0.01)).with_parameters({"plant.warn_at": 0.00505})
+    with caplog.at_level(logging.WARNING):
+        res = run(sc)
+    assert res.complete and res.n == 100
+    assert any("warning injected at t=0.0050" in r.getMessage() for r in caplog.records)
+
+
+def test_discard_stops_with_the_fmus_message(scenario, tmp_path):
+    sc = scenario(loop_text(duration=0.01)).with_parameters({"plant.discard_at": 0.00485})
+    with pytest.raises(FMUError) as e:
+        run(sc, tmp_path / "out")
+    err = e.value
+    assert err.status == 2 and err.function == "fmi2DoStep" and err.instance == "plant"
+    assert "fmi2Discard at t = 0.0048 s" in str(err) and "discard injected at t=0.0048" in str(err)
+    assert not err.result.complete and err.result.n == 48
+    meta = json.loads((tmp_path / "out" / "loop.incomplete.json").read_text())
+    assert meta["complete"] is False and meta["samples"] == 48
+    assert meta["stopped"].startswith("FMUError: plant (CosimFxPlant): fmi2DoStep")
+    csv = np.loadtxt(tmp_path / "out" / "loop.incomplete.csv", delimiter=",", skiprows=1)
+    assert csv.shape[0] == 48
+    assert not (tmp_path / "out" / "loop.csv").exists()
+
+
+def test_fatal_stops_and_the_next_run_still_works(scenario):
+    sc = scenario(loop_text(duration=0.01))
+    with pytest.raises(FMUError) as e:
+        run(sc.with_parameters({"plant.fail_at": 0.00305}))
+    assert e.value.status == 4
+    assert "RuntimeError('plant failure injected at t=0.0030')" in str(e.value)
+    assert e.value.result.n == 30
+    a, b = run(sc), run(sc)
+    np.testing.assert_array_equal(a.data, b.data)
+
+
+def test_keyboard_interrupt_writes_what_was_recorded(scenario, tmp_path):
+    sc = scenario(loop_text(duration=20.0))
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt) as e:
+            run(sc, tmp_path / "out", progress=False)
+    finally:
+        timer.cancel()
+    res = e.value.result
+    assert 0 < res.n < sc.n_steps and res.n % 1000 == 0, "stops between chunks"
+    assert res.metadata["stopped"] == "KeyboardInterrupt"
+    mat = scipy.io.loadmat(tmp_path / "out" / "loop.incomplete.mat")
+    assert mat["data"].shape[0] == res.n and not mat["complete"].item()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_result_files(scenario, tmp_path, fmus):
+    sc = scenario(loop_text(duration=0.02))
+    res = run(sc)
+    paths = res.write(tmp_path / "out")
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
+        "loop.csv", "loop.json", "loop.mat"], "atomic writes leave no temp files"
+    with open(paths["csv"]) as f:
+        assert f.readline().strip() == "t," + ",".join(res.names)
+    table = np.loadtxt(paths["csv"], delimiter=",", skiprows=1)
+    np.testing.assert_allclose(table[:, 0], res.t)
+    np.testing.assert_allclose(table[:, 1:], res.data, rtol=1e-11, atol=1e-12)
+    mat = scipy.io.loadmat(paths["mat"], simplify_cells=True)
+    np.testing.assert_allclose(mat["signals"]["plant"]["y"], res.signals["plant.y"])
+    np.testing.assert_allclose(mat["signals"]["r"], res.signals["r"])
+    assert list(mat["names"]) == res.names
+    assert mat["metadata"]["fmus"]["plant"]["guid"] == read_model_info(
+        fmus["cosim_fx_plant"]).guid
+    meta = json.loads(paths["json"].read_text())
+    assert meta["package_version"] == importlib.metadata.version("pmp-cosim")
+    assert meta["scenario_text"] == sc.text and meta["complete"] is True
+    assert meta["fmus"]["controller"]["parameters"] == {"kp": 0.5, "kff": 1.0, "kpre": 0.3}
+    assert meta["fmus"]["controller"]["guid"] == read_model_info(fmus["cosim_fx_pcontrol"]).guid
+    # a complete run removes an earlier incomplete one of the same name
+    (tmp_path / "out" / "loop.incomplete.csv").write_text("old")
+    res.write(tmp_path / "out", formats=("csv",))
+    assert not (tmp_path / "out" / "loop.incomplete.csv").exists()
+
+
+def test_progress_only_on_a_tty_or_when_asked(scenario, capsys):
+    sc = scenario(loop_text(duration=1.5))
+    run(sc)
+    assert capsys.readouterr().err == "", "stderr is not a TTY under pytest"
+    run(sc, progress=True)
+    err = capsys.readouterr().err
+    assert "[cosim] loop [" in err and "100.0%" in err and err.endswith("\n")
+    run(sc.with_duration(0.5), progress=None)
+    assert capsys.readouterr().err == ""
+
+
+def test_direct_pointers_in_the_closed_loop(scenario):
+    """The two-FMU loop reads and writes the recording in place: no staging, 6 calls."""
+    master = Master(scenario(loop_text(duration=0.01)))
+    master.run()
+    assert "mv[" not in master.source
+    assert [f for _, f, _ in master.calls] == ["fmi2SetReal", "fmi2DoStep", "fmi2GetReal"] * 2

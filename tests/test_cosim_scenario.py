@@ -1,0 +1,233 @@
+"""Scenario files: parsed once, validated once, every error one line naming file and key."""
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent / "fixtures"))
+from cosim_fixtures import build_fixture_fmus, loop_text  # noqa: E402
+
+from cosim import Scenario, ScenarioError  # noqa: E402
+from cosim.references import Sine  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    return build_fixture_fmus(tmp_path_factory.getbasetemp() / "cosim_fmus")
+
+
+@pytest.fixture
+def fmu_dir(fmus):
+    return fmus["cosim_fx_plant"].parent
+
+
+def load(tmp_path, fmu_dir, text, name="x.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return Scenario.load(path, build_dir=fmu_dir)
+
+
+def error(tmp_path, fmu_dir, text):
+    with pytest.raises(ScenarioError) as e:
+        load(tmp_path, fmu_dir, text)
+    msg = str(e.value)
+    assert "\n" not in msg, "errors are one line"
+    assert msg.startswith(str(tmp_path / "x.toml") + ": "), msg
+    return msg
+
+
+def test_loads_into_typed_objects(tmp_path, fmu_dir):
+    sc = load(tmp_path, fmu_dir, loop_text(duration=0.5))
+    assert sc.name == "loop" and sc.n_steps == 5000 and sc.step_size == 1e-4
+    assert [f.name for f in sc.fmus] == ["controller", "plant"]
+    assert sc.fmus[0].parameters == {"kp": 0.5, "kff": 1.0, "kpre": 0.3}
+    assert isinstance(sc.reference.signal, Sine)
+    assert sc.reference.targets == ("controller.r",)
+    assert sc.reference.ahead == ("controller.r_next",), "an input named r_next gets r[k+1]"
+    assert [(c.source, c.target) for c in sc.connections] == [
+        ("plant.y", "controller.y"), ("controller.u", "plant.u")]
+    assert sc.recorded_names() == ["r", "controller.y", "controller.r", "controller.r_next",
+                                   "controller.u", "controller.e", "plant.u", "plant.y"]
+    # feedthrough from ModelStructure: u depends on inputs (row k), y on none (row k+1)
+    assert sc.fmu("controller").output_row_offset("u") == 0
+    assert sc.fmu("plant").output_row_offset("y") == 1
+
+
+def test_unknown_key(tmp_path, fmu_dir):
+    msg = error(tmp_path, fmu_dir, "duraton = 1.0\n" + loop_text())
+    assert "duraton: unknown key (did you mean 'duration'?" in msg
+    msg = error(tmp_path, fmu_dir, loop_text().replace("[fmu.parameters]\ntau",
+                                                       "[fmu.paramters]\ntau"))
+    assert ": fmu[1].paramters: unknown key (did you mean 'parameters'?" in msg
+
+
+def test_wrong_type(tmp_path, fmu_dir):
+    msg = error(tmp_path, fmu_dir, loop_text().replace("duration = 0.05", 'duration = "1"'))
+    assert "duration: expected a number of seconds, got '1' (string)" in msg
+    msg = error(tmp_path, fmu_dir, loop_text(kp="true"))
+    assert "fmu[0].parameters.kp: kp is Real: expected a number, got True (boolean)" in msg
+    text = loop_text().replace("kpre = 0.3", 'kpre = 0.3\nmode = "three"')
+    msg = error(tmp_path, fmu_dir, text)
+    assert "fmu[0].parameters.mode: mode is Integer: expected a whole number, got 'three'" in msg
+    msg = error(tmp_path, fmu_dir, loop_text().replace("kpre = 0.3", "kpre = 0.3\nmode = 1.5"))
+    assert "mode is Integer" in msg
+
+
+def test_unknown_parameter_variable(tmp_path, fmu_dir):
+    msg = error(tmp_path, fmu_dir, loop_text().replace("kpre = 0.3", "kpre = 0.3\nmdoe = 3"))
+    assert msg.endswith("x.toml: fmu[0].parameters.mdoe: unknown variable 'mdoe' (did you mean "
+                        "'mode'? CosimFxPControl has: kp, kff, kpre, mode, y, r, r_next)"), msg
+
+
+def test_output_is_not_settable(tmp_path, fmu_dir):
+    msg = error(tmp_path, fmu_dir, loop_text().replace("kpre = 0.3", "kpre = 0.3\nu = 1.0"))
+    assert "fmu[0].parameters.u: 'u' is continuous output: only parameters and inputs" in msg
+
+
+def test_missing_fmu_file(tmp_path, fmu_dir):
+    msg = error(tmp_path, fmu_dir, loop_text().replace("CosimFxPlant.fmu", "Nope.fmu"))
+    assert "fmu[1].path: FMU file not found: 'Nope.fmu' (looked in " in msg
+    assert str(fmu_dir) in msg and str(tmp_path) in msg
+
+
+def test_not_an_fmu(tmp_path, fmu_dir):
+    (tmp_path / "bad.fmu").write_text("not a zip")
+    msg = error(tmp_path, fmu_dir, loop_text().replace("CosimFxPlant.fmu", str(tmp_path / "bad.fmu")))
+    assert "fmu[1].path: " in msg and "not a readable FMI 2.0 co-simulation FMU" in msg
+
+
+def test_unknown_variable_in_connection(tmp_path, fmu_dir):
+    msg = error(tmp_path, fmu_dir, loop_text().replace('from = "plant.y"', 'from = "plant.yy"'))
+    assert msg.endswith("connection[0].from: unknown output 'yy' of plant (did you mean 'y'? "
+                        "CosimFxPlant has: y)"), msg
+    msg = error(tmp_path, fmu_dir, loop_text().replace('from = "plant.y"', 'from = "plnt.y"'))
+    assert "connection[0].from: 'plnt.y': unknown FMU 'plnt' (FMUs: controller, plant)" in msg
+    msg = error(tmp_path, fmu_dir, loop_text().replace('to = "controller.y"', 'to = "controller.u"'))
+    assert "connection[0].to: 'u' of controller is an output variable, not an input" in msg
+
+
+def test_input_driven_twice(tmp_path, fmu_dir):
+    # an array-of-tables header after [reference] still appends to the top-level array
+    text = loop_text() + '\n[[connection]]\nfrom = "controller.e"\nto = "plant.u"\n'
+    msg = error(tmp_path, fmu_dir, text)
+    assert "connection[2].to: plant.u is already driven by controller.u" in msg
+
+
+def test_duration_not_whole_steps(tmp_path, fmu_dir):
+    msg = error(tmp_path, fmu_dir, loop_text(duration=0.00015))
+    assert "duration: 0.00015 s is not a whole number of 0.0001 s steps (1.5 steps" in msg
+    sc = load(tmp_path, fmu_dir, loop_text(duration=0.3))  # 0.3/1e-4 = 2999.9999999999995
+    assert sc.n_steps == 3000
+    with pytest.raises(ScenarioError, match="duration .override.: 0.12345 s is not a whole"):
+        sc.with_duration(0.12345)
+    assert sc.with_duration(0.5).n_steps == 5000
+
+
+def test_toml_syntax_error(tmp_path, fmu_dir):
+    msg = error(tmp_path, fmu_dir, loop_text() + "\nthis is not toml\n")
+    assert "not valid TOML" in msg and "line" in msg
+
+
+def test_fmu_names(tmp_path, fmu_dir):
+    msg = error(tmp_path, fmu_dir, loop_text().replace('name = "plant"', 'name = "controller"'))
+    assert "fmu[1].name: 'controller' is already the name of fmu[0]" in msg
+    msg = error(tmp_path, fmu_dir, loop_text().replace('name = "plant"', 'name = "pl.ant"'))
+    assert "fmu[1].name: 'pl.ant': expected letters" in msg
+
+
+def test_reference_errors(tmp_path, fmu_dir):
+    msg = error(tmp_path, fmu_dir, loop_text().replace('kind = "sine"', 'kind = "sinus"'))
+    assert "reference.kind: unknown kind 'sinus' (known: sine, triangle," in msg
+    msg = error(tmp_path, fmu_dir, loop_text().replace("frequency = 100.0", "freq = 100.0"))
+    assert "reference.freq: unknown parameter for kind 'sine' (accepted: amplitude, frequency" in msg
+    msg = error(tmp_path, fmu_dir, loop_text().replace("frequency = 100.0", "frequency = -1"))
+    assert "reference.frequency: -1 must be > 0" in msg
+    msg = error(tmp_path, fmu_dir, loop_text().replace('to = "controller.r"', ""))
+    assert "reference.to: missing" in msg
+    msg = error(tmp_path, fmu_dir, loop_text().replace('to = "controller.r"', 'to = "controller.y"'))
+    assert "reference.to: controller.y is already driven by plant.y" in msg
+
+
+def test_record_and_expect(tmp_path, fmu_dir):
+    text = 'record = ["plant.*"]\n' + loop_text() + '\n[expect]\nactual = "plant.y"\nrms_um = 1.0\n'
+    sc = load(tmp_path, fmu_dir, text)
+    assert sc.recorded_names() == ["plant.u", "plant.y", "r"], "expectation signals are added"
+    assert sc.expect[0].desired == "r" and sc.expect[0].bounds() == {"rms_um": 1.0}
+    msg = error(tmp_path, fmu_dir, 'record = ["plnt.*"]\n' + loop_text())
+    assert "record[0]: 'plnt.*' matches no signal (signals: r, controller.y" in msg
+    msg = error(tmp_path, fmu_dir, loop_text() + '\n[expect]\nactual = "plant.y"\n')
+    assert "expect: no bound given (expected one of max_percent, rms_um, max_abs_um)" in msg
+    msg = error(tmp_path, fmu_dir, loop_text() + '\n[expect]\nactual = "plant.z"\nrms_um = 1\n')
+    assert "expect.actual: unknown signal 'plant.z'" in msg
+    msg = error(tmp_path, fmu_dir, loop_text() + '\n[[expect]]\nactual = "plant.y"\nrms = 1\n')
+    assert "expect[0].rms: unknown key (did you mean 'rms_um'?" in msg
+
+
+def test_parameter_file_with_prefix_map(tmp_path, fmu_dir):
+    (tmp_path / "ident.toml").write_text(
+        'fitted = "2026-01-01"\n[first_order]\ntau = 2e-3\ngain = 0.9\n[fit]\nrms_um = 0.1\n')
+    base = loop_text().replace('path = "CosimFxPlant.fmu"',
+                               'path = "CosimFxPlant.fmu"\nparameter_file = "ident.toml"\n'
+                               'parameter_prefix = { first_order = "" }')
+    sc = load(tmp_path, fmu_dir, base.replace("tau = 0.001\ngain = 1.0", "y0 = 1.0"))
+    assert sc.fmu("plant").parameters == {"tau": 2e-3, "gain": 0.9, "y0": 1.0}
+    # the scenario's own parameters override the file
+    sc = load(tmp_path, fmu_dir, base)
+    assert sc.fmu("plant").parameters["tau"] == 1e-3
+    # without a prefix map every table applies: the [fit] table names no variable
+    msg = error(tmp_path, fmu_dir, base.replace('\nparameter_prefix = { first_order = "" }', ""))
+    assert "fmu[1].parameter_file: " in msg and "ident.toml: [fit] rms_um: unknown variable " \
+        "'rms_um'" in msg and "parameter_prefix" in msg
+    msg = error(tmp_path, fmu_dir, base.replace('first_order = ""', 'first_order = "", bw = "bw_"'))
+    assert "fmu[1].parameter_prefix.bw: " in msg and "has no table [bw]" in msg
+    (tmp_path / "ident2.toml").write_text("[lag]\ntau = 2e-3\n")
+    msg = error(tmp_path, fmu_dir, base.replace("ident.toml", "ident2.toml")
+                .replace('first_order = ""', 'lag = "first_"'))
+    assert "[lag] tau -> 'first_tau': unknown variable 'first_tau'" in msg
+
+
+def test_with_parameters_typed(tmp_path, fmu_dir):
+    sc = load(tmp_path, fmu_dir, loop_text())
+    sc2 = sc.with_parameters({"controller.mode": 1, "plant.tau": 2})
+    assert sc2.fmu("controller").parameters["mode"] == 1
+    assert sc2.fmu("plant").parameters["tau"] == 2.0 and isinstance(
+        sc2.fmu("plant").parameters["tau"], float)
+    assert sc.fmu("controller").parameters.get("mode") is None, "the original is unchanged"
+    with pytest.raises(ScenarioError, match=r"override controller.mdoe: unknown variable 'mdoe' "
+                                            r"\(did you mean 'mode'\?"):
+        sc.with_parameters({"controller.mdoe": 3})
+    with pytest.raises(ScenarioError, match="override ctrl.mode: unknown FMU 'ctrl'"):
+        sc.with_parameters({"ctrl.mode": 3})
+    with pytest.raises(ScenarioError, match="mode is Integer: expected a whole number, got 3.5"):
+        sc.with_parameters({"controller.mode": 3.5})
+
+
+def test_with_reference(tmp_path, fmu_dir):
+    sc = load(tmp_path, fmu_dir, loop_text()).with_reference(frequency=50.0)
+    assert sc.reference.signal.frequency == 50.0 and sc.reference.signal.amplitude == 18.0
+    assert math.isclose(sc.skip_seconds(), 0.02)
+    with pytest.raises(ScenarioError, match=r"reference.freq \(override\): unknown parameter"):
+        sc.with_reference(freq=3)
+
+
+def test_output_timing_option(tmp_path, fmu_dir):
+    text = loop_text().replace('path = "CosimFxPControl.fmu"',
+                               'path = "CosimFxPControl.fmu"\noutput_timing = { u = "state" }')
+    sc = load(tmp_path, fmu_dir, text)
+    assert sc.fmu("controller").output_row_offset("u") == 1
+    assert sc.fmu("controller").output_row_offset("e") == 0
+    msg = error(tmp_path, fmu_dir, text.replace('{ u = "state" }', '"later"'))
+    assert "fmu[0].output_timing: 'later' is not one of auto, feedthrough, state" in msg
+    msg = error(tmp_path, fmu_dir, text.replace('{ u = "state" }', '{ v = "state" }'))
+    assert "fmu[0].output_timing.v: unknown output" in msg
+
+
+def test_a_value_for_a_driven_input_is_an_error(tmp_path, fmu_dir):
+    msg = error(tmp_path, fmu_dir, loop_text().replace("tau = 0.001", "tau = 0.001\nu = 1.0"))
+    assert "fmu[1].parameters.u: plant.u is driven by controller.u: a value given here" in msg
+    sc = load(tmp_path, fmu_dir, loop_text())
+    with pytest.raises(ScenarioError, match=r"override controller.r: controller.r is driven by r"):
+        sc.with_parameters({"controller.r": 1.0})
+    with pytest.raises(ScenarioError, match=r"controller.r_next is driven by r\[k\+1\]"):
+        sc.with_parameters({"controller.r_next": 1.0})
