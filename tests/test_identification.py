@@ -1,0 +1,220 @@
+"""Whole-pipeline identification (issue 4): accuracy on the default platform, files, CLI.
+
+The default platform: BoucWen() (the paper's values) then LinearBlock.second_order(1500, 0.7)
+at 1e-4 s. Reduced CMTPDE settings (D = 12, Gmax = 100) keep the file fast; the accuracy targets
+hold with them (the defaults are D = 20, Gmax = 200).
+"""
+import json
+import subprocess
+import sys
+import time
+import tomllib
+
+import numpy as np
+import pytest
+
+from fmus.pmp_model.bouc_wen import BW_DEFAULTS, IBW_DEFAULTS, BoucWen, InverseBoucWen
+from fmus.pmp_model.linear import LinearBlock
+from fmus.pmp_model.recording import Recording, write_csv
+from identification import cli
+from identification.data import identification_sine, sine, swept_sine
+from identification.fit import (fit_bouc_wen, fit_quality, identify, load_parameters,
+                                max_error_percent)
+from identification.rls import frequency_response_error
+
+P_BW = np.array(list(BW_DEFAULTS.values()))
+F_BAND = np.linspace(1.0, 100.0, 199)
+FAST = dict(popsize=12, maxiter=100)
+
+
+def plant(u, noise=0.0, seed=0):
+    """The default platform: y = G{BW(u)} + Gaussian sensor noise [um]."""
+    y = LinearBlock.second_order(1500.0, 0.7).simulate(BoucWen().simulate(u))
+    return y + noise * np.random.default_rng(seed).standard_normal(len(u))
+
+
+def recording(t, u, noise=0.0, seed=0, name="rec"):
+    return Recording(t, u, plant(u, noise, seed), source=name)
+
+
+def rel_errors(model):
+    return np.abs(np.array([model.bw_[k] for k in BW_DEFAULTS]) / P_BW - 1.0)
+
+
+@pytest.fixture(scope="module")
+def noiseless():
+    sine_rec = recording(*identification_sine(3.0), name="sine")
+    sweep_rec = recording(*swept_sine(), name="sweep")
+    return identify(sine_rec, sweep_rec, rng=0, **FAST), sine_rec, sweep_rec
+
+
+def test_noiseless_bouc_wen_within_half_percent(noiseless):
+    model = noiseless[0]
+    err = rel_errors(model)
+    assert np.all(err < 0.005), f"BW relative errors {err}"
+    # why the alternation: the first round fits d*u + H to y directly (the paper's eq. 5) and
+    # the linear block's lag of about two samples then skews gamma by far more than 0.5 %
+    first = model.rounds_[0]["bouc_wen"]
+    assert abs(first["gamma"] / BW_DEFAULTS["gamma"] - 1.0) > 0.1
+
+
+def test_noiseless_linear_block_frequency_response(noiseless):
+    model = noiseless[0]
+    mag, ph = frequency_response_error(model.linear_, LinearBlock.second_order(1500.0, 0.7),
+                                       F_BAND)
+    assert mag < 0.1 and ph < 0.5, (mag, ph)
+    assert model.fn_ == pytest.approx(1500.0, rel=0.01)
+    assert model.zeta_ == pytest.approx(0.7, rel=0.01)
+    assert model.linear_.dc_gain == pytest.approx(1.0, abs=1e-12)
+
+
+def test_noiseless_inverse_and_pi(noiseless):
+    model, sine_rec, _ = noiseless
+    q = model.quality_
+    # cascade BW(IBW(r)) on the measured 1 Hz output: the fitted inverse beats the paper's values
+    r = sine_rec.y
+    paper = fit_quality(BoucWen().simulate(InverseBoucWen(**IBW_DEFAULTS).simulate(r)), r, 10000)
+    assert q["inverse_bouc_wen"]["rms_um"] < 0.03 < paper["rms_um"]
+    assert q["inverse_bouc_wen"]["rms_v"] < 0.02
+    assert q["prandtl_ishlinskii"]["rms_um"] < 0.03
+    assert q["prandtl_ishlinskii"]["max_percent"] < 0.3
+    assert all(w >= 0 for w in model.pi_weights_)
+    assert q["bouc_wen"]["fitness"] < 1e-4  # RBW model vs y, RMS [um]
+    assert q["linear"]["rms_um"] < 1e-3
+
+
+def test_noisy_10nm_within_2_percent_and_0p3_db():
+    # 10 s of the 1 Hz sine: with 3 s the noise scatter of gamma alone is about 1.4 % (one
+    # standard deviation, docs/identification.md), which a 2 % bound does not hold reliably
+    sine_rec = recording(*identification_sine(10.0), noise=0.01, seed=1, name="sine")
+    sweep_rec = recording(*swept_sine(), noise=0.01, seed=2, name="sweep")
+    model = identify(sine_rec, sweep_rec, rng=0, **FAST)
+    err = rel_errors(model)
+    assert np.all(err < 0.02), f"BW relative errors {err}"
+    mag, ph = frequency_response_error(model.linear_, LinearBlock.second_order(1500.0, 0.7),
+                                       F_BAND)
+    assert mag < 0.3, (mag, ph)
+    assert ph < 1.0
+    assert model.quality_["linear"]["rms_um"] == pytest.approx(0.01, rel=0.05)  # the noise
+
+
+def test_default_bouc_wen_fit_time_on_3_s():
+    t, u = identification_sine(3.0)
+    y = plant(u)
+    fit_bouc_wen(u[:100], y[:100], maxiter=1, popsize=4)  # compile or load the numba cache
+    t0 = time.perf_counter()
+    res = fit_bouc_wen(u, y)  # defaults: D = 20, Gmax = 200, 8040 evaluations of 30000 samples
+    seconds = time.perf_counter() - t0
+    assert res.nfev == 8040 and res.samples == 30000
+    assert seconds <= 10.0, f"default BW fit took {seconds:.1f} s"
+
+
+def test_parameter_file_round_trip(noiseless, tmp_path):
+    model = noiseless[0]
+    path = model.write(tmp_path / "params.toml")
+    with open(path, "rb") as fh:
+        d = tomllib.load(fh)
+    for table, keys in (("bouc_wen", ("d", "alpha", "beta", "gamma", "rms_um", "max_percent")),
+                        ("linear", ("fn", "zeta", "b", "a", "dt", "rms_um", "max_percent")),
+                        ("inverse_bouc_wen", ("d", "alpha", "beta", "gamma", "rms_um",
+                                              "max_percent")),
+                        ("prandtl_ishlinskii", ("thresholds", "weights", "rms_um",
+                                                "max_percent"))):
+        assert set(keys) <= set(d[table]), table
+    back = load_parameters(path)
+    assert back.bw_ == model.bw_ and back.ibw_ == model.ibw_  # floats round-trip exactly
+    assert np.array_equal(back.linear_.b, model.linear_.b)
+    assert np.array_equal(back.linear_.a, model.linear_.a)
+    assert back.linear_.dt == 1e-4 and back.fn_ == model.fn_
+    assert back.pi_weights_ == model.pi_weights_
+    assert back.quality_["bouc_wen"]["rms_um"] == model.quality_["bouc_wen"]["rms_um"]
+    _, u = sine(10.0, 0.3)
+    assert np.array_equal(back.predict(u)[1], model.predict(u)[1])
+    # broken files are reported with the file and the table
+    bad = tmp_path / "bad.toml"
+    bad.write_text(path.read_text().replace("[inverse_bouc_wen]", "[other]"))
+    with pytest.raises(ValueError, match=r"bad.toml: missing table \[inverse_bouc_wen\]"):
+        load_parameters(bad)
+    bad.write_text(path.read_text().replace("beta = ", "beta = -", 1))
+    with pytest.raises(ValueError, match=r"bouc_wen.beta"):
+        load_parameters(bad)
+    bad.write_text("[bouc_wen\n")
+    with pytest.raises(ValueError, match="not a valid TOML"):
+        load_parameters(bad)
+
+
+def test_validation_table_and_figure(noiseless, tmp_path):
+    model = noiseless[0]
+    recs = [recording(*sine(f, 0.5 if f > 1 else 2.0), name=f"sine{f}") for f in (1, 10, 100)]
+    rows = model.validate(recs)
+    assert [(round(r["frequency_hz"]), r["method"]) for r in rows] == [
+        (1, "bw"), (1, "rbw"), (10, "bw"), (10, "rbw"), (100, "bw"), (100, "rbw")]
+    by = {(round(r["frequency_hz"]), r["method"]): r for r in rows}
+    # the virtual platform is exactly RBW: RBW errors vanish, BW errors grow with frequency
+    assert by[(100, "rbw")]["rms_um"] < 1e-3 < by[(1, "bw")]["rms_um"]
+    assert by[(100, "bw")]["rms_um"] > 1.0 and by[(100, "bw")]["max_percent"] > 4.0
+    assert by[(1, "bw")]["rms_um"] < by[(10, "bw")]["rms_um"] < by[(100, "bw")]["rms_um"]
+    png = model.plot_validation(recs, tmp_path / "loops.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_metrics():
+    e = np.array([0.0, -2.0, 1.0, 1.0])
+    assert max_error_percent(e, np.array([0.0, 10.0])) == 20.0
+    q = fit_quality(np.array([5.0, 1.0, 2.0, 2.0]), np.array([0.0, 0.0, 1.0, 3.0]), skip=2)
+    assert q == {"rms_um": 1.0, "max_percent": 50.0}
+
+
+@pytest.fixture(scope="module")
+def csv_files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rec")
+    files = {}
+    for name, (t, u) in (("sine", identification_sine(3.0)), ("sweep", swept_sine()),
+                         ("val50", sine(50.0, 0.5))):
+        files[name] = d / f"{name}.csv"
+        write_csv(files[name], t, u, plant(u, 0.01, len(files)))
+    return d, files
+
+
+def test_cli_in_process_json_and_table(csv_files, capsys):
+    d, f = csv_files
+    out = d / "p.toml"
+    argv = ["identify", str(f["sweep"]), str(f["sine"]), "-o", str(out), "--validate",
+            str(f["val50"]), "--json", "--popsize", "8", "--maxiter", "30"]
+    assert cli.main(argv) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["output"] == str(out) and out.exists()
+    assert set(res["parameters"]) >= {"bouc_wen", "linear", "inverse_bouc_wen",
+                                      "prandtl_ishlinskii"}
+    assert [r["method"] for r in res["validation"]] == ["bw", "rbw"]
+    assert (d / "p-validation.png").exists()
+    assert load_parameters(out).bw_ == {k: res["parameters"]["bouc_wen"][k] for k in BW_DEFAULTS}
+    # a bad file: exit code 2 and a message naming the file
+    bad = d / "bad.csv"
+    bad.write_text("t,u\n0,1\n")
+    assert cli.main(["identify", str(bad), str(f["sweep"]), "-o", str(d / "x.toml")]) == 2
+    assert "bad.csv: missing column 'y'" in capsys.readouterr().err
+    # two sines: not a sine plus a sweep
+    assert cli.main(["identify", str(f["sine"]), str(f["val50"]), "-o", str(d / "x.toml")]) == 2
+    assert "one 1 Hz sine and one swept-sine" in capsys.readouterr().err
+
+
+def test_cli_registers_on_another_parser():
+    import argparse
+    parser = argparse.ArgumentParser(prog="pmp")
+    sub = parser.add_subparsers(dest="command")
+    cli.add_identify_parser(sub)
+    args = parser.parse_args(["identify", "a.csv", "b.mat", "--validate", "c.csv", "d.csv"])
+    assert args.func is cli.run_identify and args.output == "params.toml"
+    assert args.data == ["a.csv", "b.mat"] and args.validate == ["c.csv", "d.csv"]
+    assert not args.json
+
+
+def test_cli_standalone_module(csv_files):
+    d, f = csv_files
+    out = d / "standalone.toml"
+    proc = subprocess.run([sys.executable, "-m", "identification.cli", "identify", str(f["sine"]),
+                           str(f["sweep"]), "-o", str(out), "--popsize", "6", "--maxiter", "5"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "bouc_wen" in proc.stdout and "RMS [um]" in proc.stdout and out.exists()
