@@ -25,6 +25,7 @@ FMUS = {
     "PmpPlant": (WRAPPERS / "pmp_plant_fmu.py", {"canHandleVariableCommunicationStepSize": True}),
     "PmpController": (WRAPPERS / "pmp_controller_fmu.py",
                       {"canHandleVariableCommunicationStepSize": False}),
+    "PmpDaq": (WRAPPERS / "pmp_daq_fmu.py", {"canHandleVariableCommunicationStepSize": True}),
 }
 
 # Unit definitions in SI base-unit exponents (FMI 2.0 section 2.2.2). "um" is the ASCII spelling
