@@ -22,7 +22,8 @@ def add_identify_parser(subparsers):
                     "(CSV with header t,u,y or .mat; 10 kHz). Which file is which is told from "
                     "the input's frequency.")
     p.add_argument("data", nargs="+", metavar="DATA",
-                   help="the two recordings: the 1 Hz sine and the swept sine (any order)")
+                   help="the two recordings: the 1 Hz sine and the swept sine (any order); a "
+                        "scenario (.toml) is run through the master and its u, y recorded")
     p.add_argument("-o", "--output", default="params.toml",
                    help="parameter file to write (default: %(default)s)")
     p.add_argument("--validate", nargs="+", default=[], metavar="FILE",
@@ -32,6 +33,11 @@ def add_identify_parser(subparsers):
     p.add_argument("--json", action="store_true", help="print JSON instead of tables")
     p.add_argument("--column", action="append", default=[], metavar="SIGNAL=NAME",
                    help="column or variable name of t, u or y, e.g. --column y=disp_um")
+    p.add_argument("--signals", metavar="u=FMU.VAR,y=FMU.VAR",
+                   help="for a scenario (.toml) given as DATA: which recorded signals are u and y "
+                        "(default: the FMU with outputs u and y, else the one with input u and "
+                        "output y)")
+    p.add_argument("--build-dir", help="where a scenario's FMUs are (default build/fmus)")
     p.add_argument("--seed", type=int, default=0, help="CMTPDE seed (default: %(default)s)")
     p.add_argument("--popsize", type=int, default=20,
                    help="CMTPDE population size D, each of two (default: %(default)s)")
@@ -39,6 +45,19 @@ def add_identify_parser(subparsers):
                    help="CMTPDE generations Gmax (default: %(default)s)")
     p.set_defaults(func=run_identify)
     return p
+
+
+def _signals(text):
+    """'u=daq.u,y=daq.y' -> {"u": "daq.u", "y": "daq.y"}."""
+    if not text:
+        return None
+    out = {}
+    for item in text.split(","):
+        sig, sep, name = item.partition("=")
+        if not sep or sig.strip() not in ("u", "y") or "." not in name:
+            raise ValueError(f"--signals {text!r}: expected u=FMU.VAR,y=FMU.VAR")
+        out[sig.strip()] = name.strip()
+    return out
 
 
 def _columns(items):
@@ -70,7 +89,18 @@ def run_identify(args, out=None):
         from .fit import RBWIdentification, format_validation
 
         cols = _columns(args.column)
-        recs = [load_recording(path, columns=cols) for path in args.data]
+        signals = _signals(getattr(args, "signals", None))
+
+        def load(path):
+            # a scenario is run through the master (a DAQ FMU, the virtual platform or a rig
+            # bridge); anything else is a recording file
+            if str(path).endswith(".toml"):
+                from .record import record_scenario
+                return record_scenario(path, build_dir=getattr(args, "build_dir", None),
+                                       signals=signals)
+            return load_recording(path, columns=cols)
+
+        recs = [load(path) for path in args.data]
         kinds = {}
         for rec in recs:
             kinds.setdefault(classify(rec), []).append(rec)
@@ -82,13 +112,16 @@ def run_identify(args, out=None):
         model.write(args.output)
         rows, plot = [], None
         if args.validate:
-            vrecs = [load_recording(path, columns=cols) for path in args.validate]
+            vrecs = [load(path) for path in args.validate]
             rows = model.validate(vrecs)
             plot = args.plot or os.path.splitext(args.output)[0] + "-validation.png"
             model.plot_validation(vrecs, plot)
     except (ValueError, OSError) as exc:
         print(f"identify: error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # an FMU failed while recording through the master (FMUError)
+        print(f"identify: error: {exc}", file=sys.stderr)
+        return 1
     if args.json:
         doc = {"parameters": model.to_dict(), "validation": rows, "output": args.output,
                "plot": plot, "timings_s": model.timings_}

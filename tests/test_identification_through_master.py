@@ -1,0 +1,76 @@
+"""Identification from data that streams through the master: the DAQ FMU (and the same path a rig
+bridge FMU takes), and the virtual platform driven by a scenario."""
+import numpy as np
+import pytest
+
+from fmus.pmp_model import BW_DEFAULTS, RBWPlant
+from fmus.pmp_model.recording import write_csv
+from identification.fit import load_parameters
+from pmp.cli import main
+
+DAQ = '''duration = {duration}
+[[fmu]]
+name = "daq"
+path = "{fmu}"
+[fmu.parameters]
+file = "{data}"
+'''
+PLANT = '''duration = {duration}
+[[fmu]]
+name = "plant"
+path = "{fmu}"
+[fmu.parameters]
+noise_std = 0.01
+[reference]
+{ref}
+to = "plant.u"
+'''
+SINE = 'kind = "sine"\namplitude = 18.0\nfrequency = 1.0'
+SWEEP = 'kind = "chirp"\namplitude = 18.0\nfrequency = 1.0\nfrequency_end = 100.0'
+
+
+def excitation(kind, T):
+    t = np.arange(int(round(T / 1e-4))) * 1e-4
+    if kind == "sine":
+        u = 18 * np.sin(2 * np.pi * t - np.pi / 2) + 18
+    else:
+        u = 18 * np.sin(2 * np.pi * (t + (100 - 1) * t ** 2 / (2 * T)) - np.pi / 2) + 18
+    y, _ = RBWPlant.from_parameters(noise_std=0.01, noise_seed=4).simulate(u)
+    return t, u, y
+
+
+def test_identify_from_daq_fmu_scenarios(fmu_dir, tmp_path, capsys):
+    scenarios = []
+    for kind, T in (("sine", 3.0), ("sweep", 5.0)):
+        t, u, y = excitation(kind, T)
+        data = tmp_path / f"{kind}.csv"
+        write_csv(data, t, u, y)
+        sc = tmp_path / f"daq_{kind}.toml"
+        sc.write_text(DAQ.format(duration=T, fmu=fmu_dir / "PmpDaq.fmu", data=data))
+        scenarios.append(str(sc))
+    out = tmp_path / "params.toml"
+    assert main(["identify", *scenarios, "-o", str(out), "--build-dir", str(fmu_dir)]) == 0
+    fit = load_parameters(out)
+    for k, v in BW_DEFAULTS.items():
+        assert abs(fit.bw_[k] / v - 1) < 0.03, (k, fit.bw_[k])
+    assert abs(fit.fn_ / 1500 - 1) < 0.05
+    assert "through the master" in out.read_text()
+
+
+def test_identify_from_the_virtual_platform_driven_by_scenarios(fmu_dir, tmp_path):
+    scenarios = []
+    for name, ref, T in (("sine", SINE, 3.0), ("sweep", SWEEP, 5.0)):
+        sc = tmp_path / f"plant_{name}.toml"
+        sc.write_text(PLANT.format(duration=T, fmu=fmu_dir / "PmpPlant.fmu", ref=ref))
+        scenarios.append(str(sc))
+    out = tmp_path / "params.toml"
+    assert main(["identify", *scenarios, "-o", str(out), "--signals", "u=plant.u,y=plant.y"]) == 0
+    assert abs(load_parameters(out).bw_["d"] / BW_DEFAULTS["d"] - 1) < 0.03
+
+
+def test_scenario_without_u_and_y_is_a_clear_error(fmu_dir, tmp_path, capsys):
+    sc = tmp_path / "ctrl.toml"
+    sc.write_text(f'duration = 0.01\n[[fmu]]\nname = "c"\npath = "{fmu_dir / "PmpController.fmu"}"\n')
+    assert main(["identify", str(sc), str(sc), "-o", str(tmp_path / "p.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "ctrl.toml" in err and "u=FMU.VAR,y=FMU.VAR" in err
