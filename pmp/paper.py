@@ -271,15 +271,16 @@ def compare(build_dir="build/fmus", out_dir="results", as_json=False, parameters
     """Run the whole comparison; print the tables (or JSON); write CSV and figures to out_dir."""
     ensure_fmus(build_dir)
     cmp = Comparison(build_dir, scenarios, parameters).run_all()
-    out = Path(out_dir)
-    csv_path = cmp.write_csv(out / "comparison.csv")
-    figs = cmp.figures(out)
-    if as_json:
-        print(cmp.as_json(), file=stream)
-    else:
-        print(cmp.table_text(), file=stream)
-        print(f"written: {csv_path}, " + ", ".join(str(p) for p in figs), file=stream)
+    report(cmp, out_dir, as_json, stream)
     return cmp
+
+
+def report(cmp, out_dir, as_json=False, stream=sys.stdout, also_written=()):
+    """Tables (or JSON) to stream; comparison.csv and the figures into out_dir."""
+    out = Path(out_dir)
+    written = [*also_written, cmp.write_csv(out / "comparison.csv"), *cmp.figures(out)]
+    print(cmp.as_json() if as_json else cmp.table_text(), file=stream)
+    print("written: " + ", ".join(str(p) for p in written), file=stream)
 
 
 def add_compare_parser(sub):

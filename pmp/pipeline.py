@@ -12,8 +12,6 @@
 import sys
 from pathlib import Path
 
-import numpy as np
-
 
 def _rig_scenario(kind_lines, duration, rig):
     params = {"noise_std": 0.01, "noise_seed": 5, **rig}
@@ -37,6 +35,7 @@ to = "plant.u"
 def record(out_dir, build_dir, rig):
     """The two excitation recordings from the rig, as CSV files t, u, y; returns their paths."""
     from cosim import Scenario, run
+    from fmus.pmp_model.recording import write_csv
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     runs = {
@@ -49,9 +48,8 @@ def record(out_dir, build_dir, rig):
                                 base_dir=".", build_dir=build_dir, default_name=name)
         res = run(sc, progress=False)
         path = out_dir / f"{name}.csv"
-        data = np.column_stack([res.t, res.signals["plant.u"], res.signals["plant.y"]])
         tmp = path.with_suffix(".csv.tmp")
-        np.savetxt(tmp, data, delimiter=",", header="t,u,y", comments="", fmt="%.12g")
+        write_csv(tmp, res.t, res.signals["plant.u"], res.signals["plant.y"])
         tmp.replace(path)
         paths.append(path)
     return paths
@@ -68,7 +66,7 @@ def controller_parameters(ident):
 
 def pipeline(out_dir="pipeline", build_dir="build/fmus", rig=None, as_json=False, stream=sys.stdout):
     from identification.fit import identify
-    from pmp.paper import Comparison, ensure_fmus
+    from pmp.paper import Comparison, ensure_fmus, report
     from pmp.tuning import tune_all, write_gains
 
     rig = rig or {}
@@ -95,14 +93,7 @@ def pipeline(out_dir="pipeline", build_dir="build/fmus", rig=None, as_json=False
     cmp = Comparison(build_dir, parameters=params,
                      gains={m: {k: v for k, v in g.items() if not k.startswith("tuning")}
                             for m, g in gains.items()}).run_all()
-    csv_path = cmp.write_csv(out / "comparison.csv")
-    figs = cmp.figures(out)
-    if as_json:
-        print(cmp.as_json(), file=stream)
-    else:
-        print(cmp.table_text(), file=stream)
-    print(f"written: {out / 'params.toml'}, {out / 'gains.toml'}, {csv_path}, "
-          + ", ".join(str(p) for p in figs), file=stream)
+    report(cmp, out, as_json, stream, also_written=(out / "params.toml", out / "gains.toml"))
     return cmp
 
 

@@ -11,7 +11,6 @@ The Prandtl-Ishlinskii operators are indexed scalar parameters pi_r[1..10] (thre
 pi_w[1..10] (weights), so that any FMI tool can set them without files.
 """
 from pythonfmu import Fmi2Slave
-from pythonfmu.default_experiment import DefaultExperiment
 
 import pmp_fmi_glue as glue
 from pmp_fmi_glue import Var
@@ -56,25 +55,10 @@ SCALARS = ["mode", "d", "alpha", "beta", "gamma", "fn", "zeta", "kp", "ki", "kd"
            "mu", "km", "kc0", "kc_min", "kc_max", "u_min", "u_max"]
 
 
+@glue.pmp_slave
 class PmpController(Fmi2Slave):
-    author = "pmp-cosim"
     description = "Hysteresis inverse compensation (IBW / IPI / rate-dependent) with PID or MRAC feedback"
-    version = glue.MODEL_VERSION
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-4)
     SPECS = SPECS
-
-    get_real = glue.get_real
-    set_real = glue.set_real
-    get_integer = glue.get_integer
-    set_integer = glue.set_integer
-    exit_initialization_mode = glue.exit_initialization_mode
-    _get_fmu_state = glue.get_fmu_state
-    _set_fmu_state = glue.set_fmu_state
-
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        glue.declare(self, SPECS)
-        self.model = None
 
     def make_model(self):
         p = {n: getattr(self, n) for n in SCALARS}

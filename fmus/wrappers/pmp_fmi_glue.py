@@ -1,7 +1,7 @@
 """FMI glue shared by the PmpPlant and PmpController scripts (shipped in each FMU's resources).
 
 pythonfmu finds an FMU's class by the text `class X(Fmi2Slave):` in its script, so the scripts
-subclass Fmi2Slave directly and take their methods from here by assignment.
+subclass Fmi2Slave directly and the decorator `pmp_slave` gives them the methods below.
 
 What this adds to pythonfmu:
 - variables declared once as `Var` specs (name, causality, type, start, unit, description); the
@@ -16,6 +16,7 @@ What this adds to pythonfmu:
 from collections import namedtuple
 
 from pythonfmu import Fmi2Causality, Fmi2Variability, Integer, Real
+from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 # kind: "real" or "integer"; causality: "parameter", "input", "output"
@@ -131,3 +132,26 @@ def set_fmu_state(self, state):
     # the parameters just restored are those the saved model was made of
     self.model = self.make_model()
     self.model.set_state(state["model"])
+
+
+def pmp_slave(cls):
+    """Class decorator: the FMI side shared by PmpPlant and PmpController.
+
+    The class provides SPECS, make_model() (the core object from the parameters), publish() (the
+    outputs at the start time) and do_step; this adds the variables, the fast value-reference
+    access, initialisation with named errors and the full FMU state.
+    """
+    def __init__(self, **kwargs):
+        super(cls, self).__init__(**kwargs)
+        declare(self, cls.SPECS)
+        self.model = None
+
+    cls.__init__ = __init__
+    cls.author = "pmp-cosim"
+    cls.version = MODEL_VERSION
+    cls.default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-4)
+    cls.get_real, cls.set_real = get_real, set_real
+    cls.get_integer, cls.set_integer = get_integer, set_integer
+    cls.exit_initialization_mode = exit_initialization_mode
+    cls._get_fmu_state, cls._set_fmu_state = get_fmu_state, set_fmu_state
+    return cls

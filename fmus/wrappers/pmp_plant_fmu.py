@@ -5,7 +5,6 @@ feedthrough: after doStep(t, h) it is y(t+h)) and w [um] (the static Bouc-Wen ou
 held u: direct feedthrough). Every model parameter is an FMI parameter with DESIGN.md's default.
 """
 from pythonfmu import Fmi2Slave
-from pythonfmu.default_experiment import DefaultExperiment
 
 import pmp_fmi_glue as glue
 from pmp_fmi_glue import Var
@@ -41,25 +40,10 @@ DEPENDENCIES = {"y": [], "w": ["u"]}
 PARAMETER_NAMES = [s.name for s in SPECS if s.causality == "parameter"]
 
 
+@glue.pmp_slave
 class PmpPlant(Fmi2Slave):
-    author = "pmp-cosim"
     description = "Piezoelectric micro-positioning platform: rate-dependent Bouc-Wen (RBW) model with rig effects"
-    version = glue.MODEL_VERSION
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-4)
     SPECS = SPECS
-
-    get_real = glue.get_real
-    set_real = glue.set_real
-    get_integer = glue.get_integer
-    set_integer = glue.set_integer
-    exit_initialization_mode = glue.exit_initialization_mode
-    _get_fmu_state = glue.get_fmu_state
-    _set_fmu_state = glue.set_fmu_state
-
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        glue.declare(self, SPECS)
-        self.model = None
 
     def make_model(self):
         p = {n: getattr(self, n) for n in PARAMETER_NAMES}
