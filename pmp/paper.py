@@ -100,10 +100,13 @@ class Comparison:
                     self.rows.append(dict(table=group, waveform=name, frequency_hz=None, method=c,
                                           max_error_percent=m.max_percent, rms_error_um=m.rms_um))
 
-    def run_all(self, model_parameters=None, controller_parameters=None):
-        self.table1(model_parameters)
-        self.tracking(controller_parameters)
-        self.extras(controller_parameters)
+    def run_all(self, model_parameters=None, controller_parameters=None, stream=sys.stderr):
+        for what, step, params in (("Table 1", self.table1, model_parameters),
+                                   ("Tables 2 and 3", self.tracking, controller_parameters),
+                                   ("Fig. 15 and robustness", self.extras, controller_parameters)):
+            if stream is not None:
+                print(f"running {what} ...", file=stream, flush=True)
+            step(params)
         return self
 
     # ---- reporting -----------------------------------------------------------------------
