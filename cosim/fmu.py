@@ -302,3 +302,13 @@ class FmuInstance:
             sys.path[:] = [p for p in sys.path if not str(p).startswith(str(self.unzipdir))]
             if self.unzipdir and os.path.isdir(self.unzipdir):
                 shutil.rmtree(self.unzipdir, ignore_errors=True)
+            # ... and forget the modules it imported from there (its script, the packages it
+            # ships): left in sys.modules they point into a deleted folder, and the next FMU
+            # that ships a module of the same name would get the stale one, whose lazily
+            # imported submodules can no longer be found
+            if self.unzipdir:
+                root = os.path.realpath(self.unzipdir) + os.sep
+                for mname, mod in list(sys.modules.items()):
+                    mfile = getattr(mod, "__file__", None)
+                    if mfile and os.path.realpath(mfile).startswith(root):
+                        del sys.modules[mname]

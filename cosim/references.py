@@ -379,7 +379,8 @@ def make_reference(kind: str, params: dict, base_dir=None) -> Reference:
         p = Path(params["file"])
         if not p.is_absolute() and base_dir is not None:
             p = Path(base_dir) / p
-        params["file"] = p
+        # absolute, so that a copy made from describe() (an override) does not join base_dir twice
+        params["file"] = p.absolute()
     return cls(**params)
 
 

@@ -60,6 +60,7 @@ EXPECT_KEYS = ("desired", "actual", "error", "span", "max_percent", "rms_um", "m
                "skip")
 BOUNDS = ("max_percent", "rms_um", "max_abs_um")
 SETTABLE = ("parameter", "input")
+FIT_FIGURES = ("rms_um", "max_percent")  # fit quality in identification parameter files
 RESERVED_NAMES = ("reference", "t")
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -524,7 +525,12 @@ class _Parser:
         raise self.err(key, f"FMU file not found: {given!r} (looked in {where})")
 
     def parameter_file(self, path, prefix, model, key):
-        """Identification results: TOML tables of name = value, each table's names prefixed."""
+        """Identification results: TOML tables of name = value, each table's names prefixed.
+
+        With parameter_prefix only the tables it maps are applied. Inside a table, arrays (ARX
+        coefficients) and fit figures (rms_um, max_percent) are skipped; any other name must be a
+        variable of the FMU.
+        """
         try:
             data = tomllib.loads(path.read_text(encoding="utf-8"))
         except OSError as e:
@@ -547,6 +553,8 @@ class _Parser:
                 if isinstance(value, dict):
                     raise self.err(key, f"{path}: [{tname}.{name}]: nested tables are not "
                                    "parameters")
+                if isinstance(value, list) or name in FIT_FIGURES:
+                    continue  # arrays (ARX coefficients) and fit figures describe, not set
                 var = pre + name
                 where = f"{key}: {path}: [{tname}] {name}" + (f" -> {var!r}" if pre else "")
                 if var not in model.variables:

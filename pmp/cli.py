@@ -30,11 +30,17 @@ def _tune(args):
 
 
 def _with_fmus(handler):
-    """run/check: build the FMUs first when they are missing or stale (default build dir)."""
+    """run/check/identify: build our FMUs first when they are missing or stale, in the build
+    folder the command will look in (--build-dir, else $PMP_BUILD_DIR, else build/fmus)."""
     def wrapped(args):
-        if not getattr(args, "build_dir", None):
-            from pmp.paper import ensure_fmus
+        import os
+        from pmp.paper import ensure_fmus
+        given = getattr(args, "build_dir", None) or os.environ.get("PMP_BUILD_DIR")
+        if not given:
             ensure_fmus(Path("build") / "fmus")
+        elif not Path(given).exists():
+            raise FileNotFoundError(f"--build-dir / PMP_BUILD_DIR {given}: no such folder "
+                                    "(run `pmp build --out` there first)")
         return handler(args)
     return wrapped
 
@@ -63,7 +69,8 @@ def make_parser():
     add_pipeline_parser(sub)
 
     from identification.cli import add_identify_parser
-    add_identify_parser(sub)
+    p = add_identify_parser(sub)
+    p.set_defaults(func=_with_fmus(p.get_default("func")))
     return parser
 
 

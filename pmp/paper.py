@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
+from fmus.pmp_model import MODE_LABELS
+from scenarios.generate import CONTROLLERS, FREQUENCIES
+
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 PAPER_TABLES = SCENARIOS / "paper-tables.csv"  # the paper's Tables 1-3 (a copy of shared/paper-tables.csv)
-FREQUENCIES = (1, 10, 50, 100)
-CONTROLLERS = ("icc", "ibw_pid", "ipi_pid", "ibw_mrac", "rdi_pid", "rdi_mrac")
-LABELS = {"icc": "ICC", "ibw_pid": "IBW+PID", "ipi_pid": "IPI+PID", "ibw_mrac": "IBW+MRAC",
-          "rdi_pid": "RDI+PID", "rdi_mrac": "RDI+MRAC", "bw": "BW", "rbw": "RBW"}
+LABELS = {**MODE_LABELS, "bw": "BW", "rbw": "RBW"}
 
 
 def read_paper_tables(path=PAPER_TABLES):
@@ -34,9 +34,9 @@ def read_paper_tables(path=PAPER_TABLES):
 
 def ensure_fmus(build_dir):
     """Build the FMUs if they are missing or older than the sources they are made of."""
-    from fmus.build import CORE, WRAPPERS, build_all
+    from fmus.build import CORE, FMUS, WRAPPERS, build_all
     build_dir = Path(build_dir)
-    fmus = [build_dir / f"{n}.fmu" for n in ("PmpPlant", "PmpController")]
+    fmus = [build_dir / f"{n}.fmu" for n in FMUS]
     sources = list(CORE.glob("*.py")) + list(WRAPPERS.glob("*.py"))
     newest = max(p.stat().st_mtime for p in sources)
     if not all(f.exists() and f.stat().st_mtime >= newest for f in fmus):

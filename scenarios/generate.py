@@ -20,10 +20,11 @@ import math
 import sys
 from pathlib import Path
 
+from fmus.pmp_model import MODES
+
 HERE = Path(__file__).resolve().parent
-FREQUENCIES = (1, 10, 50, 100)
-CONTROLLERS = ("icc", "ibw_pid", "ipi_pid", "ibw_mrac", "rdi_pid", "rdi_mrac")
-MODES = {"icc": 0, "ibw_pid": 1, "ipi_pid": 2, "ibw_mrac": 3, "rdi_pid": 4, "rdi_mrac": 5}
+FREQUENCIES = (1, 10, 50, 100)  # Hz: the paper's Tables 1-3
+CONTROLLERS = tuple(MODES)
 NOISE = 0.01  # um: sensor noise of the virtual rig in every experiment (10 nm)
 
 
@@ -161,7 +162,6 @@ def main(argv=None):
     ap.add_argument("--no-expect", action="store_true", help="write the files without bounds")
     ap.add_argument("--build-dir", default="build/fmus")
     args = ap.parse_args(argv)
-    sys.path.insert(0, str(HERE.parent))
     from cosim import Scenario, run
     from pmp.paper import ensure_fmus
     from pmp.tuning import read_gains

@@ -17,16 +17,16 @@ warning is logged if the master steps past it, and doStep keeps returning fmi2OK
 master's own stop time decides (no fmi2Discard for a master to misread as a failure).
 """
 import os
-from collections import namedtuple
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
+import pmp_model
 from pmp_model.recording import DEFAULT_COLUMNS, DT, load_recording
 
-# the same fields as the glue's Var: fmus/build.py reads units and causalities from SPECS
-Var = namedtuple("Var", "name causality kind start unit description")
+import pmp_fmi_glue as glue
+from pmp_fmi_glue import Var  # fmus/build.py reads units and causalities from SPECS
 
 SPECS = [
     Var("u", "output", "real", 0.0, "V", "recorded drive voltage of the present sample"),
@@ -39,13 +39,12 @@ SPECS = [
     Var("column_y", "parameter", "string", DEFAULT_COLUMNS["y"], None, "column or variable of y [um]"),
 ]
 DEPENDENCIES = {"u": [], "y": [], "t_data": [], "end_of_data": []}
-MODEL_VERSION = "0.1.0"
 
 
 class PmpDaq(Fmi2Slave):
     author = "pmp-cosim"
     description = "DAQ playback: a 10 kHz recording of the PMP rig streamed as outputs u [V], y [um]"
-    version = MODEL_VERSION
+    version = pmp_model.__version__
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=DT)
     SPECS = SPECS
 
@@ -103,10 +102,8 @@ class PmpDaq(Fmi2Slave):
 
     # ---- stepping --------------------------------------------------------------------------
     def do_step(self, current_time, step_size):
-        n = round(step_size / self.dt)
-        if n < 1 or abs(n * self.dt - step_size) > 1e-9 * self.dt:
-            self.log(f"PmpDaq '{self.instance_name}': communication step {step_size!r} s is not a "
-                     f"whole number of the recording's {self.dt!r} s samples", Fmi2Status.error)
+        n = glue.substeps(self, step_size, self.dt)
+        if n is None:
             return False
         last = len(self._u) - 1
         if self.k + n > last and not self.warned_end:

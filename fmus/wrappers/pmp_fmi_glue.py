@@ -19,10 +19,11 @@ from pythonfmu import Fmi2Causality, Fmi2Variability, Integer, Real
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
+import pmp_model
+
 # kind: "real" or "integer"; causality: "parameter", "input", "output"
 Var = namedtuple("Var", "name causality kind start unit description")
 
-MODEL_VERSION = "0.1.0"  # the pmp_model this glue was built with (checked against the shipped one)
 
 
 def attr_name(name):
@@ -96,13 +97,40 @@ def build_model(self):
     self.publish()
 
 
-def exit_initialization_mode(self):
+def source_digest(folder):
+    """sha256 of a package folder's Python sources (None if it cannot be read)."""
+    import hashlib
+    import os
+    h = hashlib.sha256()
+    try:
+        for name in sorted(os.listdir(folder)):
+            if name.endswith(".py"):
+                with open(os.path.join(folder, name), "rb") as fh:
+                    h.update(name.encode() + b"\0" + fh.read())
+    except OSError:
+        return None
+    return h.hexdigest()
+
+
+def check_shared_core(self):
+    """Python keeps one `pmp_model` per process: the first FMU to import it supplies it to every
+    other (pythonfmu puts each FMU's resources on sys.path). Warn if that copy is not this FMU's."""
+    import os
     import pmp_model
-    shipped = getattr(pmp_model, "__version__", None)
-    if shipped is not None and shipped != MODEL_VERSION:
-        self.log(f"{self.modelName}: the pmp_model package loaded in this process is version "
-                 f"{shipped}, this FMU was built with {MODEL_VERSION} (another FMU loaded it first)",
-                 Fmi2Status.warning)
+    if not self.resources:
+        return
+    mine = os.path.join(self.resources, "pmp_model")
+    loaded = os.path.dirname(pmp_model.__file__)
+    if os.path.realpath(mine) == os.path.realpath(loaded):
+        return
+    if source_digest(mine) != source_digest(loaded):
+        self.log(f"{self.modelName} '{self.instance_name}': the model code in use ({loaded}) was "
+                 f"loaded by another FMU and differs from this FMU's own ({mine}); results follow "
+                 "the code in use", Fmi2Status.warning)
+
+
+def exit_initialization_mode(self):
+    check_shared_core(self)
     build_model(self)
 
 
@@ -148,7 +176,7 @@ def pmp_slave(cls):
 
     cls.__init__ = __init__
     cls.author = "pmp-cosim"
-    cls.version = MODEL_VERSION
+    cls.version = pmp_model.__version__
     cls.default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-4)
     cls.get_real, cls.set_real = get_real, set_real
     cls.get_integer, cls.set_integer = get_integer, set_integer
