@@ -166,7 +166,8 @@ def test_record_and_expect(tmp_path, fmu_dir):
 
 def test_parameter_file_with_prefix_map(tmp_path, fmu_dir):
     (tmp_path / "ident.toml").write_text(
-        'fitted = "2026-01-01"\n[first_order]\ntau = 2e-3\ngain = 0.9\n[fit]\nrms_um = 0.1\n')
+        'fitted = "2026-01-01"\n[first_order]\ntau = 2e-3\ngain = 0.9\nrms_um = 0.1\n'
+        'b = [0.1, 0.2]\n[fit]\nrounds = 3\n')  # fit figures and arrays describe, not set
     base = loop_text().replace('path = "CosimFxPlant.fmu"',
                                'path = "CosimFxPlant.fmu"\nparameter_file = "ident.toml"\n'
                                'parameter_prefix = { first_order = "" }')
@@ -177,8 +178,8 @@ def test_parameter_file_with_prefix_map(tmp_path, fmu_dir):
     assert sc.fmu("plant").parameters["tau"] == 1e-3
     # without a prefix map every table applies: the [fit] table names no variable
     msg = error(tmp_path, fmu_dir, base.replace('\nparameter_prefix = { first_order = "" }', ""))
-    assert "fmu[1].parameter_file: " in msg and "ident.toml: [fit] rms_um: unknown variable " \
-        "'rms_um'" in msg and "parameter_prefix" in msg
+    assert "fmu[1].parameter_file: " in msg and "ident.toml: [fit] rounds: unknown variable " \
+        "'rounds'" in msg and "parameter_prefix" in msg
     msg = error(tmp_path, fmu_dir, base.replace('first_order = ""', 'first_order = "", bw = "bw_"'))
     assert "fmu[1].parameter_prefix.bw: " in msg and "has no table [bw]" in msg
     (tmp_path / "ident2.toml").write_text("[lag]\ntau = 2e-3\n")
