@@ -1,18 +1,25 @@
 """Real-time factor of the master against a raw-ctypes floor, on one two-FMU closed loop.
 
-    .venv/bin/python benchmarks/bench_master.py [--plant P.fmu --controller C.fmu | --fixtures]
+    .venv/bin/python benchmarks/bench_master.py [--scenario S.toml | --fixtures |
+                                                 --plant P.fmu --controller C.fmu]
                                                 [--duration 2] [--repeat 5] [--breakdown]
 
-Master: `cosim.run` on a scenario controller -> plant (Gauss-Seidel, 10 kHz), recording every input
-and output. Floor: the same fmi2 calls in the same order with the same value counts, on the same
-FMUs (same ctypes prototypes), against fixed preallocated arrays, with no recording, no status
-checks, no time bookkeeping: what any Python master must pay. Ratio = master time / floor time.
+Default: the scenario issue 3 names, "the 100 Hz IBW+MRAC scenario through both FMUs with full
+recording": the repo's scenarios/tracking/sine_100hz_ibw_mrac.toml (controller mode 3 with its
+frozen mu, the plant with its noise), FMUs from build/fmus (built with fmus.build.build_all when
+missing), every input and output recorded (the file names no `record`), its duration replaced by
+--duration (default 2 s, so the timing is stable; --duration 0 keeps the file's).
 
-FMUs: build/fmus/PmpPlant.fmu and build/fmus/PmpController.fmu when both exist, otherwise the test
-fixtures (a first-order plant and a P controller, built into build/fixtures). Wiring: every
-controller input named like a plant output is connected to it, and every plant input named like a
-controller output; the reference (an 18 µm, 10 Hz sine around 18 µm) drives the controller's
-input `--reference-input` (default r; an input r_next gets r[k+1]).
+Master: `cosim.Master(sc).run()`, Gauss-Seidel at 10 kHz. Floor: the same fmi2 calls in the same
+order with the same value counts, on the same FMUs (same ctypes prototypes, same parameters set
+before initialization), against fixed preallocated arrays, with no recording, no status checks,
+no time bookkeeping: what any Python master must pay. Ratio = master time / floor time.
+
+--fixtures: the test fixtures (a first-order plant and a P controller, built into build/fixtures)
+in a generated loop; --plant/--controller: two given FMUs, wired the same way: every controller
+input named like a plant output is connected to it, and every plant input named like a controller
+output; the reference (an 18 µm, 10 Hz sine around 18 µm) drives the controller's input
+`--reference-input` (default r; an input r_next gets r[k+1]).
 """
 from __future__ import annotations
 
@@ -30,10 +37,21 @@ from cosim import Master, Scenario  # noqa: E402
 from cosim.fmu import FmuInstance, read_model_info  # noqa: E402
 
 
-def default_fmus(fixtures=False):
-    plant, ctrl = ROOT / "build/fmus/PmpPlant.fmu", ROOT / "build/fmus/PmpController.fmu"
-    if plant.exists() and ctrl.exists() and not fixtures:
-        return plant, ctrl, "PmpPlant/PmpController"
+DEFAULT_SCENARIO = ROOT / "scenarios/tracking/sine_100hz_ibw_mrac.toml"
+BUILD_DIR = ROOT / "build/fmus"
+
+
+def pmp_fmus(build_dir=BUILD_DIR, names=("PmpPlant", "PmpController")):
+    """The Pmp FMUs in build_dir, built there (fmus.build.build_all) if any is missing."""
+    missing = [n for n in names if not (build_dir / f"{n}.fmu").is_file()]
+    if missing:
+        from fmus.build import build_all
+        print(f"bench_master: building {', '.join(missing)} into {build_dir}", file=sys.stderr)
+        build_all(build_dir, names=missing)
+    return build_dir
+
+
+def fixture_fmus():
     sys.path.insert(0, str(ROOT / "tests/fixtures"))
     from cosim_fixtures import build_fixture_fmus
     fx = build_fixture_fmus(ROOT / "build/fixtures", ["cosim_fx_plant", "cosim_fx_pcontrol"])
@@ -133,26 +151,37 @@ def breakdown(sc, calls, reps=5000):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--plant", type=Path)
-    ap.add_argument("--controller", type=Path)
-    ap.add_argument("--scenario", type=Path, help="benchmark this scenario instead")
-    ap.add_argument("--reference-input", default="r")
-    ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per run")
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--scenario", type=Path, default=None,
+                    help="scenario file (default: scenarios/tracking/sine_100hz_ibw_mrac.toml); "
+                         "relative FMU paths resolve in --build-dir first")
+    ap.add_argument("--build-dir", type=Path, default=BUILD_DIR,
+                    help="where the scenario's FMUs are (and the Pmp FMUs are built if missing; "
+                         "default: build/fmus)")
     ap.add_argument("--fixtures", action="store_true",
-                    help="use the test fixtures even when build/fmus has the Pmp FMUs")
+                    help="a generated loop on the test fixture FMUs instead of the scenario")
+    ap.add_argument("--plant", type=Path, help="with --controller: a generated loop on these")
+    ap.add_argument("--controller", type=Path)
+    ap.add_argument("--reference-input", default="r")
+    ap.add_argument("--duration", type=float, default=2.0,
+                    help="simulated seconds per run (default 2; 0: the scenario's own)")
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--breakdown", action="store_true", help="also time each call on its own")
     args = ap.parse_args(argv)
-    if args.scenario:
-        sc, what = Scenario.load(args.scenario), str(args.scenario)
-        sc = sc.with_duration(args.duration)
-    else:
-        if args.plant and args.controller:
-            plant, ctrl, what = args.plant, args.controller, "given FMUs"
+    if args.fixtures or (args.plant and args.controller):
+        if args.fixtures:
+            plant, ctrl, what = fixture_fmus()
         else:
-            plant, ctrl, what = default_fmus(args.fixtures)
-        sc = Scenario.from_text(scenario_text(plant, ctrl, args.duration, args.reference_input),
-                                source="<bench>")
+            plant, ctrl, what = args.plant, args.controller, "given FMUs"
+        sc = Scenario.from_text(scenario_text(plant, ctrl, args.duration or 2.0,
+                                              args.reference_input), source="<bench>")
+    else:
+        path = args.scenario or DEFAULT_SCENARIO
+        if args.scenario is None:
+            pmp_fmus(args.build_dir)
+        sc = Scenario.load(path, build_dir=args.build_dir)
+        what = f"{path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}"
+        if args.duration:
+            sc = sc.with_duration(args.duration)
     sim = sc.duration
     m_times, f_times = [], []
     calls = 0

@@ -118,35 +118,46 @@ def handle_run(args) -> int:
             m = f"not computed ({e})"
         print(f"  e = {x.label()}: {m}")
     if not args.no_write:
-        print(f"  written to {Path(args.out) / res.scenario.name}.{{csv,mat,json}}")
+        print("  written: " + ", ".join(str(p) for p in res.paths.values()))
     return 0
 
 
+# A TOML file with any of these top-level keys is a scenario (and must load); one with none of
+# them (gains, identification results: tables of parameters) is not one and is skipped.
+SCENARIO_KEYS = ("duration", "fmu", "connection", "reference", "expect", "record", "algorithm",
+                 "step_size")
+
+
 def _scenario_files(target: Path):
-    if target.is_file():
-        return [target]
+    """[(path, is_scenario)]: every .toml file under target (or target itself)."""
     files = []
-    for p in sorted(target.rglob("*.toml")):
+    for p in ([target] if target.is_file() else sorted(target.rglob("*.toml"))):
         try:
             data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except (OSError, tomllib.TOMLDecodeError):
-            files.append(p)  # let the loader report it
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+            files.append((p, True))  # cannot tell: let the loader report it as failing
             continue
-        if "fmu" in data:  # parameter files from identification are TOML too
-            files.append(p)
+        files.append((p, any(k in data for k in SCENARIO_KEYS)))
     return files
 
 
 def check(directory, json=False, *, build_dir=None, stream=None, progress=False):
-    """Run every scenario under `directory` that states [expect]; print a report (text, or JSON
-    with json=True) and return the list of Shortfalls (empty: every expectation met)."""
+    """Run every scenario under `directory` (or the one file) that states [expect]; print a
+    report (text, or JSON with json=True) and return the list of Shortfalls (empty: every
+    expectation met). A .toml file with any SCENARIO_KEYS key is a scenario and must load (else
+    a failing entry); one with none is skipped as "not a scenario". Nothing checked at all is a
+    shortfall too."""
     stream = stream or sys.stdout
     target = Path(directory)
     bdir = default_build_dir(build_dir)
     shortfalls, report = [], []
     if not target.exists():
         shortfalls.append(Shortfall(str(target), "check", detail="no such file or folder"))
-    for path in (_scenario_files(target) if target.exists() else []):
+    for path, is_scenario in (_scenario_files(target) if target.exists() else []):
+        if not is_scenario:
+            report.append({"scenario": str(path), "ok": True, "skipped": "not a scenario",
+                           "metrics": [], "shortfalls": []})
+            continue
         entry = {"scenario": str(path), "ok": True, "metrics": [], "shortfalls": []}
         try:
             sc = Scenario.load(path, build_dir=bdir)
@@ -166,6 +177,11 @@ def check(directory, json=False, *, build_dir=None, stream=None, progress=False)
         entry["ok"] = not found
         shortfalls.extend(found)
         report.append(entry)
+    n_checked = sum(1 for e in report if "skipped" not in e)
+    if target.exists() and not n_checked:  # nothing verified is not a pass
+        shortfalls.append(Shortfall(str(target), "check", detail=(
+            "no scenario with [expect] found" + (f" ({len(report)} file(s) skipped)"
+                                                 if report else " (no .toml files)"))))
     if json:
         stream.write(_json.dumps({"ok": not shortfalls, "scenarios": report,
                                   "shortfalls": [s.as_dict() for s in shortfalls]}, indent=1))
@@ -181,8 +197,7 @@ def check(directory, json=False, *, build_dir=None, stream=None, progress=False)
                          + (f"  {figures}" if figures else "") + "\n")
         for s in shortfalls:
             stream.write(f"shortfall: {s}\n")
-        n = sum(1 for e in report if "skipped" not in e)
-        stream.write(f"{n} scenario(s) checked, {len(shortfalls)} shortfall(s)\n")
+        stream.write(f"{n_checked} scenario(s) checked, {len(shortfalls)} shortfall(s)\n")
     return shortfalls
 
 

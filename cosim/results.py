@@ -79,6 +79,7 @@ class Result:
         self.signals = {n: data[:, i] for i, n in enumerate(self.names)}
         self.metadata = metadata
         self.complete = complete
+        self.paths = {}  # {format: path} of the files the last write() wrote
 
     @property
     def n(self):
@@ -204,6 +205,7 @@ class Result:
                 stale = out_dir / f"{stem}.incomplete.{ext}"
                 if stale.exists():
                     stale.unlink()
+        self.paths = dict(paths)
         return paths
 
     def _write_csv(self, f):
@@ -275,13 +277,28 @@ def _mat_value(x):
     return x
 
 
+def _umask():
+    try:  # Linux: read it without changing it (os.umask would, for every thread, for a moment)
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def _atomic(path: Path, writer):
-    """Write through writer(binary file) to a temp file beside path, then os.replace."""
+    """Write through writer(binary file) to a temp file beside path, then os.replace. The file
+    gets the mode open() would give it (0o666 & ~umask), not mkstemp's 0600."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
             writer(f)
             f.flush()
+            os.fchmod(f.fileno(), 0o666 & ~_umask())
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:

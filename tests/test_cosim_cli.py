@@ -79,7 +79,8 @@ def test_check_lists_each_shortfall(scenarios, capsys):
     assert found[0].scenario.endswith("tight.toml") and found[0].what == "expect.rms_um"
     assert "ok    " in out and "FAIL  " in out and "skip  " in out
     assert "shortfall: " in out and "2 scenario(s) checked, 1 shortfall(s)" in out
-    assert "ident.toml" not in out, "parameter files are not scenarios"
+    assert f"skip  {scenarios / 'params' / 'ident.toml'} (not a scenario)" in out, \
+        "parameter files are not scenarios: listed as skipped, not run"
     assert main(["check", str(scenarios)]) == 1
     capsys.readouterr()
     assert main(["check", str(scenarios / "good.toml")]) == 0
@@ -99,6 +100,71 @@ def test_check_reports_broken_scenarios(scenarios, capsys):
     found = check(scenarios)
     capsys.readouterr()
     assert any(s.what == "error" and "FMU file not found: 'Gone.fmu'" in s.detail for s in found)
+
+
+def test_check_fails_a_misspelled_scenario(scenarios, capsys):
+    """A scenario with [[fmus]] for [[fmu]] still has scenario keys (duration, connection, ...):
+    it must fail to load, not be skipped as a parameter file."""
+    bad = scenarios / "typo.toml"
+    bad.write_text((scenarios / "good.toml").read_text().replace("[[fmu]]", "[[fmus]]")
+                   .replace("[fmu.", "[fmus."))
+    for target, checked in ((bad, 1), (scenarios, 3)):
+        found = check(target)
+        out = capsys.readouterr().out
+        errors = [s for s in found if s.what == "error"]
+        assert len(errors) == 1 and errors[0].scenario == str(bad)
+        assert "fmus" in errors[0].detail
+        assert f"FAIL  {bad}" in out and f"{checked} scenario(s) checked" in out
+        assert main(["check", str(target)]) == 1
+        capsys.readouterr()
+    check(bad, json=True)
+    assert json.loads(capsys.readouterr().out)["scenarios"][0]["ok"] is False
+
+
+def test_check_skips_parameter_files_and_fails_when_nothing_is_checked(tmp_path, capsys):
+    d = tmp_path / "params"
+    d.mkdir()
+    (d / "gains.toml").write_text("# gains\n[ibw_pid]\nkp = 0.4\ntuning_rms_um = 0.02\n")
+    (d / "ident.toml").write_text('fitted = "2026-12-14"\n[bouc_wen]\nd = 1.1\n'
+                                  "[arx]\na = [1.0, -0.5]\n[fit]\nrms_um = 0.1\n")
+    (d / "notes.csv").write_text("t,r\n0,0\n")
+    found = check(d)
+    out = capsys.readouterr().out
+    assert f"skip  {d / 'gains.toml'} (not a scenario)" in out
+    assert f"skip  {d / 'ident.toml'} (not a scenario)" in out
+    assert "0 scenario(s) checked, 1 shortfall(s)" in out
+    assert len(found) == 1 and found[0].what == "check" and "2 file(s) skipped" in found[0].detail
+    assert main(["check", str(d)]) == 1
+    capsys.readouterr()
+    assert main(["check", str(d / "gains.toml")]) == 1
+    assert "(not a scenario)" in capsys.readouterr().out
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["check", str(empty)]) == 1
+    assert "no .toml files" in capsys.readouterr().out
+
+
+def test_repo_scenarios_folder_only_skips_its_parameter_files():
+    from cosim.cli import _scenario_files
+    root = Path(__file__).resolve().parents[1] / "scenarios"
+    files = _scenario_files(root)
+    skipped = sorted(p.name for p, is_scenario in files if not is_scenario)
+    assert skipped == ["gains.toml"]
+    assert sum(is_scenario for _, is_scenario in files) >= 80
+
+
+def test_main_run_prints_the_paths_it_wrote(scenarios, tmp_path, capsys):
+    sc = scenarios / "odd.toml"
+    sc.write_text((scenarios / "good.toml").read_text().replace('name = "loop"',
+                                                                'name = "sine 10 Hz/ibw"'))
+    out_dir = tmp_path / "o"
+    assert main(["run", str(sc), "--out", str(out_dir), "-q", "--duration", "0.02"]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if "written" in x)
+    printed = [Path(p.strip()) for p in line.split("written:", 1)[1].split(",")]
+    assert sorted(p.name for p in printed) == ["sine_10_Hz_ibw.csv", "sine_10_Hz_ibw.json",
+                                                "sine_10_Hz_ibw.mat"]
+    assert all(p.is_file() for p in printed)
+    assert sorted(printed) == sorted(out_dir.iterdir())
 
 
 def test_parsers_plug_into_another_cli():

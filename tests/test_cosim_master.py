@@ -353,3 +353,17 @@ def test_direct_pointers_in_the_closed_loop(scenario):
     master.run()
     assert "mv[" not in master.source
     assert [f for _, f, _ in master.calls] == ["fmi2SetReal", "fmi2DoStep", "fmi2GetReal"] * 2
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o027])
+def test_result_files_get_the_usual_mode(scenario, tmp_path, mask):
+    """Not mkstemp's 0600: what open() would create under the umask."""
+    res = run(scenario(loop_text(duration=0.01)))
+    old = os.umask(mask)
+    try:
+        paths = res.write(tmp_path / "out", formats=("csv", "mat"))
+    finally:
+        os.umask(old)
+    for p in paths.values():
+        assert p.stat().st_mode & 0o777 == 0o666 & ~mask, p
+    assert len(paths) == 3 and res.paths == paths
