@@ -37,7 +37,8 @@ def add_identify_parser(subparsers):
                    help="for a scenario (.toml) given as DATA: which recorded signals are u and y "
                         "(default: the FMU with outputs u and y, else the one with input u and "
                         "output y)")
-    p.add_argument("--build-dir", help="where a scenario's FMUs are (default build/fmus)")
+    p.add_argument("--build-dir", help="where a scenario's FMUs are (default $PMP_BUILD_DIR, "
+                                        "else build/fmus)")
     p.add_argument("--seed", type=int, default=0, help="CMTPDE seed (default: %(default)s)")
     p.add_argument("--popsize", type=int, default=20,
                    help="CMTPDE population size D, each of two (default: %(default)s)")
@@ -95,12 +96,16 @@ def run_identify(args, out=None):
             # a scenario is run through the master (a DAQ FMU, the virtual platform or a rig
             # bridge); anything else is a recording file
             if str(path).endswith(".toml"):
+                from cosim.cli import default_build_dir  # --build-dir, $PMP_BUILD_DIR, build/fmus
                 from .record import record_scenario
-                return record_scenario(path, build_dir=getattr(args, "build_dir", None),
-                                       signals=signals)
+                return record_scenario(
+                    path, build_dir=default_build_dir(getattr(args, "build_dir", None)),
+                    signals=signals)
             return load_recording(path, columns=cols)
 
         recs = [load(path) for path in args.data]
+        # the validation recordings too, before the fit: a wrong path fails at once, writes nothing
+        vrecs = [load(path) for path in args.validate]
         kinds = {}
         for rec in recs:
             kinds.setdefault(classify(rec), []).append(rec)
@@ -111,8 +116,7 @@ def run_identify(args, out=None):
         model.fit(kinds["sine"][0], kinds["sweep"][0])
         model.write(args.output)
         rows, plot = [], None
-        if args.validate:
-            vrecs = [load(path) for path in args.validate]
+        if vrecs:
             rows = model.validate(vrecs)
             plot = args.plot or os.path.splitext(args.output)[0] + "-validation.png"
             model.plot_validation(vrecs, plot)

@@ -4,8 +4,6 @@ Loading and the checks live in the model core (`fmus/pmp_model/recording.py`) be
 FMU ships them; this module adds what only identification needs: the standard excitation
 signals, a stricter minimum length, and telling a 1 Hz identification sine from a swept sine.
 """
-import math
-
 import numpy as np
 
 from fmus.pmp_model.recording import (DEFAULT_COLUMNS, DT, Recording, load_recording as _load,
@@ -26,10 +24,17 @@ def load_recording(path, columns=None, dt=DT, dt_rtol=1e-3, min_samples=MIN_SAMP
 
 
 # ---- excitations (section 2.2 and 2.3) --------------------------------------------------------
+# The master's reference generators (cosim/references.py) are the one definition of these signals:
+# the same formulas, sampled at t = k*dt, so a scenario that drives the virtual platform with
+# `kind = "sine"` or `"chirp"` feeds it exactly the input these functions return. (The phase
+# -pi/2 is the 1.5*pi of the paper's u, modulo 2*pi.) Imported when called: identification.data
+# should not load the master.
 def sine(frequency, duration, amplitude=18.0, offset=18.0, dt=DT):
-    """u = A*sin(2*pi*f*t + 1.5*pi) + offset: starts at its minimum (0 V for the defaults)."""
-    t = np.arange(int(round(duration / dt))) * dt
-    return t, amplitude * np.sin(2.0 * math.pi * frequency * t + 1.5 * math.pi) + offset
+    """u = A*sin(2*pi*f*t - pi/2) + offset: starts at its minimum (0 V for the defaults)."""
+    from cosim.references import Sine
+    n = int(round(duration / dt))
+    return (np.arange(n) * dt,
+            Sine(amplitude=amplitude, frequency=frequency, offset=offset).sample(n, dt))
 
 
 def identification_sine(duration=3.0, dt=DT):
@@ -39,9 +44,11 @@ def identification_sine(duration=3.0, dt=DT):
 
 def swept_sine(f0=1.0, f1=100.0, duration=5.0, amplitude=18.0, offset=18.0, dt=DT):
     """Linear sweep f0..f1 Hz over `duration` for the RLS of the linear block (section 2.3)."""
-    t = np.arange(int(round(duration / dt))) * dt
-    phase = 2.0 * math.pi * (f0 * t + (f1 - f0) * t * t / (2.0 * duration))
-    return t, amplitude * np.sin(phase + 1.5 * math.pi) + offset
+    from cosim.references import Chirp
+    n = int(round(duration / dt))
+    ref = Chirp(amplitude=amplitude, frequency=f0, frequency_end=f1, offset=offset,
+                duration=duration)
+    return np.arange(n) * dt, ref.sample(n, dt)
 
 
 # ---- inspection ----------------------------------------------------------------------------

@@ -9,7 +9,9 @@
 
 and knows its fit quality (quality_: RMS [um] and MAX error rate [%], DESIGN.md Metrics, first
 period skipped). It writes and reads a TOML parameter file with the tables [bouc_wen], [linear],
-[inverse_bouc_wen] and [prandtl_ishlinskii].
+[inverse_bouc_wen] and [prandtl_ishlinskii], plus [plant] and [controller]: the same values under
+the parameter names of PmpPlant.fmu and PmpController.fmu, so that a scenario applies the file
+with `parameter_prefix = { plant = "" }` (or `{ controller = "" }`).
 
 Hammerstein alternation. The measured y is G{w}, not w: even at 1 Hz the linear block lags by
 about two samples (one of ZOH delay, about 1.5 of phase). Fitting BW to y directly, as the paper
@@ -27,14 +29,13 @@ import tomllib
 
 import numpy as np
 from scipy import signal
-from scipy.optimize import nnls
 
 from fmus.pmp_model.bouc_wen import BoucWen, InverseBoucWen, check_bw_parameters
 from fmus.pmp_model.linear import DT, LinearBlock
 # max_error_percent is re-exported for callers of this module
 from fmus.pmp_model.metrics import error_figures, max_error_percent, rms_error  # noqa: F401
 from fmus.pmp_model.prandtl_ishlinskii import (PI_DEFAULT_THRESHOLDS, PrandtlIshlinskii,
-                                               play_operators)
+                                               fit_weights, play_operators)
 
 from .cmtpde import cmtpde
 from .data import (Recording, classify, dominant_frequency, first_period_samples,
@@ -46,6 +47,11 @@ from .rls import ARXRLS
 # 0..36 V excitation of a platform of about 1 um/V; pass bw_bounds / ibw_bounds for others.
 BW_BOUNDS = ((0.5, 2.0), (-2.0, 1.0), (0.0, 3.0), (-3.0, 3.0))
 IBW_BOUNDS = ((0.3, 2.0), (-2.0, 1.0), (0.0, 10.0), (-10.0, 10.0))
+
+# PmpController.fmu's PI operators: scalar parameters pi_r[1..N], pi_w[1..N], N the length of the
+# core's default thresholds (fmus/wrappers/pmp_controller_fmu.py N_PI; a test checks the names)
+CONTROLLER_PI_OPERATORS = len(PI_DEFAULT_THRESHOLDS)
+FMU_TABLES = ("plant", "controller")
 
 
 # ---- metrics (DESIGN.md; the core's figures) ----------------------------------------------------
@@ -62,6 +68,19 @@ def fit_quality(model, measured, skip=0):
 # ---- the single steps ---------------------------------------------------------------------
 def _params(x):
     return {k: float(v) for k, v in zip(PARAMETER_NAMES, x)}
+
+
+def _check_bounded(res, what, popsize):
+    """ValueError unless CMTPDE found a parameter set of finite fitness.
+
+    Every set with beta <= |gamma| (an unbounded loop) or an overflowing output scores +inf; a
+    population too small or too short-lived may never leave that region, and its "best" is then
+    one of them, which the model classes refuse later with a message that names no fit.
+    """
+    if not np.isfinite(res.fun):
+        raise ValueError(f"{what} fit: no bounded parameter set found (beta > |gamma|) in "
+                         f"{res.nit} generations of {popsize}; raise --popsize/--maxiter "
+                         "(popsize, maxiter) or check the bounds")
 
 
 def fit_bouc_wen(u, y, linear=None, bounds=BW_BOUNDS, popsize=20, maxiter=200, K=10, F1=0.5,
@@ -83,6 +102,7 @@ def fit_bouc_wen(u, y, linear=None, bounds=BW_BOUNDS, popsize=20, maxiter=200, K
 
     res = cmtpde(fitness, bounds, popsize=popsize, maxiter=maxiter, K=K, F1=F1, F2=F2, CR=CR,
                  Pcm=Pcm, rng=rng, x0=x0, vectorized=True)
+    _check_bounded(res, "Bouc-Wen", popsize)
     res.params = _params(res.x)
     res.samples = int(n.sum())
     return res
@@ -107,14 +127,18 @@ def fit_inverse_bouc_wen(u, y, bounds=IBW_BOUNDS, smooth_hz=50.0, popsize=20, ma
     y_in = smooth(y, smooth_hz, dt)
     res = cmtpde(InverseBoucWenFitness(y_in, u), bounds, popsize=popsize, maxiter=maxiter, K=K,
                  F1=F1, F2=F2, CR=CR, Pcm=Pcm, rng=rng, vectorized=True)
+    _check_bounded(res, "inverse Bouc-Wen", popsize)
     res.params = _params(res.x)
     return res
 
 
 def fit_prandtl_ishlinskii(u, y, thresholds=PI_DEFAULT_THRESHOLDS, skip=0):
-    """PI weights by non-negative least squares on the play operators: y ~ Z(u) @ w, w >= 0."""
-    Z = play_operators(u, thresholds)
-    w, _ = nnls(Z[skip:], np.asarray(y, float)[skip:])
+    """PI weights by non-negative least squares on the play operators: y ~ Z(u) @ w, w >= 0.
+
+    The core's `prandtl_ishlinskii.fit_weights` (operators over the whole input, the first `skip`
+    samples left out); returns (thresholds, weights) as lists of floats.
+    """
+    w, _ = fit_weights(u, y, thresholds, skip)
     return [float(x) for x in thresholds], [float(x) for x in w]
 
 
@@ -226,6 +250,15 @@ class RBWIdentification:
             w_sweep = bw_output(res.params, sweep.u)
             est = self._rls().fit(w_sweep, sweep.y)
             linear = est.linear_
+            # a BW fit far off (too few generations) can leave the RLS an unstable G, whose
+            # overflow would then score every BW of the next round +inf: say which fit failed
+            pole = float(np.max(np.abs(np.roots(linear.a)))) if len(linear.a) > 1 else 0.0
+            if not pole < 1.0:
+                raise ValueError(
+                    f"linear block fit (RLS, round {r + 1}): the estimate is unstable (pole "
+                    f"|z| = {pole:.3g} >= 1), the Bouc-Wen fit before it (fitness "
+                    f"{float(res.fun):.3g} um) being too far off; raise --popsize/--maxiter "
+                    "(popsize, maxiter)")
             self.rounds_.append({"bouc_wen": res.params, "fitness": float(res.fun),
                                  "nfev": int(res.nfev), "seconds_bouc_wen": tb,
                                  "fn": est.fn_, "zeta": est.zeta_})
@@ -337,7 +370,30 @@ class RBWIdentification:
                           "see docs/identification.md"}
         for k, v in getattr(self, "sources_", {}).items():
             meta[f"{k}_recording"] = v
-        return {"identification": meta, **d}
+        return {"identification": meta, **d, **self.fmu_parameters()}
+
+    def fmu_parameters(self):
+        """{"plant": {...}, "controller": {...}}: the identified values under the parameter names
+        of PmpPlant.fmu (static BW, fn, zeta) and PmpController.fmu (inverse BW, fn, zeta and the
+        PI operators "pi_r[i]", "pi_w[i]"). ValueError if the PI fit has not exactly the
+        controller's CONTROLLER_PI_OPERATORS operators."""
+        self._check_fitted()
+        n = len(self.pi_weights_)
+        if n != CONTROLLER_PI_OPERATORS or len(self.pi_thresholds_) != n:
+            raise ValueError(
+                f"the [controller] table needs exactly {CONTROLLER_PI_OPERATORS} PI operators "
+                f"(PmpController.fmu's pi_r[1..{CONTROLLER_PI_OPERATORS}], "
+                f"pi_w[1..{CONTROLLER_PI_OPERATORS}]); this fit has {len(self.pi_thresholds_)} "
+                f"thresholds and {n} weights (pi_thresholds)")
+        return self._fmu_tables()
+
+    def _fmu_tables(self):
+        lin = {"fn": float(self.fn_), "zeta": float(self.zeta_)}
+        ctrl = {**{k: float(v) for k, v in self.ibw_.items()}, **lin}
+        ctrl.update({f"pi_r[{i}]": float(r) for i, r in enumerate(self.pi_thresholds_, 1)})
+        ctrl.update({f"pi_w[{i}]": float(w) for i, w in enumerate(self.pi_weights_, 1)})
+        return {"plant": {**{k: float(v) for k, v in self.bw_.items()}, **lin},
+                "controller": ctrl}
 
     def to_toml(self):
         return dumps_toml(self.to_dict(), header=(
@@ -394,7 +450,31 @@ class RBWIdentification:
         meta = d.get("identification", {})
         self.sources_ = {k[:-len("_recording")]: v for k, v in meta.items()
                          if k.endswith("_recording")}
+        self._check_fmu_tables(d, source)
         return self
+
+    def _check_fmu_tables(self, d, source):
+        """[plant] and [controller] (optional: older files lack them) must repeat the fitted
+        values exactly: the FMUs get those tables, this class reads the others. Further names
+        (other FMU parameters a user adds, e.g. noise_std) are left to the scenario loader."""
+        want = self._fmu_tables()
+        for name in FMU_TABLES:
+            if name not in d:
+                continue
+            t = d[name]
+            if not isinstance(t, dict):
+                raise ValueError(f"{source}: [{name}] is not a table")
+            for k, ref in want[name].items():
+                v = t.get(k)
+                if v is None:
+                    raise ValueError(f"{source}: table [{name}] lacks {k} (the FMU would use its "
+                                     "default, not the identified value)")
+                same = (isinstance(v, (int, float)) and not isinstance(v, bool)
+                        and (float(v) == ref or (math.isnan(v) and math.isnan(ref))))
+                if not same:
+                    raise ValueError(f"{source}: [{name}] {k} = {v!r} differs from the identified "
+                                     f"value {ref!r} (the other tables); [{name}] is the copy for "
+                                     "the FMU: change both, or remove the table")
 
     @classmethod
     def read(cls, path):

@@ -9,6 +9,8 @@ import numpy as np
 
 from fmus.pmp_model.recording import Recording, validate
 
+from .data import DT, MIN_SAMPLES
+
 
 def find_signals(sc):
     """(u, y) signal names in a scenario: an FMU with outputs u and y (a DAQ), else one with
@@ -28,10 +30,12 @@ def find_signals(sc):
     return found[0]
 
 
-def record_scenario(path, build_dir=None, signals=None, min_samples=2):
+def record_scenario(path, build_dir=None, signals=None, min_samples=MIN_SAMPLES):
     """Run a scenario through the master and return its u, y as a validated Recording.
 
-    signals: {"u": "fmu.var", "y": "fmu.var"}; found by `find_signals` when not given.
+    signals: {"u": "fmu.var", "y": "fmu.var"}; found by `find_signals` when not given. The data
+    pass the checks a file gets from `identification.data.load_recording`: the same minimum
+    length (MIN_SAMPLES), the 1e-4 s sample interval, finite values, a non-constant input.
     """
     from cosim import Scenario, run
     sc = Scenario.load(path, build_dir=build_dir)
@@ -51,5 +55,6 @@ def record_scenario(path, build_dir=None, signals=None, min_samples=2):
             "y": np.asarray(res.signals[y_name], float)}
     names = {"t": "t", "u": u_name, "y": y_name}
     source = f"{path} (through the master)"
-    validate(data, names, source, dt=sc.step_size, min_samples=min_samples)
-    return Recording(data["t"], data["u"], data["y"], source=source, dt=sc.step_size)
+    # against the identification's DT, not the scenario's step: the fit assumes 10 kHz (as a file)
+    validate(data, names, source, dt=DT, min_samples=min_samples)
+    return Recording(data["t"], data["u"], data["y"], source=source, dt=DT)

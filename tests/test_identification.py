@@ -5,6 +5,7 @@ at 1e-4 s. Reduced CMTPDE settings (D = 12, Gmax = 100) keep the file fast; the 
 hold with them (the defaults are D = 20, Gmax = 200).
 """
 import json
+import re
 import subprocess
 import sys
 import time
@@ -18,8 +19,8 @@ from fmus.pmp_model.linear import LinearBlock
 from fmus.pmp_model.recording import Recording, write_csv
 from identification import cli
 from identification.data import identification_sine, sine, swept_sine
-from identification.fit import (fit_bouc_wen, fit_quality, identify, load_parameters,
-                                max_error_percent)
+from identification.fit import (fit_bouc_wen, fit_inverse_bouc_wen, fit_quality, identify,
+                                load_parameters, max_error_percent)
 from identification.rls import frequency_response_error
 
 P_BW = np.array(list(BW_DEFAULTS.values()))
@@ -214,7 +215,137 @@ def test_cli_standalone_module(csv_files):
     d, f = csv_files
     out = d / "standalone.toml"
     proc = subprocess.run([sys.executable, "-m", "identification.cli", "identify", str(f["sine"]),
-                           str(f["sweep"]), "-o", str(out), "--popsize", "6", "--maxiter", "5"],
+                           str(f["sweep"]), "-o", str(out), "--popsize", "8", "--maxiter", "30"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "bouc_wen" in proc.stdout and "RMS [um]" in proc.stdout and out.exists()
+
+
+# ---- review fixes -----------------------------------------------------------------------------
+def _wrapper_parameters(script):
+    """Parameter names of an FMU wrapper's SPECS, imported as fmus/build.py does."""
+    pytest.importorskip("pythonfmu")
+    from fmus.build import WRAPPERS, _wrapper_module
+    module = _wrapper_module(WRAPPERS / script)
+    return [s.name for s in module.SPECS if s.causality == "parameter"]
+
+
+def test_parameter_file_has_fmu_ready_plant_and_controller_tables(noiseless, tmp_path):
+    model = noiseless[0]
+    path = model.write(tmp_path / "params.toml")
+    with open(path, "rb") as fh:
+        d = tomllib.load(fh)
+    # the tables of before are unchanged
+    assert set(d) == {"identification", "bouc_wen", "linear", "inverse_bouc_wen",
+                      "prandtl_ishlinskii", "plant", "controller"}
+    assert {k: d["bouc_wen"][k] for k in BW_DEFAULTS} == model.bw_
+    plant = d["plant"]
+    assert list(plant) == ["d", "alpha", "beta", "gamma", "fn", "zeta"]
+    assert plant == {**model.bw_, "fn": model.fn_, "zeta": model.zeta_}
+    ctrl = d["controller"]
+    assert list(ctrl)[:6] == ["d", "alpha", "beta", "gamma", "fn", "zeta"]
+    assert {k: ctrl[k] for k in BW_DEFAULTS} == model.ibw_
+    assert ctrl["fn"] == model.fn_ and ctrl["zeta"] == model.zeta_
+    assert [ctrl[f"pi_r[{i}]"] for i in range(1, 11)] == model.pi_thresholds_
+    assert [ctrl[f"pi_w[{i}]"] for i in range(1, 11)] == model.pi_weights_
+    assert len(ctrl) == 26
+    # exactly the FMUs' parameter names (pi_r[i] as quoted TOML keys)
+    plant_names = _wrapper_parameters("pmp_plant_fmu.py")
+    ctrl_names = _wrapper_parameters("pmp_controller_fmu.py")
+    assert set(plant) <= set(plant_names) and set(ctrl) <= set(ctrl_names)
+    assert {n for n in ctrl_names if n.startswith("pi_")} == {k for k in ctrl if k.startswith("pi_")}
+    assert '"pi_r[10]" = ' in path.read_text()
+    # reading: the copies must agree with the identification tables; older files lack them
+    back = load_parameters(path)
+    assert back.bw_ == model.bw_ and back.to_dict()["controller"] == ctrl
+    text = path.read_text()
+    bad = tmp_path / "edited.toml"
+    bad.write_text(text.replace(f"[plant]\nd = {plant['d']!r}", "[plant]\nd = 1.5"))
+    with pytest.raises(ValueError, match=r"edited.toml: \[plant\] d = 1.5 differs from the "
+                                         r"identified value"):
+        load_parameters(bad)
+    old = tmp_path / "old.toml"
+    old.write_text(text[:text.index("[plant]")])
+    assert load_parameters(old).ibw_ == model.ibw_
+    # PmpController has exactly 10 PI operators: another count cannot be written
+    other = load_parameters(path)
+    other.pi_thresholds_, other.pi_weights_ = other.pi_thresholds_[:7], other.pi_weights_[:7]
+    with pytest.raises(ValueError, match=r"exactly 10 PI operators .*7 thresholds and 7 weights"):
+        other.write(tmp_path / "seven.toml")
+
+
+def test_failed_cmtpde_fit_says_which_fit(csv_files, capsys):
+    u = identification_sine(1.0)[1]
+    y = plant(u)
+    unbounded = ((0.5, 2.0), (-2.0, 1.0), (0.0, 0.5), (1.0, 2.0))  # beta < |gamma| everywhere
+    with pytest.raises(ValueError, match=r"^Bouc-Wen fit: no bounded parameter set found "
+                                         r"\(beta > \|gamma\|\) in 3 generations of 4; raise "
+                                         r"--popsize/--maxiter"):
+        fit_bouc_wen(u, y, bounds=unbounded, popsize=4, maxiter=3)
+    with pytest.raises(ValueError, match=r"^inverse Bouc-Wen fit: no bounded parameter set found "
+                                         r"\(beta > \|gamma\|\) in 2 generations of 5"):
+        fit_inverse_bouc_wen(u, y, bounds=unbounded, popsize=5, maxiter=2)
+    # the command: too small a search ends with which fit failed, and writes nothing
+    d, f = csv_files
+    out = d / "tiny.toml"
+    assert cli.main(["identify", str(f["sine"]), str(f["sweep"]), "-o", str(out),
+                     "--popsize", "4", "--maxiter", "2"]) == 2
+    err = capsys.readouterr().err
+    assert re.search(r"(Bouc-Wen|linear block) fit.*raise --popsize/--maxiter", err), err
+    assert "parameter beta" not in err
+    assert not out.exists()
+
+
+def test_cli_loads_validation_files_before_fitting(csv_files, capsys, monkeypatch):
+    d, f = csv_files
+    out = d / "never.toml"
+    from identification import fit as fit_module
+    monkeypatch.setattr(fit_module.RBWIdentification, "fit",
+                        lambda *a, **k: pytest.fail("fitted before the validation files loaded"))
+    assert cli.main(["identify", str(f["sine"]), str(f["sweep"]), "-o", str(out),
+                     "--validate", str(f["val50"]), str(d / "missing.csv")]) == 2
+    assert "missing.csv: no such file" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_cli_scenarios_use_the_default_build_dir(tmp_path, monkeypatch, capsys):
+    """--build-dir, else $PMP_BUILD_DIR, else build/fmus (cosim.cli.default_build_dir)."""
+    from pathlib import Path
+
+    from identification import record
+    seen = []
+
+    def fake(path, build_dir=None, signals=None):
+        seen.append(build_dir)
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(record, "record_scenario", fake)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "build" / "fmus").mkdir(parents=True)
+    monkeypatch.delenv("PMP_BUILD_DIR", raising=False)
+    argv = ["identify", "a.toml", "b.toml", "-o", str(tmp_path / "p.toml")]
+    assert cli.main(argv) == 2
+    monkeypatch.setenv("PMP_BUILD_DIR", str(tmp_path / "env"))
+    assert cli.main(argv) == 2
+    assert cli.main(argv + ["--build-dir", "given"]) == 2
+    assert seen == [Path("build") / "fmus", tmp_path / "env", Path("given")]
+    assert "stop here" in capsys.readouterr().err
+
+
+def test_pi_fit_is_the_core_fit_weights(monkeypatch):
+    from fmus.pmp_model import prandtl_ishlinskii as core_pi
+    from identification import fit as fit_module
+    assert fit_module.fit_weights is core_pi.fit_weights
+    calls = []
+
+    def spy(v, y, thresholds, skip=0):
+        calls.append((len(v), len(y), tuple(thresholds), skip))
+        return core_pi.fit_weights(v, y, thresholds, skip)
+
+    monkeypatch.setattr(fit_module, "fit_weights", spy)
+    _, u = identification_sine(2.0)
+    y = BoucWen().simulate(u)
+    r, w = fit_module.fit_prandtl_ishlinskii(u, y, core_pi.PI_DEFAULT_THRESHOLDS, 10000)
+    assert calls == [(20000, 20000, tuple(core_pi.PI_DEFAULT_THRESHOLDS), 10000)]
+    assert w == [float(x) for x in core_pi.fit_weights(u, y, r, 10000)[0]]
+    assert all(isinstance(x, float) for x in r + w)

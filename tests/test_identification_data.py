@@ -141,3 +141,16 @@ def test_excitations_and_inspection():
     from fmus.pmp_model.recording import Recording
     assert classify(Recording(t, u, u)) == "sine"
     assert classify(Recording(ts, us, us)) == "sweep"
+
+
+def test_excitations_are_the_master_references():
+    """One definition of the excitations: the master's generators, sample for sample."""
+    from cosim.references import Chirp, Sine
+    t, u = identification_sine(3.0)
+    assert np.array_equal(t, np.arange(30000) * 1e-4)
+    assert np.array_equal(u, Sine(amplitude=18, frequency=1).sample(30000, 1e-4))
+    _, u = sine(50.0, 0.5, amplitude=5.0, offset=7.0)
+    assert np.array_equal(u, Sine(amplitude=5, frequency=50, offset=7).sample(5000, 1e-4))
+    ts, us = swept_sine(1.0, 100.0, 5.0)
+    ref = Chirp(amplitude=18, frequency=1, frequency_end=100, duration=5.0)
+    assert np.array_equal(us, ref.sample(50000, 1e-4)) and len(ts) == 50000

@@ -74,3 +74,56 @@ def test_scenario_without_u_and_y_is_a_clear_error(fmu_dir, tmp_path, capsys):
     assert main(["identify", str(sc), str(sc), "-o", str(tmp_path / "p.toml")]) == 2
     err = capsys.readouterr().err
     assert "ctrl.toml" in err and "u=FMU.VAR,y=FMU.VAR" in err
+
+
+def test_scenario_recording_is_checked_like_a_file(fmu_dir, tmp_path, monkeypatch, capsys):
+    """A 0.02 s recording is too short whether it comes from a file or through the master; the
+    command finds a scenario's FMUs by $PMP_BUILD_DIR (or --build-dir, else build/fmus)."""
+    from identification.record import record_scenario
+    t, u, y = excitation("sine", 0.02)
+    data = tmp_path / "short.csv"
+    write_csv(data, t, u, y)
+    sc = tmp_path / "daq_short.toml"
+    sc.write_text(DAQ.format(duration=0.02, fmu="PmpDaq.fmu", data=data))  # found in build_dir
+    with pytest.raises(ValueError, match=r"daq_short.toml \(through the master\): too short: "
+                                         r"\d+ sample\(s\), need at least 1000"):
+        record_scenario(sc, build_dir=fmu_dir)
+    monkeypatch.setenv("PMP_BUILD_DIR", str(fmu_dir))
+    out = tmp_path / "p.toml"
+    assert main(["identify", str(sc), str(sc), "-o", str(out)]) == 2
+    assert "need at least 1000" in capsys.readouterr().err and not out.exists()
+
+
+def test_parameter_file_is_a_scenario_parameter_file(fmu_dir, tmp_path):
+    """params.toml applies to PmpPlant with { plant = "" } and to PmpController with
+    { controller = "" }: every name is one of the FMU's parameters."""
+    from cosim import Scenario
+    from fmus.pmp_model import IBW_DEFAULTS, PI_DEFAULT_THRESHOLDS, PI_DEFAULT_WEIGHTS
+    from identification.fit import RBWIdentification
+    lin = {"b": [0.0, 0.2776164620072623, 0.1866622145467447],
+           "a": [1.0, -0.7998116856565402, 0.26409036221054716], "dt": 1e-4}
+    model = RBWIdentification.from_dict({
+        "bouc_wen": dict(BW_DEFAULTS), "inverse_bouc_wen": dict(IBW_DEFAULTS), "linear": lin,
+        "prandtl_ishlinskii": {"thresholds": list(PI_DEFAULT_THRESHOLDS),
+                               "weights": list(PI_DEFAULT_WEIGHTS)}})
+    model.write(tmp_path / "params.toml")
+    sc = tmp_path / "apply.toml"
+    sc.write_text(f'''duration = 0.001
+[[fmu]]
+name = "plant"
+path = "{fmu_dir / 'PmpPlant.fmu'}"
+parameter_file = "params.toml"
+parameter_prefix = {{ plant = "" }}
+[[fmu]]
+name = "controller"
+path = "{fmu_dir / 'PmpController.fmu'}"
+parameter_file = "params.toml"
+parameter_prefix = {{ controller = "" }}
+''')
+    fmus = {f.name: f.parameters for f in Scenario.load(sc).fmus}
+    assert fmus["plant"] == {**BW_DEFAULTS, "fn": model.fn_, "zeta": model.zeta_}
+    ctrl = fmus["controller"]
+    assert {k: ctrl[k] for k in IBW_DEFAULTS} == IBW_DEFAULTS
+    assert ctrl["fn"] == model.fn_ and abs(model.fn_ - 1513.46) < 0.01
+    assert [ctrl[f"pi_w[{i}]"] for i in range(1, 11)] == list(PI_DEFAULT_WEIGHTS)
+    assert [ctrl[f"pi_r[{i}]"] for i in range(1, 11)] == list(PI_DEFAULT_THRESHOLDS)
