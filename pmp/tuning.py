@@ -2,9 +2,11 @@
 the comparison, then frozen as data (`scenarios/gains.toml`).
 
 Procedure (the same for each controller):
-- tuning reference: three tones that the comparison never uses, slow to fast (a gain set that
-  is fast but unstable on slow motion, as a large MIT-rule rate can be, must not win),
-      r(t) = 18 - 9 cos(2 pi 3 t) - 5 cos(2 pi 20 t) - 4 cos(2 pi 70 t)  [um],  0.7 s,
+- tuning reference: a sum of three tones, slow to fast, that is none of the comparison's
+  references (those are single sines and triangles at 1/10/50/100 Hz, 1-20 Hz damped chirps and
+  a 20 Hz sine); a gain set that is fast but unstable on slow motion, as a large MIT-rule rate
+  can be, must not win:
+      r(t) = 18 - 9 cos(2 pi 3 t) - 5 cos(2 pi 23 t) - 4 cos(2 pi 70 t)  [um],  0.7 s,
   on the default virtual platform with 10 nm sensor noise (seed 1), so that no gain set earns
   its score by amplifying noise the comparison does not have;
 - cost: RMS tracking error r - y after the first 0.05 s, the worse of the gains as found and the
@@ -33,7 +35,7 @@ SKIP = 0.05
 
 def tuning_reference():
     t = np.arange(int(round(T_TUNE / DT)) + 1) * DT
-    return (18.0 - 9.0 * np.cos(2 * np.pi * 3 * t) - 5.0 * np.cos(2 * np.pi * 20 * t)
+    return (18.0 - 9.0 * np.cos(2 * np.pi * 3 * t) - 5.0 * np.cos(2 * np.pi * 23 * t)
             - 4.0 * np.cos(2 * np.pi * 70 * t))
 
 

@@ -3,9 +3,13 @@
     python -m scenarios.generate [--no-expect]
 
 One template per experiment, so the files differ only where the experiments do:
+- identified.toml: the RBW model, IBW and PI identified (identification.identify) from the
+  platform's responses to the identification sine and a 1-100 Hz sweep, recorded through the
+  master with 10 nm sensor noise (pmp.pipeline.record).
 - table1/sine_<f>hz.toml: modelling error (Table 1). Two PmpPlant instances driven by the same
-  sine voltage: `platform` (the virtual rig, with 10 nm sensor noise) and `model` (noiseless).
-  BW-only error = platform.y - model.w; RBW error = platform.y - model.y.
+  sine voltage: `platform` (the virtual rig, with 10 nm sensor noise) and `model` (noiseless, the
+  identified parameters of identified.toml). BW-only error = platform.y - model.w; RBW error =
+  platform.y - model.y.
 - tracking/<sine|triangle>_<f>hz_<controller>.toml: Tables 2 and 3.
 - fig15/<damped_sine|damped_triangle>_<controller>.toml: Fig. 15's complex references.
 - robustness/<drift|disturbance|noise>_<controller>.toml: beyond the paper.
@@ -88,7 +92,12 @@ duration = {duration(f)}
 
 {plant_block("platform", noise_std=NOISE, noise_seed=f)}
 
-{plant_block("model")}
+[[fmu]]
+name = "model"
+path = "PmpPlant.fmu"
+# the RBW model identified from the platform's responses (3 s sine, 5 s sweep, 10 nm noise)
+parameter_file = "../identified.toml"
+parameter_prefix = {{ plant = "" }}
 
 [reference]
 kind = "sine"
@@ -168,6 +177,13 @@ def main(argv=None):
 
     ensure_fmus(args.build_dir)
     gains = read_gains()
+    if not args.no_expect or not (HERE / "identified.toml").exists():
+        import tempfile
+        from identification.fit import identify
+        from pmp.pipeline import record
+        with tempfile.TemporaryDirectory() as tmp:
+            identify(*record(tmp, args.build_dir, {})).write(HERE / "identified.toml")
+        print("identified.toml")
     for rel, (text, expects) in all_scenarios(gains).items():
         path = HERE / rel
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -48,8 +48,9 @@ def test_pmp_check_passes_on_table1_and_lists_a_shortfall(fmu_dir, tmp_path, cap
     lines = src.splitlines()
     i = max(j for j, l in enumerate(lines) if l.startswith("rms_um"))
     lines[i] = "rms_um = 0.0001"
-    (tmp_path / "tight.toml").write_text("\n".join(lines).replace('path = "PmpPlant.fmu"',
-                                         f'path = "{fmu_dir / "PmpPlant.fmu"}"'))
+    text = "\n".join(lines).replace('path = "PmpPlant.fmu"', f'path = "{fmu_dir / "PmpPlant.fmu"}"')
+    text = text.replace('"../identified.toml"', f'"{SCENARIOS / "identified.toml"}"')
+    (tmp_path / "tight.toml").write_text(text)
     assert main(["check", str(tmp_path), "--build-dir", str(fmu_dir)]) == 1
     out = capsys.readouterr().out
     assert "rms_um" in out and "tight" in out
