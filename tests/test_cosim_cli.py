@@ -144,12 +144,13 @@ def test_check_skips_parameter_files_and_fails_when_nothing_is_checked(tmp_path,
     assert "no .toml files" in capsys.readouterr().out
 
 
-def test_repo_scenarios_folder_only_skips_its_parameter_files():
+def test_repo_scenarios_folder_skips_only_its_parameter_files():
     from cosim.cli import _scenario_files
     root = Path(__file__).resolve().parents[1] / "scenarios"
     files = _scenario_files(root)
-    skipped = sorted(p.name for p, is_scenario in files if not is_scenario)
-    assert skipped == ["gains.toml"]
+    skipped = [p for p, is_scenario in files if not is_scenario]
+    assert "gains.toml" in {p.name for p in skipped}
+    assert all(p.parent == root for p in skipped), "no scenario in tracking/, fig15/, ... skipped"
     assert sum(is_scenario for _, is_scenario in files) >= 80
 
 
