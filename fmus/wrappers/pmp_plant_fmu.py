@@ -50,7 +50,7 @@ class PmpPlant(Fmi2Slave):
         return RBWPlant.from_parameters(**p)
 
     def publish(self):
-        """Outputs at the start time: y[0] from the plant at rest, w for the present u."""
+        """Outputs at the start time: y[0] of the plant at rest (w follows the first step)."""
         self.y = self.model.output()
 
     def do_step(self, current_time, step_size):
