@@ -77,6 +77,22 @@ class Reference:
         return d
 
 
+def _check_wave(obj, amplitude_positive=False):
+    """The checks every waveform shares: amplitude, start frequency, offset (default: the
+    amplitude, so the signal starts at its minimum), phase, and the optional sweep frequency and
+    duration."""
+    _check(obj, "amplitude", positive=amplitude_positive, nonneg=not amplitude_positive)
+    _check(obj, "frequency", positive=True)
+    if hasattr(obj, "frequency_end"):
+        _check(obj, "frequency_end", positive=True)
+    if obj.offset is None:
+        object.__setattr__(obj, "offset", float(obj.amplitude))
+    _check(obj, "offset")
+    _check(obj, "phase")
+    if getattr(obj, "duration", None) is not None:
+        _check(obj, "duration", positive=True)
+
+
 @dataclass(frozen=True)
 class _Periodic(Reference):
     amplitude: float
@@ -85,12 +101,7 @@ class _Periodic(Reference):
     phase: float = -math.pi / 2
 
     def __post_init__(self):
-        _check(self, "amplitude", nonneg=True)
-        _check(self, "frequency", positive=True)
-        if self.offset is None:
-            object.__setattr__(self, "offset", float(self.amplitude))
-        _check(self, "offset")
-        _check(self, "phase")
+        _check_wave(self)
 
     def __call__(self, t, duration=None):
         t = np.asarray(t, dtype=float)
@@ -127,16 +138,8 @@ class _Damped(Reference):
     wave: ClassVar[str] = "sine"
 
     def __post_init__(self):
-        _check(self, "amplitude", positive=True)
+        _check_wave(self, amplitude_positive=True)
         _check(self, "amplitude_end", nonneg=True)
-        _check(self, "frequency", positive=True)
-        _check(self, "frequency_end", positive=True)
-        if self.offset is None:
-            object.__setattr__(self, "offset", float(self.amplitude))
-        _check(self, "offset")
-        _check(self, "phase")
-        if self.duration is not None:
-            _check(self, "duration", positive=True)
         if self.decay not in ("exponential", "linear"):
             raise ParameterError("decay", f"{self.decay!r} is not one of 'exponential', 'linear'")
         if self.decay == "exponential" and self.amplitude_end <= 0:
@@ -197,15 +200,7 @@ class Chirp(Reference):
     method: str = "linear"
 
     def __post_init__(self):
-        _check(self, "amplitude", nonneg=True)
-        _check(self, "frequency", positive=True)
-        _check(self, "frequency_end", positive=True)
-        if self.offset is None:
-            object.__setattr__(self, "offset", float(self.amplitude))
-        _check(self, "offset")
-        _check(self, "phase")
-        if self.duration is not None:
-            _check(self, "duration", positive=True)
+        _check_wave(self)
         if self.method not in ("linear", "log"):
             raise ParameterError("method", f"{self.method!r} is not one of 'linear', 'log'")
 

@@ -626,14 +626,19 @@ class _Parser:
                            "e.g. \"controller.r\")")
         targets = self.string_list(t["to"], "reference.to")
         ahead = self.string_list(t["ahead"], "reference.ahead") if "ahead" in t else None
-        for j, dst in enumerate(targets):
-            key = f"reference.to[{j}]" if len(targets) > 1 else "reference.to"
-            _, v = self.endpoint(dst, key, by_name, "input")
-            if v.type != "Real":
-                raise self.err(key, f"{dst} is {v.type}: the reference is Real")
-            if dst in connected:
-                raise self.err(key, f"{dst} is already driven by {connected[dst]}")
-            connected[dst] = name
+
+        def claim(inputs, field, driver):
+            """Each input the reference drives: a Real input, not driven by anything else."""
+            for j, dst in enumerate(inputs):
+                key = f"reference.{field}[{j}]" if len(inputs) > 1 else f"reference.{field}"
+                _, v = self.endpoint(dst, key, by_name, "input")
+                if v.type != "Real":
+                    raise self.err(key, f"{dst} is {v.type}: the reference is Real")
+                if dst in connected:
+                    raise self.err(key, f"{dst} is already driven by {connected[dst]}")
+                connected[dst] = driver
+
+        claim(targets, "to", name)
         if ahead is None:
             # an unconnected input named r_next on an FMU the reference drives gets r[k+1]
             auto = []
@@ -645,14 +650,7 @@ class _Parser:
                         and cand not in connected and cand not in auto:
                     auto.append(cand)
             ahead = tuple(auto)
-        for j, dst in enumerate(ahead):
-            key = f"reference.ahead[{j}]" if len(ahead) > 1 else "reference.ahead"
-            _, v = self.endpoint(dst, key, by_name, "input")
-            if v.type != "Real":
-                raise self.err(key, f"{dst} is {v.type}: the reference is Real")
-            if dst in connected:
-                raise self.err(key, f"{dst} is already driven by {connected[dst]}")
-            connected[dst] = f"{name}[k+1]"
+        claim(ahead, "ahead", f"{name}[k+1]")
         return ReferenceSpec(name=name, signal=sig, targets=targets, ahead=tuple(ahead))
 
     # -- [expect]

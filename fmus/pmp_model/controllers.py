@@ -11,7 +11,7 @@ MRAC (MIT rule, eq. 20): ym = km*Gm{r}, e = ym - y, kc[k] = kc[k-1] + mu*tau*e[k
 within [kc_min, kc_max]. With the rate-dependent inverse the compensated platform is ideally the
 identity, so its reference model is ym = km*r.
 """
-import math
+import numpy as np
 
 from ._check import finite, non_negative, positive
 from .bouc_wen import IBW_DEFAULTS, InverseBoucWen
@@ -137,7 +137,6 @@ class LinearInverse:
     """
 
     def __init__(self, block):
-        import numpy as np
         b, a = list(block._b), list(block._a)
         if block.delay != 1:
             raise ValueError(f"rate-dependent inverse: the linear block must have exactly one sample "
@@ -287,7 +286,6 @@ def simulate_closed_loop(plant, controller, r, r_next=None):
 
     Returns a dict of arrays r, y, u, w, e, ym, kc; row k is sample k.
     """
-    import numpy as np
     r = np.asarray(r, dtype=float)
     n = len(r)
     rn = np.append(r[1:], r[-1]) if r_next is None else np.asarray(r_next, dtype=float)

@@ -89,7 +89,7 @@ class LinearBlock:
         return y
 
     def output_now(self):
-        """y[k] that the next step would give for x[k] = 0 contribution (b0 = 0: the exact output)."""
+        """The output due to past inputs only: y[k] exactly when b0 = 0 (a strictly proper block)."""
         return self.z[0] if self.z else 0.0
 
     def simulate(self, x):
