@@ -7,17 +7,12 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent / "fixtures"))
-from cosim_fixtures import build_fixture_fmus, loop_text  # noqa: E402
+from tests.cosim.fixtures.cosim_fixtures import loop_text
 
-from cosim import ScenarioError  # noqa: E402
-from cosim.cli import (add_check_parser, add_run_parser, check, main, parse_overrides,  # noqa: E402
+from cosim import ScenarioError
+from cosim.cli import (add_check_parser, add_run_parser, check, main, parse_overrides,
                        run_scenario_cli)
 
-
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return build_fixture_fmus(tmp_path_factory.getbasetemp() / "cosim_fmus")
 
 
 @pytest.fixture
@@ -146,7 +141,7 @@ def test_check_skips_parameter_files_and_fails_when_nothing_is_checked(tmp_path,
 
 def test_repo_scenarios_folder_skips_only_its_parameter_files():
     from cosim.cli import _scenario_files
-    root = Path(__file__).resolve().parents[1] / "scenarios"
+    root = Path(__file__).resolve().parents[2] / "scenarios"
     files = _scenario_files(root)
     skipped = [p for p, is_scenario in files if not is_scenario]
     assert "gains.toml" in {p.name for p in skipped}

@@ -13,18 +13,13 @@ import numpy as np
 import pytest
 import scipy.io
 
-sys.path.insert(0, str(Path(__file__).parent / "fixtures"))
-from cosim_fixtures import build_fixture_fmus, loop_text  # noqa: E402
+from tests.cosim.fixtures.cosim_fixtures import loop_text
 
-from cosim import FMUError, Master, Scenario, run  # noqa: E402
-from cosim.fmu import read_model_info  # noqa: E402
+from cosim import FMUError, Master, Scenario, run
+from cosim.fmu import read_model_info
 
 H = 1e-4
 
-
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return build_fixture_fmus(tmp_path_factory.getbasetemp() / "cosim_fmus")
 
 
 @pytest.fixture

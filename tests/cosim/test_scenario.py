@@ -5,16 +5,11 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent / "fixtures"))
-from cosim_fixtures import build_fixture_fmus, loop_text  # noqa: E402
+from tests.cosim.fixtures.cosim_fixtures import loop_text
 
-from cosim import Scenario, ScenarioError  # noqa: E402
-from cosim.references import Sine  # noqa: E402
+from cosim import Scenario, ScenarioError
+from cosim.references import Sine
 
-
-@pytest.fixture(scope="session")
-def fmus(tmp_path_factory):
-    return build_fixture_fmus(tmp_path_factory.getbasetemp() / "cosim_fmus")
 
 
 @pytest.fixture

@@ -10,7 +10,7 @@ import pytest
 from pmp.cli import main
 from pmp.paper import SCENARIOS, Comparison, FREQUENCIES
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_pmp_build_writes_the_fmus(tmp_path, capsys):

@@ -1,0 +1,99 @@
+"""Writing files so that a reader never sees half of one: the one atomic-write idiom and the one
+TOML writer of the project (tomllib only reads).
+
+Stdlib and numpy only, like the rest of the model core, so that every floor above may use it.
+"""
+import contextlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def umask():
+    """The process umask, read without changing it where the OS allows (os.umask would change it,
+    for every thread, for a moment)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_open(path, mode="wb", encoding=None, newline=None):
+    """Open a temp file beside `path` for writing; on a clean exit it is fsync'ed and renamed over
+    `path` (os.replace), on an exception it is removed. The file gets the mode open() would give
+    it (0o666 & ~umask), not mkstemp's 0600.
+
+        with atomic_open("params.toml", "w", encoding="utf-8") as fh:
+            fh.write(text)
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode, encoding=encoding, newline=newline) as f:
+            yield f
+            f.flush()
+            os.fchmod(f.fileno(), 0o666 & ~umask())
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_text_atomic(path, text, encoding="utf-8"):
+    """Replace `path` by `text` in one step (see atomic_open); returns the path."""
+    with atomic_open(path, "w", encoding=encoding) as fh:
+        fh.write(text)
+    return Path(path)
+
+
+# ---- TOML ------------------------------------------------------------------------------------
+def _toml_key(k):
+    k = str(k)
+    if k and all(c.isalnum() or c in "_-" for c in k):
+        return k
+    return json.dumps(k)
+
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))  # repr round-trips; inf, -inf and nan are TOML too
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)  # a JSON string is a TOML basic string
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"TOML writer: cannot write {type(v).__name__} value {v!r}")
+
+
+def dumps_toml(tables, header=None, top=None):
+    """{table: {key: value}} as TOML text: scalars, strings and flat arrays, which is all the
+    project's parameter, gains and scenario files hold. `top` holds keys before any table;
+    `header` becomes comment lines at the start."""
+    out = []
+    if header:
+        out += [f"# {line}" if line else "#" for line in header.splitlines()]
+        out.append("")
+    if top:
+        out += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in top.items()]
+        out.append("")
+    for name, table in tables.items():
+        out.append(f"[{_toml_key(name)}]")
+        for k, v in table.items():
+            out.append(f"{_toml_key(k)} = {_toml_value(v)}")
+        out.append("")
+    return "\n".join(out)
