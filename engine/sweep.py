@@ -1,0 +1,226 @@
+"""Parameter sweeps and Monte Carlo studies of one scenario, fanned out on Dask (docs/scale.md).
+
+A sweep is a list of runs of one scenario, each with its own overrides (`cosim.cli.apply_overrides`:
+`fmu.variable` through `Scenario.with_parameters`, `reference.param` through `with_reference`):
+
+- grid: `NAME=START:STOP:N`, N values from START to STOP inclusive (numpy.linspace); several grids
+  span their Cartesian product, the first one varying slowest;
+- Monte Carlo: N draws per grid point of `NAME=normal(MEAN,SD)` or `NAME=uniform(LO,HI)`.
+
+Determinism: run i draws from `numpy.random.SeedSequence(seed, spawn_key=(i,))`, first its varied
+values in the order given, then the sensor-noise seed of every FMU that has a `noise_seed`
+parameter (unless the sweep sets it). Runs are planned on the client, so the table is the same
+whatever the number of workers or the order they finish in (only the wall time differs).
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import re
+import time
+import traceback
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cosim.cli import apply_overrides
+from cosim.errors import ScenarioError
+from fmus.pmp_model import MODE_NAMES
+
+METRICS = ("max_percent", "rms_um", "max_abs_um")
+DEFAULT_METRICS = ("max_percent", "rms_um")
+_NUM = r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*"
+_GRID = re.compile(r"^\s*([A-Za-z_][\w.\[\]]*)\s*=" + _NUM + ":" + _NUM + r":\s*(\d+)\s*$")
+_VARY = re.compile(r"^\s*([A-Za-z_][\w.\[\]]*)\s*=\s*(normal|uniform)\s*\(" + _NUM + ","
+                   + _NUM + r"\)\s*$")
+
+
+@dataclass(frozen=True)
+class Grid:
+    name: str
+    values: tuple
+
+
+@dataclass(frozen=True)
+class Vary:
+    """One varied value: normal(mean, sd) or uniform(lo, hi) (numpy.random.Generator)."""
+    name: str
+    dist: str
+    a: float
+    b: float
+
+    def draw(self, rng):
+        return float(rng.normal(self.a, self.b) if self.dist == "normal"
+                     else rng.uniform(self.a, self.b))
+
+
+def parse_grid(text) -> Grid:
+    """`NAME=START:STOP:N` -> Grid; ValueError names the option and what is accepted."""
+    m = _GRID.match(text)
+    if not m:
+        raise ValueError(f"--grid {text!r}: expected NAME=START:STOP:N, e.g. plant.d=1.0:1.2:5")
+    n = int(m.group(4))
+    if n < 1:
+        raise ValueError(f"--grid {text!r}: N must be >= 1")
+    values = np.linspace(float(m.group(2)), float(m.group(3)), n)
+    return Grid(m.group(1), tuple(float(v) for v in values))
+
+
+def parse_vary(text) -> Vary:
+    """`NAME=normal(MEAN,SD)` or `NAME=uniform(LO,HI)` -> Vary."""
+    m = _VARY.match(text)
+    if not m:
+        raise ValueError(f"--vary {text!r}: expected NAME=normal(MEAN,SD) or NAME=uniform(LO,HI)")
+    name, dist, a, b = m.group(1), m.group(2), float(m.group(3)), float(m.group(4))
+    if dist == "normal" and not b >= 0:
+        raise ValueError(f"--vary {text!r}: SD must be >= 0")
+    if dist == "uniform" and not a <= b:
+        raise ValueError(f"--vary {text!r}: LO must be <= HI")
+    return Vary(name, dist, a, b)
+
+
+def spread(sc, names, fraction):
+    """uniform(nominal*(1-f), nominal*(1+f)) for each `fmu.variable`: the nominal value is the
+    scenario's (or the FMU's start value), so no default is written twice."""
+    out = []
+    for name in names:
+        fname, var = name.split(".", 1)
+        f = sc.fmu(fname)
+        nominal = f.parameters.get(var, f.model.variables[var].start)
+        lo, hi = sorted((nominal * (1 - fraction), nominal * (1 + fraction)))
+        out.append(Vary(name, "uniform", lo, hi))
+    return tuple(out)
+
+
+def noise_fmus(sc):
+    """FMUs with a `noise_seed` parameter: their seed comes from each run's seed sequence."""
+    return tuple(f.name for f in sc.fmus if "noise_seed" in f.model.variables
+                 and f.model.variables["noise_seed"].causality == "parameter")
+
+
+@dataclass(frozen=True)
+class Run:
+    index: int
+    values: dict = field(default_factory=dict)
+
+
+def plan(sc, grids=(), monte_carlo=0, vary=(), seed=0) -> list:
+    """Every run of the sweep with its values, typed for the scenario and checked before any work
+    starts (a ScenarioError names the bad name or value)."""
+    if vary and not monte_carlo:
+        raise ValueError("--vary needs --monte-carlo N (the number of draws)")
+    names = [g.name for g in grids] + [v.name for v in vary]
+    for n in names:
+        if names.count(n) > 1:
+            raise ValueError(f"{n}: given more than once in --grid/--vary")
+    seeded = [f for f in noise_fmus(sc) if f"{f}.noise_seed" not in names]
+    runs = []
+    for index, (point, _) in enumerate(itertools.product(
+            itertools.product(*[g.values for g in grids]), range(max(1, monte_carlo)))):
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+        values = dict(zip((g.name for g in grids), point))
+        values.update({v.name: v.draw(rng) for v in vary})
+        values = {k: _typed(sc, k, v) for k, v in values.items()}
+        values.update({f"{f}.noise_seed": int(rng.integers(0, 2**31 - 1)) for f in seeded})
+        runs.append(Run(index, values))
+    if runs:
+        apply_overrides(sc, runs[0].values)  # names and types: fail before any work
+    return runs
+
+
+def _typed(sc, key, value):
+    """Integer variables take whole grid values (controller.mode=0:5:6); others stay floats."""
+    if key.startswith("reference.") or "." not in key:
+        return value
+    fname, var = key.split(".", 1)
+    try:
+        v = sc.fmu(fname).model.variables.get(var)
+    except KeyError:
+        return value  # the override check names the unknown FMU
+    if v is not None and v.type == "Integer":
+        if not float(value).is_integer():
+            raise ScenarioError(sc.source, f"sweep {key}", f"{value!r}: {var} is Integer: the "
+                                "grid must give whole numbers")
+        return int(value)
+    return value
+
+
+def controller_label(sc):
+    """The controller's name when an FMU has an Integer `mode` parameter (PmpController)."""
+    for f in sc.fmus:
+        v = f.model.variables.get("mode")
+        if v is not None and v.causality == "parameter" and v.type == "Integer":
+            return MODE_NAMES.get(int(f.parameters.get("mode", v.start)), str(v.start))
+    return ""
+
+
+def metric_columns(sc, metrics):
+    """Column names: `rms_um` for one [expect], `expect[j].rms_um` for several."""
+    if len(sc.expect) <= 1:
+        return list(metrics)
+    return [f"expect[{x.index}].{m}" for x in sc.expect for m in metrics]
+
+
+def run_one(sc, run, engine, metrics):
+    """One table row: values, controller, metrics, pass/fail, error, wall time. A failing run is
+    a row with its error, never an exception."""
+    from engine.engines import run_with  # the engines import numba lazily (why: worker start)
+    t0 = time.perf_counter()
+    row = {"index": run.index, **run.values, "controller": "", "engine": engine}
+    cols = metric_columns(sc, metrics)
+    row.update({c: math.nan for c in cols})
+    row.update(passed=False, shortfalls="", error="")
+    try:
+        variant = apply_overrides(sc, run.values)
+        row["controller"] = controller_label(variant)
+        res, row["engine"] = run_with(variant, engine)
+        if not variant.expect:
+            raise ValueError(f"{sc.source}: no [expect]: the sweep's metrics need one")
+        for x in variant.expect:
+            m = res.metrics(x.actual, x.desired, error=x.error, span=x.span,
+                            skip=variant.skip_seconds(x))
+            for name in metrics:
+                key = name if len(variant.expect) <= 1 else f"expect[{x.index}].{name}"
+                row[key] = float(getattr(m, name))
+        found = res.check()
+        row["passed"] = not found
+        row["shortfalls"] = "; ".join(str(s) for s in found)
+    except Exception as e:  # noqa: BLE001 - any failure is the run's result, reported in its row
+        row["error"] = f"{type(e).__name__}: {e}".splitlines()[0] or traceback.format_exc(0)
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def run_batch(sc, runs, engine, metrics):
+    """Several runs in one task (fewer scheduler round trips for millisecond runs)."""
+    return [run_one(sc, r, engine, metrics) for r in runs]
+
+
+def batches(runs, workers, max_size=25):
+    size = max(1, min(max_size, math.ceil(len(runs) / max(1, 8 * workers))))
+    return [runs[i:i + size] for i in range(0, len(runs), size)]
+
+
+def execute(client, sc, runs, engine="fast", metrics=DEFAULT_METRICS, progress=None):
+    """Run every run on the client's cluster; returns (rows sorted by index, complete, reason).
+
+    Ctrl-C (KeyboardInterrupt) stops it: the rows finished so far come back with complete False.
+    `progress(done, total, failed)` is called as rows arrive."""
+    from dask.distributed import as_completed  # why: dask is needed only where a sweep runs
+    nworkers = max(1, len(client.scheduler_info().get("workers", {})))
+    base = client.scatter(sc, broadcast=True)
+    futures = [client.submit(run_batch, base, b, engine, tuple(metrics), pure=False)
+               for b in batches(runs, nworkers)]
+    rows, failed, reason = [], 0, None
+    try:
+        for fut in as_completed(futures):
+            got = fut.result()
+            rows.extend(got)
+            failed += sum(1 for r in got if r["error"])
+            if progress is not None:
+                progress(len(rows), len(runs), failed)
+    except KeyboardInterrupt:
+        reason = f"interrupted: {len(rows)} of {len(runs)} runs finished"
+        client.cancel(futures)
+    rows.sort(key=lambda r: r["index"])
+    return rows, reason is None, reason

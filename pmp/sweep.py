@@ -1,0 +1,226 @@
+"""`pmp sweep SCENARIO`: a parameter grid and/or a Monte Carlo study of one scenario on Dask.
+
+    pmp sweep scenarios/tracking/sine_100hz_ibw_mrac.toml --grid controller.mu=1:20:5 \\
+        --grid plant.d=1.0:1.2:5 -o sweep/
+    pmp sweep SCENARIO --monte-carlo 1000 --vary plant.d=normal(1.0988,0.05) --seed 7 \\
+        --workers 2 -o mc/
+    pmp sweep SCENARIO ... --scheduler tcp://10.0.0.5:8786     (an existing cluster, docs/scale.md)
+
+Writes into -o DIR: runs.csv and runs.parquet (one row per run: the values, the controller, the
+metrics of each [expect], passed, shortfalls, error, wall_s), summary.csv/.json (quantiles per
+metric and controller), hist_<metric>.png (a histogram per controller) and, for a 2-D grid,
+heatmap_<metric>.png. Ctrl-C or SIGTERM keeps the rows so far as runs.incomplete.* (exit 130).
+"""
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from engine import sweep as sw
+from engine import table
+
+
+def add_sweep_parser(subparsers):
+    p = subparsers.add_parser("sweep", help="a parameter grid / Monte Carlo study of one scenario "
+                              "on Dask", description=__doc__.split("\n\n")[0])
+    p.add_argument("scenario", help="scenario file (.toml) with an [expect]")
+    p.add_argument("--grid", action="append", default=[], metavar="NAME=START:STOP:N",
+                   help="N values from START to STOP (repeatable: the Cartesian product)")
+    p.add_argument("--monte-carlo", type=int, default=0, metavar="N",
+                   help="N random draws (per grid point) of the --vary values")
+    p.add_argument("--vary", action="append", default=[], metavar="NAME=DIST",
+                   help="NAME=normal(MEAN,SD) or NAME=uniform(LO,HI) (repeatable)")
+    p.add_argument("--seed", type=int, default=0, help="the sweep's seed (default 0)")
+    p.add_argument("--engine", choices=("fast", "fmu"), default="fast",
+                   help="fast: the compiled closed loop (default); fmu: the co-simulation master")
+    p.add_argument("--metric", action="append", choices=sw.METRICS, metavar="NAME",
+                   help=f"metric of each [expect]: {', '.join(sw.METRICS)} (default "
+                        f"{' and '.join(sw.DEFAULT_METRICS)})")
+    p.add_argument("-o", "--out", default="sweep", help="output FOLDER (default sweep/)")
+    p.add_argument("--workers", type=int, metavar="N", help="N local worker processes")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="an existing Dask scheduler (dask scheduler / dask worker)")
+    p.add_argument("--build-dir", help="where relative FMU paths are looked up first")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=handle_sweep)
+    return p
+
+
+class Bar:
+    """A progress line on stderr (a TTY only, unless forced)."""
+
+    def __init__(self, enabled=None, stream=None):
+        self.stream = stream or sys.stderr
+        self.enabled = bool(self.stream.isatty()) if enabled is None else enabled
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+
+    def __call__(self, done, total, failed):
+        now = time.perf_counter()
+        if not self.enabled or (now - self.last < 0.25 and done < total):
+            return
+        self.last = now
+        frac = done / total if total else 1.0
+        bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
+        eta = (now - self.t0) * (1 - frac) / frac if frac > 0 else 0.0
+        self.stream.write(f"\r[sweep] [{bar}] {done}/{total} runs, {failed} failed, "
+                          f"ETA {eta:.0f} s ")
+        self.stream.flush()
+        if done >= total:
+            self.stream.write("\n")
+
+
+@contextlib.contextmanager
+def _client(workers=None, scheduler=None):
+    """A Dask client: the given scheduler, or a LocalCluster of processes (one thread each:
+    numba and the FMUs hold the GIL)."""
+    from dask.distributed import Client, LocalCluster  # why: dask loads only for a sweep
+    if scheduler:
+        with Client(scheduler, timeout="10s") as c:
+            yield c
+        return
+    import logging
+    kw = {"n_workers": workers} if workers else {}
+    with LocalCluster(threads_per_worker=1, processes=True, dashboard_address=None,
+                      worker_dashboard_address=None, silence_logs=logging.ERROR, **kw) as lc, \
+            Client(lc) as c:
+        yield c
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM ends the sweep like Ctrl-C: rows so far are kept, marked incomplete."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        old = None
+    try:
+        yield
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+
+
+def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", metrics=None,
+          out_dir="sweep", workers=None, scheduler=None, build_dir=None, progress=None,
+          stream=sys.stdout):
+    """Plan, run and write a sweep; returns (rows, meta, paths)."""
+    from cosim import Scenario
+    from cosim.cli import default_build_dir
+    from fmus.pmp_model.files import check_output_dir
+    sc = Scenario.load(scenario, build_dir=default_build_dir(build_dir))
+    grids = [g if isinstance(g, sw.Grid) else sw.parse_grid(g) for g in grids]
+    vary = [v if isinstance(v, sw.Vary) else sw.parse_vary(v) for v in vary]
+    metrics = tuple(metrics or sw.DEFAULT_METRICS)
+    if not sc.expect:
+        raise ValueError(f"{scenario}: no [expect]: a sweep reports the metrics of its [expect]")
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers {workers}: must be >= 1")
+    check_output_dir(out_dir)
+    runs = sw.plan(sc, grids, monte_carlo, vary, seed)
+    cols = sw.metric_columns(sc, metrics)
+    meta = {"scenario": str(scenario), "seed": seed, "engine": engine, "runs_planned": len(runs),
+            "grid": {g.name: list(g.values) for g in grids}, "monte_carlo": monte_carlo,
+            "vary": {v.name: f"{v.dist}({v.a!r},{v.b!r})" for v in vary}, "metrics": cols}
+    t0 = time.perf_counter()
+    with _sigterm_as_interrupt():
+        try:
+            with _client(workers, scheduler) as client:
+                meta["workers"] = len(client.scheduler_info().get("workers", {}))
+                rows, complete, reason = sw.execute(client, sc, runs, engine, metrics,
+                                                    Bar(progress))
+        except KeyboardInterrupt:  # during cluster start-up or shutdown
+            rows, complete, reason = locals().get("rows", []), False, "interrupted"
+    meta.update(complete=complete, stopped=reason, runs=len(rows),
+                failed=sum(1 for r in rows if r["error"]),
+                passed=sum(1 for r in rows if r["passed"]), wall_s=time.perf_counter() - t0)
+    paths = table.write(out_dir, rows, cols, meta)
+    paths.update(figures(out_dir, rows, cols, grids))
+    _report(rows, meta, cols, paths, stream)
+    return rows, meta, paths
+
+
+def _report(rows, meta, cols, paths, stream):
+    state = "complete" if meta["complete"] else f"INCOMPLETE ({meta['stopped']})"
+    print(f"{meta['runs']} of {meta['runs_planned']} runs ({state}) on {meta.get('workers', 0)} "
+          f"worker(s) in {meta['wall_s']:.1f} s: {meta['passed']} passed, {meta['failed']} "
+          "failed", file=stream)
+    for s in table.summary(rows, cols):
+        if s["controller"] == "all":
+            print(f"  {s['metric']:>24s}: median {s['q50']:.4g}  5-95 % {s['q05']:.4g} .. "
+                  f"{s['q95']:.4g}  max {s['max']:.4g}", file=stream)
+    errors = [r for r in rows if r["error"]]
+    if errors:
+        print(f"  first error (run {errors[0]['index']}): {errors[0]['error']}", file=stream)
+    print("written: " + ", ".join(str(p) for p in paths.values()), file=stream)
+
+
+def figures(out_dir, rows, cols, grids):
+    """hist_<metric>.png (one panel per controller) and, for a 2-D grid, heatmap_<metric>.png
+    (the mean over the draws at each grid point)."""
+    import matplotlib  # why: figures only (and a headless backend before pyplot loads)
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    out, written = Path(out_dir), {}
+    ok = [r for r in rows if not r["error"]]
+    labels = sorted({r["controller"] for r in ok}) or [""]
+    for metric in cols:
+        fig, axes = plt.subplots(1, len(labels), figsize=(3.6 * len(labels) + 1, 3.2),
+                                 squeeze=False)
+        for ax, label in zip(axes[0], labels):
+            x = np.array([r[metric] for r in ok if r["controller"] == label], dtype=float)
+            ax.hist(x[np.isfinite(x)], bins=min(40, max(5, len(x) // 10)), color="tab:blue")
+            ax.set_title(label or "runs", fontsize=9)
+            ax.set_xlabel(metric)
+        axes[0][0].set_ylabel("runs")
+        written[f"hist_{metric}"] = _save(fig, out / f"hist_{_safe(metric)}.png", plt)
+        if len(grids) == 2:
+            gx, gy = grids
+            z = np.full((len(gy.values), len(gx.values)), np.nan)
+            for i, vy in enumerate(gy.values):
+                for j, vx in enumerate(gx.values):
+                    vals = [r[metric] for r in ok if np.isclose(r[gx.name], vx)
+                            and np.isclose(r[gy.name], vy)]
+                    z[i, j] = np.mean(vals) if vals else np.nan
+            fig, ax = plt.subplots(figsize=(5.5, 4.2))
+            im = ax.pcolormesh(gx.values, gy.values, z, shading="nearest")
+            fig.colorbar(im, ax=ax, label=metric)
+            ax.set_xlabel(gx.name)
+            ax.set_ylabel(gy.name)
+            written[f"heatmap_{metric}"] = _save(fig, out / f"heatmap_{_safe(metric)}.png", plt)
+    return written
+
+
+def _safe(name):
+    return "".join(c if c.isalnum() or c in "_-" else "_" for c in name)
+
+
+def _save(fig, path, plt):
+    from fmus.pmp_model.files import atomic_open
+    fig.tight_layout()
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=100)
+    plt.close(fig)
+    return path
+
+
+def handle_sweep(args):
+    from cosim.errors import ScenarioError
+    try:
+        rows, meta, _ = sweep(args.scenario, args.grid, args.monte_carlo, args.vary, args.seed,
+                              args.engine, args.metric, args.out, args.workers, args.scheduler,
+                              args.build_dir, progress=False if args.quiet else None)
+    except ScenarioError as e:
+        print(f"pmp sweep: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # e.g. no scheduler at --scheduler
+        print(f"pmp sweep: {args.scheduler or 'local cluster'}: {e}", file=sys.stderr)
+        return 2
+    return 0 if meta["complete"] else 130
