@@ -20,15 +20,15 @@ import numpy as np
 from scipy.optimize import differential_evolution
 
 from fmus.pmp_model.bouc_wen import BW_DEFAULTS, BoucWen
-from fmus.pmp_model.linear import LinearBlock
+from fmus.pmp_model.linear import DT, LinearBlock
 from identification.cmtpde import cmtpde
-from identification.data import identification_sine
 from identification.fit import BW_BOUNDS
 from identification.fitness import BoucWenFitness
+from pmp.experiments import IDENT_SINE
 
 
 def make_fitness(duration, noise, seed=12345):
-    _, u = identification_sine(duration)
+    u = IDENT_SINE.sample(int(round(duration / DT)), DT)
     G = LinearBlock.second_order(1500.0, 0.7)
     y = G.copy().simulate(BoucWen().simulate(u))
     y = y + noise * np.random.default_rng(seed).standard_normal(len(u))

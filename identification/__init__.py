@@ -2,7 +2,7 @@
 
     from identification import identify
     model = identify("sine_1hz.csv", "sweep_1_100hz.csv")
-    model.write("params.toml")
+    model.write("params.toml")          # identification/params.py: the parameter file
 
 Imports are lazy (PEP 562) so that `pmp --help` does not load numba.
 """
@@ -14,9 +14,9 @@ _EXPORTS = {
     "ARXRLS": "rls", "frequency_response_error": "rls",
     "RBWIdentification": "fit", "identify": "fit", "load_parameters": "fit",
     "fit_bouc_wen": "fit", "fit_inverse_bouc_wen": "fit", "fit_prandtl_ishlinskii": "fit",
-    "fit_quality": "fit", "format_validation": "fit", "BW_BOUNDS": "fit", "IBW_BOUNDS": "fit",
-    "Recording": "data", "load_recording": "data", "identification_sine": "data",
-    "swept_sine": "data", "sine": "data",
+    "fit_quality": "fit", "BW_BOUNDS": "fit", "IBW_BOUNDS": "fit",
+    "fmu_parameters": "params", "format_validation": "report", "summary": "report",
+    "Recording": "data", "load_recording": "data",
 }
 
 __all__ = sorted(_EXPORTS)

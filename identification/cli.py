@@ -86,8 +86,10 @@ def run_identify(args, out=None):
     """Handler of `identify`; returns the exit code (0 ok, 2 bad input)."""
     out = out or sys.stdout
     try:
+        # numba, scipy and the master load only when the command runs (`pmp --help` stays fast)
         from .data import classify, load_recording
-        from .fit import RBWIdentification, format_validation
+        from .fit import RBWIdentification
+        from .report import format_validation
 
         cols = _columns(args.column)
         signals = _signals(getattr(args, "signals", None))

@@ -1,8 +1,8 @@
 """Cross-mutation-based two-population differential evolution (CMTPDE), paper section 2.2.
 
-The paper's equations (4)-(10) are images missing from its text; the algorithm below is the
-reconstruction of DESIGN.md, with the details the text leaves open chosen as documented in
-docs/identification.md:
+The paper's equations (4)-(10) are images missing from its text; the algorithm below is a
+reconstruction from its step list, with the details the text leaves open chosen as documented in
+docs/identification.md ("CMTPDE as reconstructed"):
 
     (a) two populations P1, P2 of D individuals each, Gmax generations, exchange every K;
     (b) both initialised uniformly in [Pmin, Pmax]  (eq. 4: Pmin + rand(D, Np)*(Pmax - Pmin));

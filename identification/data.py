@@ -1,17 +1,21 @@
-"""Recordings for identification: the core's loader and validator, plus the paper's excitations.
+"""Recordings for identification: the core's loader and validator, plus what only the fit needs.
 
 Loading and the checks live in the model core (`fmus/pmp_model/recording.py`) because the DAQ
-FMU ships them; this module adds what only identification needs: the standard excitation
-signals, a stricter minimum length, and telling a 1 Hz identification sine from a swept sine.
+FMU ships them; this module adds a stricter minimum length, arrays given in place of a file, and
+telling a 1 Hz identification sine from a swept sine. The excitation signals themselves are the
+master's reference generators (`cosim.references.Sine`, `Chirp`); which ones the experiments use
+is `pmp/experiments.py`'s (docs/identification.md).
 """
+import os
+
 import numpy as np
 
 from fmus.pmp_model.recording import (DEFAULT_COLUMNS, DT, Recording, load_recording as _load,
                                       read_csv, read_mat, validate, write_csv)
 
 __all__ = ["DEFAULT_COLUMNS", "DT", "Recording", "load_recording", "read_csv", "read_mat",
-           "validate", "write_csv", "identification_sine", "swept_sine", "sine",
-           "first_period_samples", "dominant_frequency", "classify"]
+           "validate", "write_csv", "as_recording", "first_period_samples", "dominant_frequency",
+           "classify"]
 
 MIN_SAMPLES = 1000  # 0.1 s: less cannot hold a period of the slowest excitation worth fitting
 
@@ -23,32 +27,26 @@ def load_recording(path, columns=None, dt=DT, dt_rtol=1e-3, min_samples=MIN_SAMP
                  check_input=check_input)
 
 
-# ---- excitations (section 2.2 and 2.3) --------------------------------------------------------
-# The master's reference generators (cosim/references.py) are the one definition of these signals:
-# the same formulas, sampled at t = k*dt, so a scenario that drives the virtual platform with
-# `kind = "sine"` or `"chirp"` feeds it exactly the input these functions return. (The phase
-# -pi/2 is the 1.5*pi of the paper's u, modulo 2*pi.) Imported when called: identification.data
-# should not load the master.
-def sine(frequency, duration, amplitude=18.0, offset=18.0, dt=DT):
-    """u = A*sin(2*pi*f*t - pi/2) + offset: starts at its minimum (0 V for the defaults)."""
-    from cosim.references import Sine
-    n = int(round(duration / dt))
-    return (np.arange(n) * dt,
-            Sine(amplitude=amplitude, frequency=frequency, offset=offset).sample(n, dt))
-
-
-def identification_sine(duration=3.0, dt=DT):
-    """The paper's BW identification input u = 18 sin(2 pi t + 1.5 pi) + 18 V."""
-    return sine(1.0, duration, dt=dt)
-
-
-def swept_sine(f0=1.0, f1=100.0, duration=5.0, amplitude=18.0, offset=18.0, dt=DT):
-    """Linear sweep f0..f1 Hz over `duration` for the RLS of the linear block (section 2.3)."""
-    from cosim.references import Chirp
-    n = int(round(duration / dt))
-    ref = Chirp(amplitude=amplitude, frequency=f0, frequency_end=f1, offset=offset,
-                duration=duration)
-    return np.arange(n) * dt, ref.sample(n, dt)
+def as_recording(data, name):
+    """A Recording from a Recording, a file path, or (u, y) / (t, u, y) arrays (t = k*DT if absent)."""
+    if isinstance(data, Recording):
+        return data
+    if isinstance(data, (str, os.PathLike)):
+        return load_recording(data)
+    try:
+        arrays = [np.asarray(a, float) for a in data]
+    except TypeError:
+        raise ValueError(f"{name}: expected a Recording, a file path or (u, y) arrays") from None
+    if len(arrays) == 2:
+        u, y = arrays
+        t = np.arange(len(u)) * DT
+    elif len(arrays) == 3:
+        t, u, y = arrays
+    else:
+        raise ValueError(f"{name}: expected (u, y) or (t, u, y), got {len(arrays)} arrays")
+    if u.shape != y.shape or u.ndim != 1:
+        raise ValueError(f"{name}: u and y must be 1-D of equal length ({u.shape}, {y.shape})")
+    return Recording(t, u, y, source=name)
 
 
 # ---- inspection ----------------------------------------------------------------------------

@@ -7,6 +7,7 @@ identification does not change.
 """
 import numpy as np
 
+from cosim import Scenario, run
 from fmus.pmp_model.recording import Recording, validate
 
 from .data import DT, MIN_SAMPLES
@@ -37,7 +38,6 @@ def record_scenario(path, build_dir=None, signals=None, min_samples=MIN_SAMPLES)
     pass the checks a file gets from `identification.data.load_recording`: the same minimum
     length (MIN_SAMPLES), the 1e-4 s sample interval, finite values, a non-constant input.
     """
-    from cosim import Scenario, run
     sc = Scenario.load(path, build_dir=build_dir)
     if signals:
         missing = [k for k in ("u", "y") if k not in signals]

@@ -6,9 +6,10 @@ from scipy.optimize import OptimizeResult
 from fmus.pmp_model.bouc_wen import BW_DEFAULTS, IBW_DEFAULTS, BoucWen, InverseBoucWen
 from fmus.pmp_model.linear import LinearBlock
 from identification.cmtpde import CMTPDESolver, cmtpde
-from identification.data import identification_sine, swept_sine
 from identification.fitness import BoucWenFitness, InverseBoucWenFitness
 from identification.rls import ARXRLS, frequency_response_error
+
+from .excitations import ident_sine, sweep
 
 P_BW = np.array(list(BW_DEFAULTS.values()))
 P_IBW = np.array(list(IBW_DEFAULTS.values()))
@@ -124,7 +125,7 @@ def test_cmtpde_workers_map_like():
 # ---- fitness --------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def sine_data():
-    _, u = identification_sine(1.0)
+    _, u = ident_sine(1.0)
     w = BoucWen().simulate(u)
     y = LinearBlock.second_order().simulate(w)
     return u, w, y
@@ -164,7 +165,7 @@ def test_fitness_vectorized_and_unbounded(sine_data):
 # ---- RLS ---------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def sweep_data():
-    _, u = swept_sine(duration=2.0)
+    _, u = sweep(1.0, 100.0, 2.0)
     w = BoucWen().simulate(u)
     G = LinearBlock.second_order(1500.0, 0.7)
     return w, G.copy().simulate(w), G
@@ -193,7 +194,7 @@ def test_rls_noise_bias_removed_by_instrumental_variables(sweep_data):
 
 
 def test_rls_forgetting_tracks_a_change():
-    _, u = swept_sine(duration=2.0)
+    _, u = sweep(1.0, 100.0, 2.0)
     w = BoucWen().simulate(u)
     G1, G2 = LinearBlock.second_order(1500.0, 0.7), LinearBlock.second_order(1000.0, 0.5)
     y = np.concatenate([G1.simulate(w[:10000]), G2.simulate(w[10000:])])

@@ -5,7 +5,9 @@ import scipy.io
 
 from fmus.pmp_model.recording import load_recording as core_load
 from identification.data import (classify, dominant_frequency, first_period_samples,
-                                 identification_sine, load_recording, sine, swept_sine, write_csv)
+                                 load_recording, write_csv)
+
+from .excitations import ident_sine, ident_sweep, sine
 
 N = 2000
 
@@ -130,27 +132,14 @@ def test_bad_mat_and_files(tmp_path):
         load_recording(csv_file(tmp_path), columns={"x": "t"})
 
 
-def test_excitations_and_inspection():
-    t, u = identification_sine(3.0)
+def test_inspection_of_the_excitations():
+    t, u = ident_sine(3.0)
     assert len(u) == 30000 and u[0] == pytest.approx(0.0, abs=1e-12)
     assert u.max() == pytest.approx(36.0, abs=1e-6)
     assert first_period_samples(u) == pytest.approx(10000, abs=2)
     assert dominant_frequency(u) == pytest.approx(1.0, rel=0.01)
     assert dominant_frequency(sine(50.0, 0.5)[1]) == pytest.approx(50.0, rel=0.01)
-    ts, us = swept_sine()
+    ts, us = ident_sweep()
     from fmus.pmp_model.recording import Recording
     assert classify(Recording(t, u, u)) == "sine"
     assert classify(Recording(ts, us, us)) == "sweep"
-
-
-def test_excitations_are_the_master_references():
-    """One definition of the excitations: the master's generators, sample for sample."""
-    from cosim.references import Chirp, Sine
-    t, u = identification_sine(3.0)
-    assert np.array_equal(t, np.arange(30000) * 1e-4)
-    assert np.array_equal(u, Sine(amplitude=18, frequency=1).sample(30000, 1e-4))
-    _, u = sine(50.0, 0.5, amplitude=5.0, offset=7.0)
-    assert np.array_equal(u, Sine(amplitude=5, frequency=50, offset=7).sample(5000, 1e-4))
-    ts, us = swept_sine(1.0, 100.0, 5.0)
-    ref = Chirp(amplitude=18, frequency=1, frequency_end=100, duration=5.0)
-    assert np.array_equal(us, ref.sample(50000, 1e-4)) and len(ts) == 50000

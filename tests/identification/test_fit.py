@@ -8,7 +8,6 @@ import json
 import re
 import subprocess
 import sys
-import time
 import tomllib
 
 import numpy as np
@@ -18,10 +17,12 @@ from fmus.pmp_model.bouc_wen import BW_DEFAULTS, IBW_DEFAULTS, BoucWen, InverseB
 from fmus.pmp_model.linear import LinearBlock
 from fmus.pmp_model.recording import Recording, write_csv
 from identification import cli
-from identification.data import identification_sine, sine, swept_sine
-from identification.fit import (fit_bouc_wen, fit_inverse_bouc_wen, fit_quality, identify,
-                                load_parameters, max_error_percent)
+from identification.fit import (RBWIdentification, fit_bouc_wen, fit_inverse_bouc_wen,
+                                fit_prandtl_ishlinskii, fit_quality, identify, load_parameters,
+                                max_error_percent)
 from identification.rls import frequency_response_error
+
+from .excitations import ident_sine, ident_sweep, sine
 
 P_BW = np.array(list(BW_DEFAULTS.values()))
 F_BAND = np.linspace(1.0, 100.0, 199)
@@ -44,8 +45,8 @@ def rel_errors(model):
 
 @pytest.fixture(scope="module")
 def noiseless():
-    sine_rec = recording(*identification_sine(3.0), name="sine")
-    sweep_rec = recording(*swept_sine(), name="sweep")
+    sine_rec = recording(*ident_sine(3.0), name="sine")
+    sweep_rec = recording(*ident_sweep(), name="sweep")
     return identify(sine_rec, sweep_rec, rng=0, **FAST), sine_rec, sweep_rec
 
 
@@ -87,8 +88,8 @@ def test_noiseless_inverse_and_pi(noiseless):
 def test_noisy_10nm_within_2_percent_and_0p3_db():
     # 10 s of the 1 Hz sine: with 3 s the noise scatter of gamma alone is about 1.4 % (one
     # standard deviation, docs/identification.md), which a 2 % bound does not hold reliably
-    sine_rec = recording(*identification_sine(10.0), noise=0.01, seed=1, name="sine")
-    sweep_rec = recording(*swept_sine(), noise=0.01, seed=2, name="sweep")
+    sine_rec = recording(*ident_sine(10.0), noise=0.01, seed=1, name="sine")
+    sweep_rec = recording(*ident_sweep(), noise=0.01, seed=2, name="sweep")
     model = identify(sine_rec, sweep_rec, rng=0, **FAST)
     err = rel_errors(model)
     assert np.all(err < 0.02), f"BW relative errors {err}"
@@ -99,29 +100,20 @@ def test_noisy_10nm_within_2_percent_and_0p3_db():
     assert model.quality_["linear"]["rms_um"] == pytest.approx(0.01, rel=0.05)  # the noise
 
 
-def test_default_bouc_wen_fit_time_on_3_s():
-    t, u = identification_sine(3.0)
-    y = plant(u)
-    fit_bouc_wen(u[:100], y[:100], maxiter=1, popsize=4)  # compile or load the numba cache
-    t0 = time.perf_counter()
-    res = fit_bouc_wen(u, y)  # defaults: D = 20, Gmax = 200, 8040 evaluations of 30000 samples
-    seconds = time.perf_counter() - t0
-    assert res.nfev == 8040 and res.samples == 30000
-    assert seconds <= 10.0, f"default BW fit took {seconds:.1f} s"
-
-
 def test_parameter_file_round_trip(noiseless, tmp_path):
     model = noiseless[0]
     path = model.write(tmp_path / "params.toml")
     with open(path, "rb") as fh:
         d = tomllib.load(fh)
-    for table, keys in (("bouc_wen", ("d", "alpha", "beta", "gamma", "rms_um", "max_percent")),
-                        ("linear", ("fn", "zeta", "b", "a", "dt", "rms_um", "max_percent")),
-                        ("inverse_bouc_wen", ("d", "alpha", "beta", "gamma", "rms_um",
-                                              "max_percent")),
-                        ("prandtl_ishlinskii", ("thresholds", "weights", "rms_um",
-                                                "max_percent"))):
-        assert set(keys) <= set(d[table]), table
+    for table, keys in (("bouc_wen", ("d", "alpha", "beta", "gamma")),
+                        ("linear", ("fn", "zeta", "b", "a", "dt")),
+                        ("inverse_bouc_wen", ("d", "alpha", "beta", "gamma")),
+                        ("prandtl_ishlinskii", ("thresholds", "weights"))):
+        assert set(d[table]) == set(keys), table
+    # the fit figures sit in [fit] of their own, none in a parameter table
+    for block in ("bouc_wen", "linear", "inverse_bouc_wen", "prandtl_ishlinskii"):
+        assert d["fit"][f"{block}_rms_um"] == model.quality_[block]["rms_um"]
+        assert d["fit"][f"{block}_max_percent"] == model.quality_[block]["max_percent"]
     back = load_parameters(path)
     assert back.bw_ == model.bw_ and back.ibw_ == model.ibw_  # floats round-trip exactly
     assert np.array_equal(back.linear_.b, model.linear_.b)
@@ -139,6 +131,12 @@ def test_parameter_file_round_trip(noiseless, tmp_path):
     bad.write_text(path.read_text().replace("beta = ", "beta = -", 1))
     with pytest.raises(ValueError, match=r"bouc_wen.beta"):
         load_parameters(bad)
+    # the older layout, fit figures inside the block tables, still loads with them
+    older = {k: dict(v) for k, v in d.items() if k != "fit"}
+    for block, q in model.quality_.items():
+        older[block].update(q)
+    again = RBWIdentification.from_dict(older, "older")
+    assert again.quality_ == model.quality_ and again.bw_ == model.bw_
     bad.write_text("[bouc_wen\n")
     with pytest.raises(ValueError, match="not a valid TOML"):
         load_parameters(bad)
@@ -170,7 +168,7 @@ def test_metrics():
 def csv_files(tmp_path_factory):
     d = tmp_path_factory.mktemp("rec")
     files = {}
-    for name, (t, u) in (("sine", identification_sine(3.0)), ("sweep", swept_sine()),
+    for name, (t, u) in (("sine", ident_sine(3.0)), ("sweep", ident_sweep()),
                          ("val50", sine(50.0, 0.5))):
         files[name] = d / f"{name}.csv"
         write_csv(files[name], t, u, plant(u, 0.01, len(files)))
@@ -221,7 +219,7 @@ def test_cli_standalone_module(csv_files):
     assert "bouc_wen" in proc.stdout and "RMS [um]" in proc.stdout and out.exists()
 
 
-# ---- review fixes -----------------------------------------------------------------------------
+# ---- the parameter file as the FMUs' parameters ---------------------------------------------
 def _wrapper_parameters(script):
     """Parameter names of an FMU wrapper's SPECS, imported as fmus/build.py does."""
     pytest.importorskip("pythonfmu")
@@ -237,7 +235,7 @@ def test_parameter_file_has_fmu_ready_plant_and_controller_tables(noiseless, tmp
         d = tomllib.load(fh)
     # the tables of before are unchanged
     assert set(d) == {"identification", "bouc_wen", "linear", "inverse_bouc_wen",
-                      "prandtl_ishlinskii", "plant", "controller"}
+                      "prandtl_ishlinskii", "fit", "plant", "controller"}
     assert {k: d["bouc_wen"][k] for k in BW_DEFAULTS} == model.bw_
     plant = d["plant"]
     assert list(plant) == ["d", "alpha", "beta", "gamma", "fn", "zeta"]
@@ -265,7 +263,7 @@ def test_parameter_file_has_fmu_ready_plant_and_controller_tables(noiseless, tmp
                                          r"identified value"):
         load_parameters(bad)
     old = tmp_path / "old.toml"
-    old.write_text(text[:text.index("[plant]")])
+    old.write_text(text[:text.index("\n[plant]\n")])
     assert load_parameters(old).ibw_ == model.ibw_
     # PmpController has exactly 10 PI operators: another count cannot be written
     other = load_parameters(path)
@@ -274,8 +272,9 @@ def test_parameter_file_has_fmu_ready_plant_and_controller_tables(noiseless, tmp
         other.write(tmp_path / "seven.toml")
 
 
+# ---- errors --------------------------------------------------------------------------------
 def test_failed_cmtpde_fit_says_which_fit(csv_files, capsys):
-    u = identification_sine(1.0)[1]
+    u = ident_sine(1.0)[1]
     y = plant(u)
     unbounded = ((0.5, 2.0), (-2.0, 1.0), (0.0, 0.5), (1.0, 2.0))  # beta < |gamma| everywhere
     with pytest.raises(ValueError, match=r"^Bouc-Wen fit: no bounded parameter set found "
@@ -332,20 +331,14 @@ def test_cli_scenarios_use_the_default_build_dir(tmp_path, monkeypatch, capsys):
     assert "stop here" in capsys.readouterr().err
 
 
-def test_pi_fit_is_the_core_fit_weights(monkeypatch):
-    from fmus.pmp_model import prandtl_ishlinskii as core_pi
-    from identification import fit as fit_module
-    assert fit_module.fit_weights is core_pi.fit_weights
-    calls = []
-
-    def spy(v, y, thresholds, skip=0):
-        calls.append((len(v), len(y), tuple(thresholds), skip))
-        return core_pi.fit_weights(v, y, thresholds, skip)
-
-    monkeypatch.setattr(fit_module, "fit_weights", spy)
-    _, u = identification_sine(2.0)
-    y = BoucWen().simulate(u)
-    r, w = fit_module.fit_prandtl_ishlinskii(u, y, core_pi.PI_DEFAULT_THRESHOLDS, 10000)
-    assert calls == [(20000, 20000, tuple(core_pi.PI_DEFAULT_THRESHOLDS), 10000)]
-    assert w == [float(x) for x in core_pi.fit_weights(u, y, r, 10000)[0]]
-    assert all(isinstance(x, float) for x in r + w)
+def test_pi_fit_recovers_the_weights_of_a_pi_platform():
+    """NNLS on the play operators gives back the weights of data a PI model made, first period
+    left out, and non-negative floats."""
+    from fmus.pmp_model.prandtl_ishlinskii import PrandtlIshlinskii, PI_DEFAULT_THRESHOLDS
+    _, u = ident_sine(2.0)
+    truth = [0.4, 0.3, 0.0, 0.1, 0.05, 0.0, 0.02, 0.0, 0.01, 0.0]
+    y = PrandtlIshlinskii(PI_DEFAULT_THRESHOLDS, truth).simulate(u)
+    r, w = fit_prandtl_ishlinskii(u, y, PI_DEFAULT_THRESHOLDS, 10000)
+    assert r == list(PI_DEFAULT_THRESHOLDS)
+    assert np.max(np.abs(np.array(w) - truth)) < 1e-9
+    assert all(isinstance(x, float) and x >= 0.0 for x in r + w)

@@ -1,0 +1,75 @@
+"""What the identification shows a person: the parameter table, the validation table (the
+paper's Table 1 layout) and the figure of the measured and modelled loops.
+
+The figures themselves (RMS, MAX error rate) are the model core's (`metrics.error_figures`,
+docs/model.md); the estimator computes them, this module only lays them out.
+"""
+import math
+import os
+
+from .data import dominant_frequency, first_period_samples
+
+
+def summary(model):
+    """Human-readable table of the identified parameters and their fit quality."""
+    q = model.quality_
+    lines = ["block               parameters" + " " * 38 + "RMS [um]  MAX [%]"]
+
+    def row(name, text):
+        qq = q.get(name, {})
+        rm, mx = qq.get("rms_um", math.nan), qq.get("max_percent", math.nan)
+        lines.append(f"{name:<19} {text:<48} {rm:8.4f}  {mx:7.3f}")
+
+    row("bouc_wen", " ".join(f"{k}={v:.5g}" for k, v in model.bw_.items()))
+    row("linear", f"fn={model.fn_:.5g} Hz zeta={model.zeta_:.4g} (ARX {len(model.linear_.a) - 1})")
+    row("inverse_bouc_wen", " ".join(f"{k}={v:.5g}" for k, v in model.ibw_.items()))
+    row("prandtl_ishlinskii", f"{len(model.pi_weights_)} play operators, "
+                              f"r <= {max(model.pi_thresholds_):.3g} V")
+    fit = getattr(model, "fit_", {})
+    if "cost_after_um" in fit:
+        lines.append(f"output-error refinement: RMS {fit['cost_before_um']:.5g} -> "
+                     f"{fit['cost_after_um']:.5g} um over both records, "
+                     f"{fit['iterations']} iterations")
+    for note in getattr(model, "warnings_", ()):
+        lines.append(f"warning: {note}")
+    return "\n".join(lines)
+
+
+def format_validation(rows):
+    """Table 1 layout: frequency, then BW and RBW MAX error rate [%] and RMS error [um]."""
+    by_source = {}
+    for r in rows:
+        by_source.setdefault((r["source"], r["frequency_hz"]), {})[r["method"]] = r
+    out = [f"{'input':<28} {'f [Hz]':>7}  {'BW MAX%':>8} {'BW RMS':>8}  {'RBW MAX%':>8} {'RBW RMS':>8}"]
+    for (src, f), m in by_source.items():
+        bw, rbw = m.get("bw", {}), m.get("rbw", {})
+        out.append(f"{os.path.basename(src)[:28]:<28} {f:7.3g}  {bw.get('max_percent', math.nan):8.3f} "
+                   f"{bw.get('rms_um', math.nan):8.4f}  {rbw.get('max_percent', math.nan):8.3f} "
+                   f"{rbw.get('rms_um', math.nan):8.4f}")
+    return "\n".join(out)
+
+
+def plot_validation(model, recordings, path):
+    """PNG of the measured loops (y against u) with the BW and RBW model loops of `model`."""
+    # matplotlib only here: every other use of identification runs without loading it
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # after use("Agg"): no display needed
+    fig, axes = plt.subplots(1, len(recordings), figsize=(4.2 * len(recordings), 4.0),
+                             squeeze=False)
+    for ax, rec in zip(axes[0], recordings):
+        w, y_model = model.predict(rec.u)
+        k = first_period_samples(rec.u)
+        ax.plot(rec.u[k:], rec.y[k:], "k-", lw=1.6, label="measured")
+        ax.plot(rec.u[k:], w[k:], "C0--", lw=1.0, label="BW")
+        ax.plot(rec.u[k:], y_model[k:], "C3:", lw=1.2, label="RBW")
+        ax.set_title(f"{dominant_frequency(rec.u, rec.dt):.3g} Hz: "
+                     f"{os.path.basename(rec.source)}", fontsize=9)
+        ax.set_xlabel("u [V]")
+        ax.set_ylabel("y [µm]")
+        ax.grid(True, alpha=0.3)
+    axes[0][0].legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
