@@ -1,0 +1,96 @@
+"""What the rig server drives: the virtual platform (sim), a recording (replay) or an NI DAQ
+(rig/nidaqmx_backend.py). One interface, one sample at a time (docs/model.md's timing):
+
+    reset()      fresh run at STC_configure; afterwards output() is y[0]
+    apply(u)     hold u[k] over one sample; returns y[k+1]
+    output()     y now [um]
+    safe()       put 0 V on the output now (stop, deregister, watchdog)
+    wait_tick()  SRT only: None (the server's clock paces) or a callable that waits for the
+                 hardware's next sample clock and returns True if it was late
+    close()
+"""
+from fmus.pmp_model import RBWPlant
+from fmus.pmp_model.recording import DEFAULT_COLUMNS, DT, load_recording
+
+
+class SimBackend:
+    """The model core's RBW plant with every rig effect; defaults are PmpPlant.fmu's."""
+    name = "sim"
+    wait_tick = None
+
+    def __init__(self, parameters):
+        self.parameters = dict(parameters)
+        self.plant = RBWPlant.from_parameters(**self.parameters)
+
+    def describe(self):
+        shown = ", ".join(f"{k}={v!r}" for k, v in sorted(self.parameters.items())) or "PmpPlant.fmu defaults"
+        return f"sim (RBWPlant: {shown})"
+
+    def reset(self):
+        self.plant = RBWPlant.from_parameters(**self.parameters)
+
+    def apply(self, u):
+        self.plant.step(u)
+        return self.plant._y
+
+    def output(self):
+        return self.plant._y
+
+    def safe(self):
+        pass  # the model holds no voltage between samples; the server holds u = 0 V from now on
+
+    def close(self):
+        pass
+
+
+class ReplayBackend:
+    """A recording (CSV or .mat, as PmpDaq.fmu reads it): y[k] is the recorded sample k, whatever
+    u the master sends (u is logged). Past the end the last sample is held."""
+    name = "replay"
+    wait_tick = None
+    KEYS = ("file", "column_t", "column_u", "column_y")
+
+    def __init__(self, options):
+        unknown = set(options) - set(self.KEYS)
+        if unknown:
+            raise ValueError(f"replay: unknown option(s) {sorted(unknown)}; accepted are {', '.join(self.KEYS)}")
+        if not options.get("file"):
+            raise ValueError("replay: give the recording: [replay] file = \"...\" or --set file=PATH")
+        columns = {k: options.get(f"column_{k}", DEFAULT_COLUMNS[k]) for k in ("t", "u", "y")}
+        self.rec = load_recording(options["file"], columns=columns, dt=DT, check_input=False)
+        self.y = self.rec.y.tolist()
+        self.ended = False
+        self.reset()
+
+    def describe(self):
+        return f"replay ({self.rec.source}, {len(self.y)} samples)"
+
+    def reset(self):
+        self.k = 0
+        self.ended = False
+
+    def apply(self, u):
+        if self.k < len(self.y) - 1:
+            self.k += 1
+        else:
+            self.ended = True
+        return self.y[self.k]
+
+    def output(self):
+        return self.y[self.k]
+
+    def safe(self):
+        pass
+
+    def close(self):
+        pass
+
+
+def make_backend(cfg, nidaqmx_module=None):
+    """The backend a checked RigConfig names (its options checked before anything is driven)."""
+    if cfg.backend == "sim":
+        return SimBackend(cfg.sim)
+    if cfg.backend == "replay":
+        return ReplayBackend(cfg.replay)
+    from .nidaqmx_backend import NidaqmxBackend, check_nidaqmx_config
+    return NidaqmxBackend(check_nidaqmx_config(cfg.nidaqmx, cfg), nidaqmx_module)

@@ -1,0 +1,99 @@
+"""`pmp rig serve` and `pmp rig describe` (docs/rig.md).
+
+    pmp rig serve --backend sim|replay|nidaqmx [--host 127.0.0.1] [--port 8080] [--config rig.toml]
+                  [--set NAME=VALUE ...] [--parameters identified.toml] [--watchdog-ms MS]
+                  [--log-dir DIR] [--duration S]
+    pmp rig describe [--host H] [--port P] [--config rig.toml] -o rig.xml
+"""
+import argparse
+import sys
+from pathlib import Path
+
+from fmus.pmp_dcp import PMP_RIG_UUID, slave_description
+from fmus.pmp_model.files import write_text_atomic
+
+from .config import BACKENDS, load_config, rig_options
+
+
+def _say(text):
+    print(f"pmp rig: {text}", file=sys.stderr, flush=True)
+
+
+def serve(args):
+    from .backends import make_backend
+    from .server import RigServer, install_signal_handlers
+    cfg = rig_options(args, load_config(args.config))
+    if args.duration is not None and args.duration <= 0:
+        raise ValueError(f"--duration {args.duration!r}: seconds > 0")
+    backend = make_backend(cfg)
+    try:
+        server = RigServer(cfg, backend, say=_say)
+    except BaseException:
+        backend.close()
+        raise
+    install_signal_handlers(server)
+    _say(f"serving {backend.describe()} as DCP 1.0 slave uuid {PMP_RIG_UUID} on udp "
+         f"{cfg.host}:{cfg.port}; u {cfg.u_min:g}..{cfg.u_max:g} V, watchdog {cfg.watchdog_ms:g} ms, "
+         f"log dir {cfg.log_dir}")
+    server.serve(args.duration)
+    c = server.slave.counters
+    _say(f"stopped: {server.log.runs} run(s), {c.total_dropped()} datagram(s) dropped {c.dropped or ''}, "
+         f"{sum(c.nacked.values())} NACKed, {server.watchdog_fired} watchdog trip(s)")
+    return 0
+
+
+def describe(args):
+    cfg = load_config(args.config)
+    for name in ("host", "port"):
+        v = getattr(args, name)
+        if v is not None:
+            setattr(cfg, name, v)
+    cfg.check()
+    xml = slave_description(cfg.host, cfg.port, u_range=(cfg.u_min, cfg.u_max),
+                            description="pmp-cosim rig server: u [V] in, y [um] out, 10 kHz")
+    out = Path(args.output)
+    if not out.parent.exists():
+        raise FileNotFoundError(f"-o {args.output}: folder {out.parent} does not exist")
+    write_text_atomic(out, xml.decode("utf-8"))
+    print(f"written: {out}")
+    return 0
+
+
+def add_rig_parser(subparsers):
+    p = subparsers.add_parser("rig", help="the rig as a DCP slave: serve it, describe it")
+    sub = p.add_subparsers(dest="rig_command", required=True)
+    s = sub.add_parser("serve", help="serve the rig (sim, replay or an NI DAQ) as a DCP 1.0 slave")
+    s.add_argument("--backend", choices=BACKENDS, default=None, help="default: the config's, else sim")
+    s.add_argument("--host", default=None, help="address to listen on (default 127.0.0.1)")
+    s.add_argument("--port", type=int, default=None, help="UDP control (and DAT) port (default 8080)")
+    s.add_argument("--config", default=None, help="rig.toml (see docs/rig.md)")
+    s.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="a backend option: a plant parameter (sim), file/column_* (replay), a [nidaqmx] key")
+    s.add_argument("--parameters", default=None, help="parameter file whose [plant] table sets the sim plant")
+    s.add_argument("--watchdog-ms", dest="watchdog_ms", type=float, default=None,
+                   help="master silence that stops the rig while running (default 500)")
+    s.add_argument("--log-dir", dest="log_dir", default=None, help="sample log folder (default rig-logs)")
+    s.add_argument("--duration", type=float, default=None, help="stop serving after S seconds")
+    s.set_defaults(func=serve)
+    d = sub.add_parser("describe", help="write the rig's DCP slave description")
+    d.add_argument("--host", default=None)
+    d.add_argument("--port", type=int, default=None)
+    d.add_argument("--config", default=None)
+    d.add_argument("-o", "--output", required=True, help="the .xml file to write")
+    d.set_defaults(func=describe)
+    return p
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="pmp")
+    add_rig_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"pmp rig: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,237 @@
+"""`pmp rig serve`: the rig as a DCP 1.0 slave over UDP_IPv4 (docs/rig.md).
+
+One socket, one thread: DAT u and the STC_do_step after it are read in arrival order (so u[k] is
+applied to step k). The protocol is `fmus.pmp_dcp.Slave`; this module adds what a rig needs
+whatever the master does:
+
+- u is clamped to [u_min, u_max] before the backend sees it (the log keeps both values);
+- watchdog: a master silent for watchdog_ms while the rig runs gets 0 V and ERROR_HANDLING ->
+  ERROR_RESOLVED (NRT: measured on the wall clock to within the poll's precision; SRT: counted in
+  the rig's own samples, so 0 V is out within watchdog_ms plus one sample);
+- one master at a time (a second STC_register gets a NACK), a master silent for release_ms
+  while not running is let go so that the next one can register;
+- every sample applied and measured is written to the rig's own log (rig/log.py).
+
+NRT: one STC_do_step(n) = n samples. SRT: the rig clocks itself at 10 kHz once RUNNING (software
+clock, or the DAQ's sample clock), applies the last u received and sends y after every sample.
+"""
+import signal
+import socket
+import time
+
+from fmus.pmp_dcp import Slave, rig_info
+from fmus.pmp_dcp import pdu as P
+
+from .log import SampleLog
+
+DT = 1e-4
+DRIVING = {P.SYNCHRONIZING, P.SYNCHRONIZED, P.RUNNING, P.COMPUTING, P.COMPUTED, P.SENDING_D}
+
+
+class _Hooks:
+    """The model side of the slave: limits, backend, log."""
+
+    def __init__(self, server):
+        self.s = server
+
+    def configure(self):
+        s = self.s
+        s.backend.reset()
+        s.k, s.u = 0, 0.0
+        path = s.log.start([f"pmp rig: {s.backend.describe()}",
+                            f"master {s.slave.master[0]}:{s.slave.master[1]}, op mode "
+                            f"{P.OP_MODE_NAMES.get(s.slave.op_mode, '?')}, u limits {s.cfg.u_min!r}..{s.cfg.u_max!r} V, "
+                            f"watchdog {s.cfg.watchdog_ms:g} ms, dt {DT} s"])
+        s.log.event(0, 0.0, s.backend.output(), "start")
+        s.say(f"run {s.log.runs}: log {path}")
+
+    def step(self, u_cmd):
+        s = self.s
+        cfg = s.cfg
+        u = cfg.u_max if u_cmd > cfg.u_max else cfg.u_min if u_cmd < cfg.u_min else u_cmd
+        if u != u:  # NaN from a master: the safe value
+            u = 0.0
+        y = s.backend.apply(u)
+        s.log.sample(s.k, u_cmd, u, y)
+        s.k += 1
+        s.u = u
+        return y
+
+    def output(self):
+        return self.s.backend.output()
+
+    def safe(self, reason):
+        s = self.s
+        s.backend.safe()
+        s.slave.u = 0.0
+        s.u = 0.0
+        s.log.event(s.k, 0.0, s.backend.output(), reason)
+
+
+class RigServer:
+    def __init__(self, cfg, backend, say=None):
+        self.cfg, self.backend = cfg, backend
+        self.say = say or (lambda text: None)
+        self.slave = Slave(rig_info(cfg.port), _Hooks(self))
+        self.log = SampleLog(cfg.log_dir)
+        self.k, self.u = 0, 0.0
+        self.stopping = False
+        self.watchdog_fired = 0
+        self.sent_errors = 0
+        self.srt = {"ticks": 0, "misses": 0, "max_late_s": 0.0}
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((cfg.host, cfg.port))
+        except OSError as exc:
+            self.sock.close()
+            raise ValueError(f"cannot listen on udp {cfg.host}:{cfg.port} ({exc.strerror or exc}); "
+                             "choose another --port or --host") from None
+
+    # ---- plumbing ---------------------------------------------------------------------------
+    def _send(self, out):
+        for data, addr in out:
+            try:
+                self.sock.sendto(data, addr)
+            except OSError:
+                self.sent_errors += 1
+
+    def _handle(self, data, addr):
+        self._send(self.slave.handle(data, addr))
+
+    def _recv(self, until, precise):
+        """One datagram before `until` (monotonic s), or None. precise: spin the last 1.5 ms."""
+        sock = self.sock
+        remaining = until - time.monotonic()
+        if remaining > 0.002 or not precise:
+            sock.settimeout(max(remaining - (0.0015 if precise else 0.0), 0.0) or 1e-6)
+            try:
+                return sock.recvfrom(65536)
+            except (socket.timeout, BlockingIOError):
+                if not precise:
+                    return None
+            except OSError:
+                return None
+        sock.setblocking(False)
+        try:
+            while time.monotonic() < until:
+                try:
+                    return sock.recvfrom(65536)
+                except (BlockingIOError, InterruptedError):
+                    pass
+                except OSError:
+                    return None
+        finally:
+            sock.setblocking(True)
+        return None
+
+    # ---- timers -----------------------------------------------------------------------------
+    def _watchdog(self, silent_text):
+        self.watchdog_fired += 1
+        self.say(f"watchdog: {silent_text}; output 0 V, ERROR_RESOLVED")
+        self._send(self.slave.fault(f"watchdog ({silent_text})"))
+        self.slave.last_rx = time.monotonic()
+
+    def _timers(self, now):
+        st = self.slave.state
+        if st == P.ALIVE:
+            return None
+        silent = now - self.slave.last_rx
+        if st in DRIVING:
+            wd = self.cfg.watchdog_ms * 1e-3
+            if silent >= wd:
+                self._watchdog(f"master silent {silent * 1e3:.3f} ms > watchdog_ms {self.cfg.watchdog_ms:g}")
+                return self.slave.last_rx + self.cfg.release_ms * 1e-3
+            return self.slave.last_rx + wd
+        if silent >= self.cfg.release_ms * 1e-3:
+            self.say(f"master {self.slave.master[0]}:{self.slave.master[1]} silent "
+                     f"{silent * 1e3:.0f} ms in {P.state_name(st)}: released")
+            self.log.event(self.k, 0.0, self.backend.output(), f"released in {P.state_name(st)}")
+            self._send(self.slave.release())
+            self.backend.safe()
+            return None
+        return self.slave.last_rx + self.cfg.release_ms * 1e-3
+
+    # ---- loops ------------------------------------------------------------------------------
+    def serve(self, duration=None):
+        end = None if duration is None else time.monotonic() + duration
+        try:
+            while not self.stopping:
+                if self.slave.running_realtime:
+                    self._realtime()
+                    continue
+                now = time.monotonic()
+                if end is not None and now >= end:
+                    break
+                deadline = self._timers(now)
+                until = min(x for x in (deadline, now + 0.25, end) if x is not None)
+                precise = deadline is not None and until == deadline and self.slave.state in DRIVING
+                got = self._recv(until, precise)
+                if got is not None:
+                    self._handle(*got)
+        finally:
+            self.close()
+
+    def _realtime(self):
+        """SRT: the rig's own 10 kHz clock (or the DAQ's), the watchdog counted in samples."""
+        sock, slave, log = self.sock, self.slave, self.log
+        hw = getattr(self.backend, "paced_by_hardware", False)
+        wd_ticks = max(1, round(self.cfg.watchdog_ms * 1e-3 / DT))
+        tick = last_rx_tick = 0
+        last_rx = slave.last_rx
+        t0 = time.monotonic()
+        stats = self.srt
+        sock.setblocking(False)
+        try:
+            while slave.running_realtime and not self.stopping:
+                while True:
+                    try:
+                        data, addr = sock.recvfrom(65536)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:
+                        continue
+                    self._handle(data, addr)
+                if not slave.running_realtime:
+                    break
+                if slave.last_rx != last_rx:
+                    last_rx, last_rx_tick = slave.last_rx, tick
+                elif tick - last_rx_tick > wd_ticks:
+                    self._watchdog(f"master silent {tick - last_rx_tick} samples > watchdog_ms "
+                                   f"{self.cfg.watchdog_ms:g} ({wd_ticks} samples); last master PDU before "
+                                   f"sample {self.k - (tick - last_rx_tick)}")
+                    break
+                self._send(slave.tick())
+                tick += 1
+                if hw:
+                    continue
+                due = t0 + tick * DT
+                now = time.monotonic()
+                late = now - due
+                if late > DT:
+                    stats["misses"] += 1
+                if late > stats["max_late_s"]:
+                    stats["max_late_s"] = late
+                while time.monotonic() < due:
+                    pass
+        finally:
+            sock.setblocking(True)
+            stats["ticks"] += tick
+            elapsed = time.monotonic() - t0
+            log.event(self.k, self.u, self.backend.output(),
+                      f"srt end: {tick} samples in {elapsed:.6f} s, {stats['misses']} late by more "
+                      f"than one sample, max late {stats['max_late_s'] * 1e6:.0f} us")
+
+    def close(self):
+        try:
+            self.backend.safe()
+            self.backend.close()
+        finally:
+            self.log.close()
+            self.sock.close()
+
+
+def install_signal_handlers(server):
+    def stop(signum, frame):
+        server.stopping = True
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, stop)
