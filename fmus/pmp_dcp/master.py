@@ -21,7 +21,11 @@ SLAVE_ID = 1
 
 
 class DcpMasterError(RuntimeError):
-    pass
+    """kind: timeout, refused, nack, error_state, malformed, unexpected or socket."""
+
+    def __init__(self, message, kind):
+        super().__init__(message)
+        self.kind = kind
 
 
 def local_address_for(host, port):
@@ -41,6 +45,7 @@ class DcpMaster:
         self.op_mode, self.timeout, self.u_vr, self.y_vr = op_mode, float(timeout), u_vr, y_vr
         self.name, self.resolution = name, resolution
         self.sock = None
+        self.dead = False   # no point in saying goodbye: the rig timed out or is gone
         self.seq = 0
         self.dat_seq = 0
         self.y_seq = None
@@ -54,8 +59,9 @@ class DcpMaster:
     def where(self):
         return f"{self.name}: rig at {self.host}:{self.port}"
 
-    def fail(self, what):
-        raise DcpMasterError(f"{self.where}: {what}")
+    def fail(self, what, kind="unexpected"):
+        self.dead = self.dead or kind in ("timeout", "refused", "socket")
+        raise DcpMasterError(f"{self.where}: {what}", kind)
 
     # ---- socket -----------------------------------------------------------------------------
     def open(self):
@@ -66,7 +72,7 @@ class DcpMaster:
             # connected: only the rig's datagrams reach us, and a dead rig's ICMP errors do
             s.connect((self.host, self.port))
         except OSError as exc:
-            self.fail(f"cannot open a UDP socket to it ({exc.strerror or exc})")
+            self.fail(f"cannot open a UDP socket to it ({exc.strerror or exc})", "socket")
         self.sock = s
         self.local = s.getsockname()
 
@@ -79,7 +85,8 @@ class DcpMaster:
         try:
             self.sock.send(data)
         except OSError as exc:
-            self.fail(f"sending failed ({exc.strerror or exc})")
+            self.fail(f"sending failed ({exc.strerror or exc})", "refused" if isinstance(
+                exc, ConnectionRefusedError) else "socket")
 
     def _request(self, type_id, *fields):
         seq = self.seq
@@ -91,16 +98,16 @@ class DcpMaster:
     def _recv(self, deadline, what):
         remaining = deadline - time.monotonic()
         if remaining <= 0:
-            self.fail(f"timeout: no reply within {self.timeout * 1e3:.0f} ms while waiting for {what}")
+            self.fail(f"timeout: no reply within {self.timeout * 1e3:.0f} ms while waiting for {what}", "timeout")
         self.sock.settimeout(remaining)
         try:
             return self.sock.recv(65536)
         except socket.timeout:
-            self.fail(f"timeout: no reply within {self.timeout * 1e3:.0f} ms while waiting for {what}")
+            self.fail(f"timeout: no reply within {self.timeout * 1e3:.0f} ms while waiting for {what}", "timeout")
         except ConnectionRefusedError:
-            self.fail(f"connection refused (nothing listens there any more) while waiting for {what}")
+            self.fail(f"connection refused (nothing listens there any more) while waiting for {what}", "refused")
         except OSError as exc:
-            self.fail(f"receive failed ({exc.strerror or exc}) while waiting for {what}")
+            self.fail(f"receive failed ({exc.strerror or exc}) while waiting for {what}", "socket")
 
     def _expect(self, what, acks, target=None, passing=(), want_dat=False, deadline=None):
         """Receive until every ack in acks, the target state and (want_dat) one DAT y arrived."""
@@ -111,7 +118,7 @@ class DcpMaster:
             try:
                 msg = P.decode(data)
             except P.PduError as exc:
-                self.fail(f"malformed reply ({exc}) while waiting for {what}")
+                self.fail(f"malformed reply ({exc}) while waiting for {what}", "malformed")
             t = msg.type
             if t == P.RSP_ACK:
                 if msg.resp_seq not in acks:
@@ -119,11 +126,11 @@ class DcpMaster:
                 acks.discard(msg.resp_seq)
             elif t == P.RSP_NACK:
                 self.fail(f"NACK {P.error_name(msg.error_code)} for seq {msg.resp_seq} "
-                          f"(expected seq {msg.exp_seq}) while waiting for {what}")
+                          f"(expected seq {msg.exp_seq}) while waiting for {what}", "nack")
             elif t == P.NTF_STATE_CHANGED:
                 self.state = msg.state_id
                 if msg.state_id in (P.ERROR_HANDLING, P.ERROR_RESOLVED):
-                    self.fail(f"rig entered {P.state_name(msg.state_id)} while waiting for {what}")
+                    self.fail(f"rig entered {P.state_name(msg.state_id)} while waiting for {what}", "error_state")
                 if msg.state_id == target:
                     target = None
                 elif msg.state_id not in passing:
@@ -140,7 +147,7 @@ class DcpMaster:
         """Store y from a DAT PDU; True if one was wanted (False: counted as extra)."""
         if msg.data_id != DATA_ID_OUT or len(msg.payload) != 8:
             self.fail(f"malformed DAT_input_output (data_id {msg.data_id}, {len(msg.payload) + 5} bytes; "
-                      f"expected data_id {DATA_ID_OUT}, 13 bytes) while waiting for {what}")
+                      f"expected data_id {DATA_ID_OUT}, 13 bytes) while waiting for {what}", "malformed")
         if self.y_seq is not None and msg.seq != (self.y_seq + 1) & 0xFFFF:
             if self.op_mode == P.OP_NRT:
                 self.fail(f"DAT y out of sequence (seq {msg.seq}, expected {(self.y_seq + 1) & 0xFFFF}) "
@@ -186,12 +193,13 @@ class DcpMaster:
         self.dat_seq = (seq + 1) & 0xFFFF
         self._send(P.encode_dat(seq, DATA_ID_IN, (u,)))
 
-    def step(self, u):
-        """One sample: u held over it; returns y after it (NRT: lockstep; SRT: the rig's next y)."""
+    def step(self, u, steps=1):
+        """u held over `steps` samples; returns y after them (NRT: STC_do_step(steps) in lockstep;
+        SRT: the rig clocks itself, this returns its newest y once a new one has come)."""
         deadline = time.monotonic() + self.timeout
         self.send_u(u)
         if self.op_mode == P.OP_NRT:
-            seq = self._request(P.STC_DO_STEP, P.RUNNING, 1)
+            seq = self._request(P.STC_DO_STEP, P.RUNNING, steps)
             self._expect("STC_do_step -> COMPUTED", {seq}, P.COMPUTED, (P.COMPUTING,), deadline=deadline)
             seq = self._request(P.STC_SEND_OUTPUTS, P.COMPUTED)
             self._expect("STC_send_outputs -> RUNNING + DAT y", {seq}, P.RUNNING, (P.SENDING_D,), True,
@@ -211,17 +219,17 @@ class DcpMaster:
                 except (BlockingIOError, InterruptedError):
                     return
                 except OSError as exc:
-                    self.fail(f"receive failed ({exc.strerror or exc})")
+                    self.fail(f"receive failed ({exc.strerror or exc})", "socket")
                 try:
                     msg = P.decode(data)
                 except P.PduError as exc:
-                    self.fail(f"malformed PDU from the rig ({exc})")
+                    self.fail(f"malformed PDU from the rig ({exc})", "malformed")
                 if msg.type == P.DAT_INPUT_OUTPUT:
                     self._take_dat(msg, "the rig's next DAT y")
                 elif msg.type == P.NTF_STATE_CHANGED:
                     self.state = msg.state_id
                     if msg.state_id in (P.ERROR_HANDLING, P.ERROR_RESOLVED):
-                        self.fail(f"rig entered {P.state_name(msg.state_id)} while running")
+                        self.fail(f"rig entered {P.state_name(msg.state_id)} while running", "error_state")
         finally:
             self.sock.setblocking(True)
 
