@@ -6,11 +6,14 @@ project. pythonfmu writes neither units nor ModelStructure dependencies nor Init
 (FMI-NOTES: issue #131); `complete_model_description` adds them from the scripts' own `SPECS` and
 `DEPENDENCIES`, so `fmpy validate` reports no problem.
 """
+import hashlib
 import importlib
+import os
 import shutil
 import sys
 import tempfile
 import zipfile
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -18,7 +21,6 @@ HERE = Path(__file__).resolve().parent
 CORE = HERE / "pmp_model"
 WRAPPERS = HERE / "wrappers"
 GLUE = WRAPPERS / "pmp_fmi_glue.py"
-DEFAULT_OUT = Path("build") / "fmus"
 
 # name -> (script, build options). Script module names are unique (pythonfmu issue #228).
 FMUS = {
@@ -26,6 +28,7 @@ FMUS = {
     "PmpController": (WRAPPERS / "pmp_controller_fmu.py",
                       {"canHandleVariableCommunicationStepSize": False}),
     "PmpDaq": (WRAPPERS / "pmp_daq_fmu.py", {"canHandleVariableCommunicationStepSize": True}),
+    "PmpBridge": (WRAPPERS / "pmp_bridge_fmu.py", {"canHandleVariableCommunicationStepSize": True}),
 }
 
 # Unit definitions in SI base-unit exponents (FMI 2.0 section 2.2.2). "um" is the ASCII spelling
@@ -118,19 +121,20 @@ def _rewrite_zip(fmu_path, member, data):
     tmp.replace(fmu_path)
 
 
-def build_fmu(name, out_dir=DEFAULT_OUT):
-    """Build one FMU of FMUS into out_dir; returns its path."""
+def build_fmu(name, out_dir=None):
+    """Build one FMU of FMUS into out_dir (default: default_build_dir()); returns its path."""
     from pythonfmu.builder import FmuBuilder
 
     script, options = FMUS[name]
     module = _wrapper_module(script)
-    out_dir = Path(out_dir)
+    out_dir = Path(out_dir) if out_dir else default_build_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="pmp_build_") as tmp:
-        # copy the core without caches: the FMU's resources hold sources only
-        core = Path(tmp) / "pmp_model"
+        # copy the core (and the DCP codec, RIG's, for PmpBridge) without caches: sources only
+        core, dcp = Path(tmp) / "pmp_model", Path(tmp) / "pmp_dcp"
         shutil.copytree(CORE, core, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-        fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=[core, GLUE],
+        shutil.copytree(HERE / "pmp_dcp", dcp, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=[core, dcp, GLUE],
                                    canGetAndSetFMUstate=True, canSerializeFMUstate=True, **options)
     with zipfile.ZipFile(fmu) as z:
         xml = z.read("modelDescription.xml")
@@ -139,6 +143,61 @@ def build_fmu(name, out_dir=DEFAULT_OUT):
     return Path(fmu)
 
 
-def build_all(out_dir=DEFAULT_OUT, names=None):
+def build_all(out_dir=None, names=None):
     """Build every FMU (or those named); returns {name: path}."""
     return {n: build_fmu(n, out_dir) for n in (names or FMUS)}
+
+
+# ---- the one build folder ---------------------------------------------------------------------
+def _sources():
+    """What an FMU is made of: every .py under fmus/ (the shipped packages, the wrapper scripts
+    and this file)."""
+    return sorted(HERE.rglob("*.py"))
+
+
+def sources_digest():
+    """SHA-256 (hex) of the sources (_sources), names and contents."""
+    h = hashlib.sha256()
+    for p in _sources():
+        h.update(p.relative_to(HERE).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def package_version():
+    """The installed pmp-cosim version (pyproject.toml)."""
+    try:
+        return version("pmp-cosim")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "0+unknown"
+
+
+def default_build_dir():
+    """Where the FMUs are built and looked for: $PMP_BUILD_DIR, else a cache folder in the user's
+    home keyed by the package version and the sources' digest,
+    ~/.cache/pmp-cosim/fmus-<version>-<digest[:12]> ($XDG_CACHE_HOME in place of ~/.cache).
+    It never depends on the current folder."""
+    env = os.environ.get("PMP_BUILD_DIR")
+    if env:
+        return Path(env).expanduser().absolute()
+    cache = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    key = f"fmus-{package_version()}-{sources_digest()[:12]}"
+    return Path(cache).expanduser().absolute() / "pmp-cosim" / key
+
+
+def ensure_fmus(names=None, build_dir=None, quiet=False):
+    """Build those of the FMUs `names` (default: all of FMUS) that are missing from build_dir
+    (default: default_build_dir()) or older than their sources; returns the build folder.
+    Only the FMUs named are built: a command builds what it runs and nothing else."""
+    build_dir = Path(build_dir) if build_dir else default_build_dir()
+    names = list(FMUS if names is None else names)
+    unknown = [n for n in names if n not in FMUS]
+    if unknown:
+        raise ValueError(f"unknown FMU {unknown[0]!r}; accepted: {', '.join(FMUS)}")
+    newest = max(p.stat().st_mtime for p in _sources())
+    stale = [n for n in names if not (build_dir / f"{n}.fmu").exists()
+             or (build_dir / f"{n}.fmu").stat().st_mtime < newest]
+    if stale:
+        if not quiet:
+            print(f"building {', '.join(stale)} into {build_dir} ...", file=sys.stderr, flush=True)
+        build_all(build_dir, stale)
+    return build_dir

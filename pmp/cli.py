@@ -1,76 +1,123 @@
 """`pmp`: the command line, a thin layer over the Python API of each floor.
 
-    pmp build [--out DIR]          the FMUs (default build/fmus/)
-    pmp tune [--out FILE]          the fair tuning of every feedback controller (frozen as data)
-    pmp run SCENARIO ...           one scenario through the master
+    pmp build [-o DIR]             the FMUs (default: the build folder, see below)
+    pmp tune [-o FILE]             the fair tuning of every feedback controller (frozen as data)
+    pmp run SCENARIO [-o DIR] ...  one scenario through the master
     pmp check [DIR] [--json]       every scenario's expectations (for CI)
-    pmp compare [--json]           the paper's tracking matrix, Tables 1-3 and figures
-    pmp identify DATA ...          parameters from recorded data
-    pmp pipeline                   record, identify, build the controllers, compare
+    pmp compare [-o DIR] [--json]  the paper's tracking matrix, Tables 1-3 and figures
+    pmp identify DATA [-o FILE]    parameters from recorded data
+    pmp pipeline [-o DIR]          record, identify, build the controllers, compare
+    pmp sweep SCENARIO [-o DIR]    grid and Monte Carlo runs of a scenario (Dask)
+
+-o/--out is the output FOLDER of the commands that write a set of files (build, run, compare,
+pipeline, sweep) and the output FILE of those that write one file (tune, identify).
+FMUs are built, when missing or older than their sources, into $PMP_BUILD_DIR, else
+~/.cache/pmp-cosim/fmus-<version>-<digest> (never the current folder); a command builds only
+the FMUs it runs.
 """
 import argparse
 import sys
+import tomllib
 from pathlib import Path
+
+from cosim.cli import add_check_parser, add_run_parser
+from cosim.errors import FMUError
+from fmus.build import FMUS, build_all, default_build_dir, ensure_fmus, package_version
+from identification.cli import add_identify_parser
+from pmp.paper import add_compare_parser
+from pmp.pipeline import add_pipeline_parser
+from pmp.sweep import add_sweep_parser
+from pmp.tuning import gains_only, tune_all, write_gains
+
+BUILD_DIR_HELP = "$PMP_BUILD_DIR, else ~/.cache/pmp-cosim/fmus-<version>-<digest>"
 
 
 def _build(args):
-    from fmus.build import build_all
-    for name, path in build_all(args.out).items():
+    for name, path in build_all(args.out or default_build_dir()).items():
         print(f"{name}: {path}")
     return 0
 
 
 def _tune(args):
-    from pmp.tuning import tune_all, write_gains
     gains = tune_all()
     for mode, values in gains.items():
-        print(f"{mode:9s} " + "  ".join(f"{k}={v:.6g}" for k, v in values.items()))
-    print(f"written: {write_gains(gains, args.out)}")
+        shown = {**gains_only({mode: values})[mode],
+                 **{f"tuning_{k}": v for k, v in values["tuning"].items()}}
+        print(f"{mode:9s} " + "  ".join(f"{k}={v:.6g}" for k, v in shown.items()))
+    print(f"written: {write_gains(gains, *([args.out] if args.out else []))}")
     return 0
 
 
-def _with_fmus(handler):
-    """run/check/identify: build our FMUs first when they are missing or stale, in the build
-    folder the command will look in (--build-dir, else $PMP_BUILD_DIR, else build/fmus)."""
+def fmus_named(paths):
+    """The project FMUs (fmus.build.FMUS names) that the scenario files under `paths` (files or
+    folders; only .toml files count) name in their [[fmu]] tables."""
+    files = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            files += sorted(p.rglob("*.toml"))
+        elif p.suffix == ".toml" and p.is_file():
+            files.append(p)
+    named = set()
+    for f in files:
+        try:
+            data = tomllib.loads(f.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+            continue  # the scenario loader reports it, with its file and line
+        entries = data.get("fmu", [])
+        for entry in entries if isinstance(entries, list) else []:
+            path = entry.get("path") if isinstance(entry, dict) else None
+            if isinstance(path, str):
+                named.add(Path(path).stem)
+    return [n for n in FMUS if n in named]
+
+
+def _with_fmus(handler, scenario_paths):
+    """run/check/identify: build the project FMUs that their scenarios name (only those), when
+    missing or stale, in the one build folder (--build-dir, else the default); the command then
+    looks there."""
     def wrapped(args):
-        import os
-        from pmp.paper import ensure_fmus
-        given = getattr(args, "build_dir", None) or os.environ.get("PMP_BUILD_DIR")
-        if not given:
-            ensure_fmus(Path("build") / "fmus")
-        elif not Path(given).exists():
-            raise FileNotFoundError(f"--build-dir / PMP_BUILD_DIR {given}: no such folder "
-                                    "(run `pmp build --out` there first)")
+        needed = fmus_named(scenario_paths(args))
+        build_dir = Path(args.build_dir) if args.build_dir else default_build_dir()
+        if needed:
+            ensure_fmus(needed, build_dir)
+        args.build_dir = str(build_dir)
         return handler(args)
     return wrapped
 
 
+SCENARIO_ARGS = {
+    "run": lambda a: [a.scenario],
+    "check": lambda a: [a.directory],
+    "identify": lambda a: [p for p in [*a.data, *a.validate] if str(p).endswith(".toml")],
+    "sweep": lambda a: [a.scenario],
+}
+
+
 def make_parser():
     parser = argparse.ArgumentParser(prog="pmp", description=__doc__.split("\n\n")[0],
+                                     epilog=__doc__.split("\n\n", 2)[2],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser.add_argument("--version", action="version", version=f"pmp-cosim {package_version()}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("build", help="build PmpPlant.fmu, PmpController.fmu, PmpDaq.fmu")
-    p.add_argument("--out", default=str(Path("build") / "fmus"), help="output folder (default build/fmus)")
+    p = sub.add_parser("build", help="build PmpPlant.fmu, PmpController.fmu, PmpDaq.fmu",
+                       description="Build the project's FMUs (pythonfmu) with complete model "
+                                   "descriptions.")
+    p.add_argument("-o", "--out", metavar="DIR", help=f"output folder (default: {BUILD_DIR_HELP})")
     p.set_defaults(func=_build)
 
-    from pmp.tuning import GAINS_FILE
-    p = sub.add_parser("tune", help="tune every feedback controller by the one documented procedure")
-    p.add_argument("--out", default=str(GAINS_FILE), help=f"gains file (default {GAINS_FILE})")
+    p = sub.add_parser("tune", help="tune every feedback controller by the one documented procedure",
+                       description="Tune the feedback gains of every controller by pmp.tuning's "
+                                   "procedure and write them as the frozen gains file.")
+    p.add_argument("-o", "--out", metavar="FILE",
+                   help="gains file to write (default: scenarios/gains.toml of this project)")
     p.set_defaults(func=_tune)
 
-    from cosim.cli import add_check_parser, add_run_parser
-    for add in (add_run_parser, add_check_parser):
+    for add in (add_run_parser, add_check_parser, add_identify_parser, add_sweep_parser):
         p = add(sub)
-        p.set_defaults(func=_with_fmus(p.get_default("func")))
-
-    from pmp.paper import add_compare_parser, add_pipeline_parser
+        p.set_defaults(func=_with_fmus(p.get_default("func"), SCENARIO_ARGS[p.prog.split()[-1]]))
     add_compare_parser(sub)
     add_pipeline_parser(sub)
-
-    from identification.cli import add_identify_parser
-    p = add_identify_parser(sub)
-    p.set_defaults(func=_with_fmus(p.get_default("func")))
     return parser
 
 
@@ -82,9 +129,12 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"pmp {args.command}: {exc}", file=sys.stderr)
+    except (ValueError, OSError) as exc:  # bad input, named in one line
+        print(f"pmp {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except FMUError as exc:  # an FMU failed while running
+        print(f"pmp {args.command}: error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -1,22 +1,25 @@
-"""The paper's experiments from the scenario files: Tables 1-3 and Figs. 9, 11, 12, 15.
+"""The paper's experiments from the scenario files: Tables 1-3 and Figs. 9, 11-15 (`pmp compare`).
 
-`compare` runs every scenario of scenarios/table1, tracking, fig15 and robustness through the
-master (both FMUs, 10 kHz), prints tables laid out like the paper's with the paper's rig figures
-beside ours, and writes PNG figures. The ranking is reported as measured.
+`Comparison` runs every scenario of scenarios/table1, tracking, fig15 and robustness through the
+master (both FMUs, 10 kHz) and holds the figures; `report` prints tables laid out like the paper's
+with the paper's rig figures beside ours and writes comparison.csv and the PNG figures
+(pmp.figures). The ranking is reported as measured. See docs/results.md.
 """
 import csv
 import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from fmus.pmp_model import MODE_LABELS
-from scenarios.generate import CONTROLLERS, FREQUENCIES
+from cosim import Scenario, run
+from fmus.build import default_build_dir, ensure_fmus
+from fmus.pmp_model.files import atomic_open, check_output_dir
+from pmp.experiments import (CONTROLLERS, FIG15, FMUS, FREQUENCIES, ROBUSTNESS, WAVES,
+                             fig15_file, robustness_file, table1_file, tracking_file)
+from pmp.figures import LABELS, NAMES as FIGURE_NAMES, figures
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
-PAPER_TABLES = SCENARIOS / "paper-tables.csv"  # the paper's Tables 1-3 (a copy of shared/paper-tables.csv)
-LABELS = {**MODE_LABELS, "bw": "BW", "rbw": "RBW"}
+PAPER_TABLES = SCENARIOS / "paper-tables.csv"  # the paper's Tables 1-3
+RESULT_NAMES = ("comparison.csv", *FIGURE_NAMES)  # what report() writes into its folder
 
 
 def read_paper_tables(path=PAPER_TABLES):
@@ -32,24 +35,12 @@ def read_paper_tables(path=PAPER_TABLES):
     return out
 
 
-def ensure_fmus(build_dir):
-    """Build the FMUs if they are missing or older than the sources they are made of."""
-    from fmus.build import CORE, FMUS, WRAPPERS, build_all
-    build_dir = Path(build_dir)
-    fmus = [build_dir / f"{n}.fmu" for n in FMUS]
-    sources = list(CORE.glob("*.py")) + list(WRAPPERS.glob("*.py"))
-    newest = max(p.stat().st_mtime for p in sources)
-    if not all(f.exists() and f.stat().st_mtime >= newest for f in fmus):
-        print(f"building the FMUs into {build_dir} ...", file=sys.stderr)
-        build_all(build_dir)
-
-
 class Comparison:
     """Runs the experiments and holds their figures: rows of dicts, and the recordings."""
 
-    def __init__(self, build_dir="build/fmus", scenarios=SCENARIOS, parameters=None, gains=None,
+    def __init__(self, build_dir=None, scenarios=SCENARIOS, parameters=None, gains=None,
                  progress=False):
-        self.build_dir = Path(build_dir)
+        self.build_dir = Path(build_dir) if build_dir else default_build_dir()
         self.scenarios = Path(scenarios)
         self.parameters = parameters or {}  # {"fmu.variable": value} applied to every run
         self.gains = gains or {}  # {controller: {gain: value}} in place of the files' frozen ones
@@ -58,7 +49,6 @@ class Comparison:
         self.recordings = {}
 
     def _run(self, rel, overrides=None, controller=None):
-        from cosim import Scenario, run
         sc = Scenario.load(self.scenarios / rel, build_dir=self.build_dir)
         gains = {f"controller.{k}": v for k, v in self.gains.get(controller, {}).items()}
         values = {k: v for k, v in {**self.parameters, **gains, **(overrides or {})}.items()
@@ -70,7 +60,7 @@ class Comparison:
     def table1(self, model_parameters=None):
         """BW-only and RBW modelling error at each frequency (the platform against the model)."""
         for f in FREQUENCIES:
-            sc, res = self._run(f"table1/sine_{f}hz.toml", model_parameters)
+            sc, res = self._run(table1_file(f), model_parameters)
             self.recordings[("table1", f)] = res
             for method, actual in (("bw", "model.w"), ("rbw", "model.y")):
                 m = res.metrics(actual=actual, desired="platform.y", span="platform.y")
@@ -78,10 +68,10 @@ class Comparison:
                                       max_error_percent=m.max_percent, rms_error_um=m.rms_um))
 
     def tracking(self, controller_parameters=None):
-        for wave, table in (("sine", 2), ("triangle", 3)):
+        for wave, table in WAVES.items():
             for f in FREQUENCIES:
                 for c in CONTROLLERS:
-                    sc, res = self._run(f"tracking/{wave}_{f}hz_{c}.toml", controller_parameters, c)
+                    sc, res = self._run(tracking_file(wave, f, c), controller_parameters, c)
                     self.recordings[(wave, f, c)] = res
                     m = res.metrics(actual="plant.y")
                     self.rows.append(dict(table=table, waveform=wave, frequency_hz=f, method=c,
@@ -89,11 +79,11 @@ class Comparison:
 
     def extras(self, controller_parameters=None):
         """Fig. 15 and the robustness scenarios: MAX % and RMS of every controller."""
-        for group, names in (("fig15", ("damped_sine", "damped_triangle")),
-                             ("robustness", ("drift", "disturbance", "noise"))):
+        for group, names, file in (("fig15", FIG15, fig15_file),
+                                   ("robustness", ROBUSTNESS, robustness_file)):
             for name in names:
                 for c in CONTROLLERS:
-                    sc, res = self._run(f"{group}/{name}_{c}.toml", controller_parameters, c)
+                    sc, res = self._run(file(name, c), controller_parameters, c)
                     self.recordings[(name, c)] = res
                     exp = sc.expect[0] if sc.expect else None
                     m = res.metrics(actual="plant.y", skip=exp.skip if exp else None)
@@ -101,6 +91,7 @@ class Comparison:
                                           max_error_percent=m.max_percent, rms_error_um=m.rms_um))
 
     def run_all(self, model_parameters=None, controller_parameters=None, stream=sys.stderr):
+        """Table 1, Tables 2 and 3, then Fig. 15 and robustness; progress lines to `stream`."""
         for what, step, params in (("Table 1", self.table1, model_parameters),
                                    ("Tables 2 and 3", self.tracking, controller_parameters),
                                    ("Fig. 15 and robustness", self.extras, controller_parameters)):
@@ -169,132 +160,51 @@ class Comparison:
     def write_csv(self, path):
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".csv.tmp")
-        with open(tmp, "w", newline="") as f:
+        with atomic_open(path, "w", encoding="utf-8", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(self.rows[0]))
             w.writeheader()
             w.writerows(self.rows)
-        tmp.replace(path)
         return path
 
     def figures(self, out_dir):
-        """fig09_loops.png, fig11_tracking_sine.png, fig12_indices.png, fig13_tracking_triangle.png,
-        fig15_damped.png in out_dir."""
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        out_dir = Path(out_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        written = []
-
-        def save(fig, name):
-            p = out_dir / name
-            fig.tight_layout()
-            fig.savefig(p, dpi=110)
-            plt.close(fig)
-            written.append(p)
-
-        if ("table1", 1) in self.recordings:
-            fig, axes = plt.subplots(2, 2, figsize=(10, 8))
-            for ax, f in zip(axes.flat, FREQUENCIES):
-                res = self.recordings[("table1", f)]
-                s = res.signals
-                k0 = int(round((1.0 / f) / 1e-4))
-                u = s["platform.u"][k0:]
-                ax.plot(u, s["platform.y"][k0:], "k", lw=1.6, label="platform")
-                ax.plot(u, s["model.w"][k0:], "b--", lw=1, label="BW model")
-                ax.plot(u, s["model.y"][k0:], "r:", lw=1.2, label="RBW model")
-                ax.set_title(f"{f} Hz")
-                ax.set_xlabel("u [V]")
-                ax.set_ylabel("y [µm]")
-                ax.legend(fontsize=8)
-            fig.suptitle("Fig. 9: hysteresis loops of the platform, the BW model and the RBW model")
-            save(fig, "fig09_loops.png")
-
-        for wave, name, figno in (("sine", "fig11_tracking_sine.png", 11),
-                                  ("triangle", "fig13_tracking_triangle.png", 13)):
-            if (wave, 1, "icc") not in self.recordings:
-                continue
-            fig, axes = plt.subplots(2, 2, figsize=(11, 8))
-            for ax, f in zip(axes.flat, FREQUENCIES):
-                for c in CONTROLLERS:
-                    res = self.recordings[(wave, f, c)]
-                    k0 = int(round((1.0 / f) / 1e-4))
-                    e = res.signals["r"][k0:] - res.signals["plant.y"][k0:]
-                    ax.plot(res.t[k0:], e, lw=0.9, label=LABELS[c])
-                ax.set_title(f"{wave}, {f} Hz: tracking error r - y")
-                ax.set_xlabel("t [s]")
-                ax.set_ylabel("e [µm]")
-                ax.legend(fontsize=7, ncol=2)
-            fig.suptitle(f"Fig. {figno}: tracking errors of the controllers ({wave} references)")
-            save(fig, name)
-
-        rows = [r for r in self.rows if r["table"] in (2, 3)]
-        if rows:
-            fig, axes = plt.subplots(2, 2, figsize=(11, 8))
-            width = 0.8 / len(CONTROLLERS)
-            x = np.arange(len(FREQUENCIES))
-            for j, (table, wave) in enumerate(((2, "sine"), (3, "triangle"))):
-                for i, key in enumerate(("max_error_percent", "rms_error_um")):
-                    ax = axes[i, j]
-                    for n, c in enumerate(CONTROLLERS):
-                        vals = [next(r[key] for r in rows if r["table"] == table and
-                                     r["frequency_hz"] == f and r["method"] == c) for f in FREQUENCIES]
-                        ax.bar(x + n * width, vals, width, label=LABELS[c])
-                    ax.set_xticks(x + 0.4 - width / 2, [f"{f} Hz" for f in FREQUENCIES])
-                    ax.set_ylabel("MAX error [%]" if i == 0 else "RMS error [µm]")
-                    ax.set_title(f"{wave} reference")
-                    ax.legend(fontsize=7, ncol=2)
-            fig.suptitle("Figs. 12 and 14: performance indices")
-            save(fig, "fig12_indices.png")
-
-        if ("damped_sine", "icc") in self.recordings:
-            fig, axes = plt.subplots(2, 2, figsize=(11, 8))
-            for j, name in enumerate(("damped_sine", "damped_triangle")):
-                res0 = self.recordings[(name, "icc")]
-                axes[0, j].plot(res0.t, res0.signals["r"], "k", lw=1, label="reference")
-                for c in CONTROLLERS:
-                    res = self.recordings[(name, c)]
-                    axes[0, j].plot(res.t, res.signals["plant.y"], lw=0.7, label=LABELS[c])
-                    axes[1, j].plot(res.t, res.signals["r"] - res.signals["plant.y"], lw=0.7,
-                                    label=LABELS[c])
-                axes[0, j].set_title(name.replace("_", " "))
-                axes[0, j].set_ylabel("y [µm]")
-                axes[1, j].set_ylabel("r - y [µm]")
-                axes[1, j].set_xlabel("t [s]")
-                axes[0, j].legend(fontsize=7, ncol=2)
-            fig.suptitle("Fig. 15: damped amplitude, changing frequency")
-            save(fig, "fig15_damped.png")
-        return written
+        """The PNG figures (pmp.figures.NAMES) into out_dir; returns their paths."""
+        return figures(self, out_dir)
 
 
-def compare(build_dir="build/fmus", out_dir="results", as_json=False, parameters=None,
-            scenarios=SCENARIOS, stream=sys.stdout):
-    """Run the whole comparison; print the tables (or JSON); write CSV and figures to out_dir."""
-    ensure_fmus(build_dir)
+def compare(build_dir=None, out_dir="results", as_json=False, parameters=None,
+            scenarios=SCENARIOS, stream=None):
+    """Run the whole comparison; print the tables (or JSON); write CSV and figures to out_dir.
+    The output folder is checked before anything runs; only the FMUs the experiments run are
+    built (into the default build folder unless build_dir is given)."""
+    check_output_dir(out_dir, RESULT_NAMES)
+    build_dir = ensure_fmus(FMUS, build_dir)
     cmp = Comparison(build_dir, scenarios, parameters).run_all()
     report(cmp, out_dir, as_json, stream)
     return cmp
 
 
-def report(cmp, out_dir, as_json=False, stream=sys.stdout, also_written=()):
-    """Tables (or JSON) to stream; comparison.csv and the figures into out_dir."""
+def report(cmp, out_dir, as_json=False, stream=None, also_written=()):
+    """Tables (or JSON) to stream (default stdout); comparison.csv and the figures into out_dir.
+    With as_json the stream gets the JSON document only; the written paths go to stderr."""
+    stream = stream or sys.stdout
     out = Path(out_dir)
     written = [*also_written, cmp.write_csv(out / "comparison.csv"), *cmp.figures(out)]
     print(cmp.as_json() if as_json else cmp.table_text(), file=stream)
-    print("written: " + ", ".join(str(p) for p in written), file=stream)
+    print("written: " + ", ".join(str(p) for p in written),
+          file=sys.stderr if as_json else stream)
 
 
 def add_compare_parser(sub):
-    p = sub.add_parser("compare", help="the paper's experiments: Tables 1-3, Figs. 9, 11-15")
-    p.add_argument("-o", "--out", default="results", help="folder for comparison.csv and figures")
-    p.add_argument("--build-dir", default="build/fmus", help="where the FMUs are (built if missing)")
-    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p = sub.add_parser("compare", help="the paper's experiments: Tables 1-3, Figs. 9, 11-15",
+                       description="Run the paper's experiments on the virtual platform: print "
+                                   "Tables 1-3 beside the paper's figures, write comparison.csv "
+                                   "and the figures.")
+    p.add_argument("-o", "--out", default="results", metavar="DIR",
+                   help="output folder for comparison.csv and the figures (default: results)")
+    p.add_argument("--build-dir", metavar="DIR",
+                   help="where the FMUs are, built there if missing or stale (default: "
+                        "$PMP_BUILD_DIR, else ~/.cache/pmp-cosim/fmus-<version>-<digest>)")
+    p.add_argument("--json", action="store_true",
+                   help="print the figures as JSON on stdout (the written paths go to stderr)")
     p.set_defaults(func=lambda a: compare(a.build_dir, a.out, a.json) and 0)
-
-
-def add_pipeline_parser(sub):
-    from pmp.pipeline import add_pipeline_arguments
-    p = sub.add_parser("pipeline", help="record excitation data, identify, build the controllers, compare")
-    add_pipeline_arguments(p)
+    return p

@@ -1,8 +1,9 @@
 """`pmp pipeline`: the whole paper from one command, on the virtual platform as the rig.
 
 1. record: the rig (PmpPlant.fmu with 10 nm sensor noise, any parameter changed by --rig) is
-   driven through the master by the identification sine u = 18 sin(2 pi t + 1.5 pi) + 18 V (3 s)
-   and by a 1..100 Hz swept sine (5 s); the recordings are written as CSV (t, u, y);
+   driven through the master by the identification excitations of pmp.experiments (the sine
+   u = 18 sin(2 pi t + 1.5 pi) + 18 V for 3 s and the 1..100 Hz swept sine for 5 s); the
+   recordings are written as CSV (t, u, y);
 2. identify: BW by CMTPDE, the linear block by RLS, IBW by CMTPDE, PI by NNLS (params.toml);
 3. build the controllers from the result: IBW, linear block and PI in the controller FMU, and
    the feedback gains by the same tuning procedure (pmp.tuning), now on the identified model;
@@ -12,10 +13,21 @@
 import sys
 from pathlib import Path
 
+from cosim import Scenario, run
+from fmus.build import ensure_fmus
+from fmus.pmp_model import RBWPlant
+from fmus.pmp_model.files import atomic_open, check_output_dir, dumps_toml
+from fmus.pmp_model.recording import write_csv
+from pmp.experiments import EXCITATIONS, FMUS
+from pmp.paper import RESULT_NAMES, Comparison, report
+from pmp.tuning import gains_only, tune_all, write_gains
 
-def _rig_scenario(kind_lines, duration, rig):
-    params = {"noise_std": 0.01, "noise_seed": 5, **rig}
-    body = "\n".join(f"{k} = {v!r}" for k, v in params.items())
+RIG = {"noise_std": 0.01, "noise_seed": 5}  # the virtual rig's sensor noise while recording
+
+
+def _rig_scenario(name, reference, duration, rig):
+    """A scenario that drives the rig (PmpPlant.fmu) with `reference` and records u and y."""
+    body = "\n".join(f"{k} = {v!r}" for k, v in {**RIG, **rig}.items())
     return f'''name = "rig_recording"
 duration = {duration}
 record = ["plant.u", "plant.y"]
@@ -26,73 +38,89 @@ path = "PmpPlant.fmu"
 [fmu.parameters]
 {body}
 
-[reference]
-{kind_lines}
-to = "plant.u"
-'''
+''' + dumps_toml({"reference": {**reference.describe(), "to": "plant.u"}})
+
+
+def recording_scenarios(build_dir, rig):
+    """{name: Scenario} of the excitation recordings; loading them checks the --rig names."""
+    return {name: Scenario.from_text(_rig_scenario(name, ref, dur, rig), source=f"<pipeline {name}>",
+                                     base_dir=".", build_dir=build_dir, default_name=name)
+            for name, (ref, dur) in EXCITATIONS.items()}
+
+
+def check_rig(rig):
+    """ValueError naming the --rig value the model core rejects (as the FMU would, at its
+    initialisation, after minutes of work)."""
+    try:
+        RBWPlant.from_parameters(**{**RIG, **rig})
+    except ValueError as exc:
+        given = " ".join(f"--rig {k}={v}" for k, v in rig.items())
+        raise ValueError(f"{given}: {exc}") from None
 
 
 def record(out_dir, build_dir, rig):
-    """The two excitation recordings from the rig, as CSV files t, u, y; returns their paths."""
-    from cosim import Scenario, run
-    from fmus.pmp_model.recording import write_csv
+    """The excitation recordings from the rig, as CSV files t, u, y; returns their paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    runs = {
-        "sine_1hz": ('kind = "sine"\namplitude = 18.0\nfrequency = 1.0', 3.0),
-        "sweep_1_100hz": ('kind = "chirp"\namplitude = 18.0\nfrequency = 1.0\nfrequency_end = 100.0', 5.0),
-    }
     paths = []
-    for name, (ref, dur) in runs.items():
-        sc = Scenario.from_text(_rig_scenario(ref, dur, rig), source=f"<pipeline {name}>",
-                                base_dir=".", build_dir=build_dir, default_name=name)
+    for name, sc in recording_scenarios(build_dir, rig).items():
         res = run(sc, progress=False)
         path = out_dir / f"{name}.csv"
-        tmp = path.with_suffix(".csv.tmp")
-        write_csv(tmp, res.t, res.signals["plant.u"], res.signals["plant.y"])
-        tmp.replace(path)
+        with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
+            write_csv(fh, res.t, res.signals["plant.u"], res.signals["plant.y"])
         paths.append(path)
     return paths
 
 
 def controller_parameters(ident):
-    """FMU parameters of PmpController from a fitted identification."""
-    p = {f"controller.{k}": v for k, v in ident.ibw_.items()}
-    p["controller.fn"], p["controller.zeta"] = ident.fn_, ident.zeta_
-    for i, (r, w) in enumerate(zip(ident.pi_thresholds_, ident.pi_weights_), start=1):
-        p[f"controller.pi_r[{i}]"], p[f"controller.pi_w[{i}]"] = float(r), float(w)
-    return p
+    """PmpController's FMU parameters ("controller.<name>") from a fitted identification."""
+    return {f"controller.{k}": v for k, v in ident.fmu_parameters()["controller"].items()}
 
 
-def pipeline(out_dir="pipeline", build_dir="build/fmus", rig=None, as_json=False, stream=sys.stdout):
-    from identification.fit import identify
-    from pmp.paper import Comparison, ensure_fmus, report
-    from pmp.tuning import tune_all, write_gains
+def _tuning_inputs(ident):
+    """The identified model (plant parameters) and controller (core names) for pmp.tuning."""
+    tables = ident.fmu_parameters()
+    ctrl = {k: v for k, v in tables["controller"].items() if "[" not in k}
+    ctrl["pi_r"] = [float(x) for x in ident.pi_thresholds_]
+    ctrl["pi_w"] = [float(x) for x in ident.pi_weights_]
+    return dict(tables["plant"]), ctrl
 
+
+def check_outputs(out_dir):
+    out = Path(out_dir)
+    check_output_dir(out, ("params.toml", "gains.toml", "recordings", *RESULT_NAMES))
+    check_output_dir(out / "recordings", tuple(f"{n}.csv" for n in EXCITATIONS))
+
+
+def pipeline(out_dir="pipeline", build_dir=None, rig=None, as_json=False, stream=None):
+    """Record, identify, tune and compare (see the module docstring); returns the Comparison."""
+    # numba (CMTPDE's fitness) is heavy: loaded only when the pipeline runs, not for `pmp --help`
+    from identification import identify
+
+    stream = stream or sys.stdout
+    log = sys.stderr if as_json else stream  # with --json, stdout holds the JSON only
     rig = rig or {}
     out = Path(out_dir)
-    ensure_fmus(build_dir)
-    print(f"1/4 recording the rig's excitation responses ({', '.join(f'{k}={v}' for k, v in rig.items()) or 'default rig'}) ...", file=stream)
+    check_outputs(out)
+    build_dir = ensure_fmus(FMUS, build_dir)
+    recording_scenarios(build_dir, rig)  # an unknown --rig name fails here, before any run
+    check_rig(rig)  # and a value the platform rejects
+    print(f"1/4 recording the rig's excitation responses "
+          f"({', '.join(f'{k}={v}' for k, v in rig.items()) or 'default rig'}) ...", file=log)
     sine, sweep = record(out / "recordings", build_dir, rig)
-    print("2/4 identifying ...", file=stream)
+    print("2/4 identifying ...", file=log)
     ident = identify(sine, sweep)
     ident.write(out / "params.toml")
-    print(ident.summary(), file=stream)
-    print("3/4 tuning the feedback gains on the identified model ...", file=stream)
-    ctrl = controller_parameters(ident)
-    model = {"d": ident.bw_["d"], "alpha": ident.bw_["alpha"], "beta": ident.bw_["beta"],
-             "gamma": ident.bw_["gamma"], "fn": ident.fn_, "zeta": ident.zeta_}
-    ctrl_core = {k.split(".", 1)[1]: v for k, v in ctrl.items() if "[" not in k}
-    ctrl_core["pi_r"] = [float(x) for x in ident.pi_thresholds_]
-    ctrl_core["pi_w"] = [float(x) for x in ident.pi_weights_]
+    print(ident.summary(), file=log)
+    print("3/4 tuning the feedback gains on the identified model ...", file=log)
+    model, ctrl_core = _tuning_inputs(ident)
     gains = tune_all(plant_params=model, controller_params=ctrl_core)
     write_gains(gains, out / "gains.toml", note="(tuned on the identified model by pmp pipeline)")
-    print("4/4 comparing on the rig ...", file=stream)
-    params = {**ctrl, **{f"model.{k}": v for k, v in model.items()},
-              **{f"platform.{k}": v for k, v in rig.items()}, **{f"plant.{k}": v for k, v in rig.items()}}
-    cmp = Comparison(build_dir, parameters=params,
-                     gains={m: {k: v for k, v in g.items() if not k.startswith("tuning")}
-                            for m, g in gains.items()}).run_all()
+    print("4/4 comparing on the rig ...", file=log)
+    params = {**controller_parameters(ident), **{f"model.{k}": v for k, v in model.items()},
+              **{f"platform.{k}": v for k, v in rig.items()},
+              **{f"plant.{k}": v for k, v in rig.items()}}
+    cmp = Comparison(build_dir, parameters=params, gains=gains_only(gains)).run_all()
     report(cmp, out, as_json, stream, also_written=(out / "params.toml", out / "gains.toml"))
     return cmp
 
@@ -108,11 +136,20 @@ def _assignment(text):
     return name.strip(), int(v) if name.strip() == "noise_seed" else v
 
 
-def add_pipeline_arguments(p):
-    p.add_argument("-o", "--out", default="pipeline", help="output folder (default pipeline/)")
-    p.add_argument("--build-dir", default="build/fmus")
+def add_pipeline_parser(sub):
+    p = sub.add_parser("pipeline", help="record excitation data, identify, build the controllers, compare",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("-o", "--out", default="pipeline", metavar="DIR",
+                   help="output folder: recordings/, params.toml, gains.toml, comparison.csv and "
+                        "the figures (default: pipeline)")
+    p.add_argument("--build-dir", metavar="DIR",
+                   help="where the FMUs are, built there if missing or stale (default: "
+                        "$PMP_BUILD_DIR, else ~/.cache/pmp-cosim/fmus-<version>-<digest>)")
     p.add_argument("--rig", action="append", default=[], metavar="NAME=VALUE",
-                   help="a parameter of the virtual rig, e.g. --rig d=1.15 --rig fn=1200")
-    p.add_argument("--json", action="store_true")
+                   help="a PmpPlant parameter of the virtual rig, e.g. --rig d=1.15 --rig fn=1200 "
+                        "(repeatable)")
+    p.add_argument("--json", action="store_true",
+                   help="print the comparison as JSON on stdout (progress goes to stderr)")
     p.set_defaults(func=lambda a: pipeline(a.out, a.build_dir, dict(map(_assignment, a.rig)),
                                            a.json) and 0)
+    return p

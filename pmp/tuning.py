@@ -17,12 +17,14 @@ Procedure (the same for each controller):
 - ICC has no gains. Every controller gets the same budget of cost evaluations.
 """
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize
 
 from fmus.pmp_model import DT, Controller, RBWPlant, error_figures, simulate_closed_loop
+from fmus.pmp_model.files import dumps_toml, write_text_atomic
 
 GAINS_FILE = Path(__file__).resolve().parents[1] / "scenarios" / "gains.toml"
 TUNED = {"ibw_pid": ("kp", "ki", "kd"), "ipi_pid": ("kp", "ki", "kd"),
@@ -73,33 +75,33 @@ def tune(mode, plant_params=None, controller_params=None, max_evaluations=MAX_EV
 
 
 def tune_all(plant_params=None, controller_params=None, max_evaluations=MAX_EVALUATIONS):
-    """{mode: {"gains": {...}, "tuning_rms_um": cost}} for every feedback controller."""
+    """{mode: {gain: value, ..., "tuning": {"rms_um": ..., "cost_um": ...}}} for every feedback
+    controller; the figures sit in a nested table, so a gains file applies as a parameter_file
+    (the master skips nested tables)."""
     out = {}
     for mode in TUNED:
         gains, cost = tune(mode, plant_params, controller_params, max_evaluations)
-        out[mode] = {**gains, "tuning_rms_um": tracking_rms(mode, gains, plant_params, controller_params),
-                     "tuning_cost_um": cost}
+        rms = tracking_rms(mode, gains, plant_params, controller_params)
+        out[mode] = {**gains, "tuning": {"rms_um": rms, "cost_um": cost}}
     return out
 
 
+def gains_only(tuned):
+    """{mode: {gain: value}} of tune_all's result (or a gains file), the tuning figures dropped."""
+    return {mode: {k: float(v) for k, v in values.items() if k in TUNED[mode]}
+            for mode, values in tuned.items()}
+
+
 def write_gains(gains, path=GAINS_FILE, note=""):
-    lines = ["# Frozen controller gains from pmp.tuning (see its docstring for the procedure).",
-             "# Regenerate with `pmp tune`; never edit by hand." + (f" {note}" if note else ""), ""]
-    for mode, values in gains.items():
-        lines.append(f"[{mode}]")
-        for k, v in values.items():
-            lines.append(f"{k} = {v!r}")
-        lines.append("")
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text("\n".join(lines))
-    tmp.replace(path)
-    return path
+    """tune_all's {mode: {gain: value, "tuning": {...}}} as the frozen gains file (TOML: [mode]
+    and [mode.tuning]), atomically; returns the path."""
+    header = ("Frozen controller gains from pmp.tuning (see its docstring for the procedure).\n"
+              "Regenerate with `pmp tune`; never edit by hand." + (f" {note}" if note else ""))
+    return write_text_atomic(path, dumps_toml(gains, header=header))
 
 
 def read_gains(path=GAINS_FILE):
-    """{mode: {gain: value}} without the tuning cost entries."""
-    import tomllib
+    """{mode: {gain: value}} of a gains file, without the tuning figures."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -107,9 +109,7 @@ def read_gains(path=GAINS_FILE):
         raise FileNotFoundError(f"{path}: no frozen gains; run `pmp tune` to make them") from None
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML: {exc}") from None
-    gains = {}
-    for mode, values in data.items():
+    for mode in data:
         if mode not in TUNED:
             raise ValueError(f"{path}: [{mode}]: unknown controller; accepted: {', '.join(TUNED)}")
-        gains[mode] = {k: float(v) for k, v in values.items() if k in TUNED[mode]}
-    return gains
+    return gains_only(data)

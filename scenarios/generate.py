@@ -1,11 +1,14 @@
 """Write the paper's experiments as scenario files, with regression bounds from a measured run.
 
-    python -m scenarios.generate [--no-expect]
+    python scenarios/generate.py [--no-expect] [--build-dir DIR]
+    python scenarios/generate.py --check     # exit 1 naming each file the generator would change
+
+A script on top of everything (nothing imports it): the experiment definition is pmp.experiments.
 
 One template per experiment, so the files differ only where the experiments do:
 - identified.toml: the RBW model, IBW and PI identified (identification.identify) from the
   platform's responses to the identification sine and a 1-100 Hz sweep, recorded through the
-  master with 10 nm sensor noise (pmp.pipeline.record).
+  master with 10 nm sensor noise (pmp.pipeline.record, pmp.experiments' excitations).
 - table1/sine_<f>hz.toml: modelling error (Table 1). Two PmpPlant instances driven by the same
   sine voltage: `platform` (the virtual rig, with 10 nm sensor noise) and `model` (noiseless, the
   identified parameters of identified.toml). BW-only error = platform.y - model.w; RBW error =
@@ -20,16 +23,22 @@ controller measurably worse fails `pmp check`, while run-to-run identity (all ru
 keeps the check stable.
 """
 import argparse
-import math
 import sys
+import tempfile
 from pathlib import Path
 
+from cosim import Scenario, run
+from fmus.build import ensure_fmus
 from fmus.pmp_model import MODES
+from fmus.pmp_model.files import write_text_atomic
+from identification import identify
+from pmp.experiments import (CONTROLLERS, FIG15, FMUS, FREQUENCIES, NOISE, ROBUSTNESS, WAVES,
+                             fig15_file, robustness_file, scenario_name, table1_file,
+                             tracking_file)
+from pmp.pipeline import record
+from pmp.tuning import read_gains
 
 HERE = Path(__file__).resolve().parent
-FREQUENCIES = (1, 10, 50, 100)  # Hz: the paper's Tables 1-3
-CONTROLLERS = tuple(MODES)
-NOISE = 0.01  # um: sensor noise of the virtual rig in every experiment (10 nm)
 
 
 def duration(f):
@@ -111,24 +120,25 @@ def all_scenarios(gains):
     """{relative path: (text without bounds, [(desired, actual, span[, skip]) per expectation])}."""
     out = {}
     for f in FREQUENCIES:
-        out[f"table1/sine_{f}hz.toml"] = (table1(f), [("platform.y", "model.w", "platform.y"),
-                                                      ("platform.y", "model.y", "platform.y")])
+        out[table1_file(f)] = (table1(f), [("platform.y", "model.w", "platform.y"),
+                                           ("platform.y", "model.y", "platform.y")])
     quiet = {"noise_std": NOISE, "noise_seed": 1}
-    for wave, table in (("sine", 2), ("triangle", 3)):
+    for wave, table in WAVES.items():
         for f in FREQUENCIES:
             ref = f'kind = "{wave}"\namplitude = 18.0\nfrequency = {float(f)}'
             for c in CONTROLLERS:
-                out[f"tracking/{wave}_{f}hz_{c}.toml"] = (tracking(
-                    f"tracking_{wave}_{f}hz_{c}", f"Table {table}: {wave} reference at {f} Hz, {c}",
-                    duration(f), c, gains, ref, quiet), [(None, "plant.y", None)])
-    for wave in ("sine", "triangle"):
+                rel = tracking_file(wave, f, c)
+                out[rel] = (tracking(scenario_name(rel), f"Table {table}: {wave} reference at {f} Hz, {c}",
+                                     duration(f), c, gains, ref, quiet), [(None, "plant.y", None)])
+    for name in FIG15:
+        wave = name.removeprefix("damped_")
         # Fig. 15: swing from 18 um down to 6 um while the frequency rises from 1 to 20 Hz over 1 s
-        ref = (f'kind = "damped_{wave}"\namplitude = 18.0\namplitude_end = 6.0\n'
+        ref = (f'kind = "{name}"\namplitude = 18.0\namplitude_end = 6.0\n'
                'frequency = 1.0\nfrequency_end = 20.0')
         for c in CONTROLLERS:
-            out[f"fig15/damped_{wave}_{c}.toml"] = (tracking(
-                f"fig15_damped_{wave}_{c}", f"Fig. 15: damped {wave}, 1 to 20 Hz, {c}", 1.0, c,
-                gains, ref, quiet), [(None, "plant.y", None, 0.05)])
+            rel = fig15_file(name, c)
+            out[rel] = (tracking(scenario_name(rel), f"Fig. 15: damped {wave}, 1 to 20 Hz, {c}", 1.0,
+                                 c, gains, ref, quiet), [(None, "plant.y", None, 0.05)])
     robust = {
         "drift": ("gain drift: d rises 10 % over the run (20 Hz sine)",
                   {**quiet, "gain_drift": 0.1, "gain_drift_time": 0.5}),
@@ -137,11 +147,12 @@ def all_scenarios(gains):
         "noise": ("sensor noise of 50 nm (20 Hz sine)", {"noise_std": 0.05, "noise_seed": 2}),
     }
     ref20 = 'kind = "sine"\namplitude = 18.0\nfrequency = 20.0'
-    for key, (what, params) in robust.items():
+    for key in ROBUSTNESS:
+        what, params = robust[key]
         for c in CONTROLLERS:
-            out[f"robustness/{key}_{c}.toml"] = (tracking(
-                f"robustness_{key}_{c}", f"Robustness, {what}, {c}", 0.5, c, gains, ref20, params),
-                [(None, "plant.y", None)])
+            rel = robustness_file(key, c)
+            out[rel] = (tracking(scenario_name(rel), f"Robustness, {what}, {c}", 0.5, c, gains,
+                                 ref20, params), [(None, "plant.y", None)])
     return out
 
 
@@ -166,39 +177,52 @@ def bound(x):
     return float(f"{1.1 * x + 0.002:.3g}")
 
 
+def stale(files):
+    """The relative paths whose file on disk does not start with the generator's text."""
+    return [rel for rel, (text, _) in files.items()
+            if not (HERE / rel).exists() or not (HERE / rel).read_text().startswith(text)]
+
+
+def with_bounds(rel, text, expects, build_dir):
+    """The scenario text followed by its [[expect]] bounds from a measured run."""
+    path = HERE / rel
+    sc = Scenario.from_text(text, source=str(path), base_dir=path.parent, build_dir=build_dir,
+                            default_name=path.stem)
+    res = run(sc, progress=False)
+    measured = []
+    for e in expects:
+        d, a, s, skip = (tuple(e) + (None,))[:4]
+        measured.append((d, a, s, skip, res.metrics(actual=a, desired=d, span=s, skip=skip)))
+    return text + "\n" + expectation_block(measured)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--no-expect", action="store_true", help="write the files without bounds")
-    ap.add_argument("--build-dir", default="build/fmus")
+    ap.add_argument("--check", action="store_true",
+                    help="write nothing; exit 1 listing each file the generator would change")
+    ap.add_argument("--build-dir", help="where the FMUs are built (default: fmus.build's)")
     args = ap.parse_args(argv)
-    from cosim import Scenario, run
-    from pmp.paper import ensure_fmus
-    from pmp.tuning import read_gains
-
-    ensure_fmus(args.build_dir)
-    gains = read_gains()
+    files = all_scenarios(read_gains())
+    if args.check:
+        changed = stale(files)
+        for rel in changed:
+            print(f"stale: scenarios/{rel}")
+        print(f"{len(files) - len(changed)} of {len(files)} scenario files match the generator")
+        return 1 if changed else 0
+    build_dir = ensure_fmus(FMUS, args.build_dir)
     if not args.no_expect or not (HERE / "identified.toml").exists():
-        import tempfile
-        from identification.fit import identify
-        from pmp.pipeline import record
         with tempfile.TemporaryDirectory() as tmp:
-            identify(*record(tmp, args.build_dir, {})).write(HERE / "identified.toml")
+            identify(*record(tmp, build_dir, {})).write(HERE / "identified.toml")
         print("identified.toml")
-    for rel, (text, expects) in all_scenarios(gains).items():
-        path = HERE / rel
-        path.parent.mkdir(parents=True, exist_ok=True)
+    for rel, (text, expects) in files.items():
+        (HERE / rel).parent.mkdir(parents=True, exist_ok=True)
         if not args.no_expect:
-            sc = Scenario.from_text(text, source=str(path), base_dir=path.parent,
-                                    build_dir=args.build_dir, default_name=path.stem)
-            res = run(sc, progress=False)
-            measured = []
-            for e in expects:
-                d, a, s, skip = (tuple(e) + (None,))[:4]
-                measured.append((d, a, s, skip, res.metrics(actual=a, desired=d, span=s, skip=skip)))
-            text = text + "\n" + expectation_block(measured)
-        path.write_text(text)
+            text = with_bounds(rel, text, expects, build_dir)
+        write_text_atomic(HERE / rel, text)
         print(rel)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

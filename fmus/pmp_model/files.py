@@ -82,7 +82,7 @@ def _toml_value(v):
 
 def dumps_toml(tables, header=None, top=None):
     """{table: {key: value}} as TOML text: scalars, strings and flat arrays, which is all the
-    project's parameter, gains and scenario files hold. `top` holds keys before any table;
+    project's parameter, gains and scenario files hold; a dict value is a nested table. `top` holds keys before any table;
     `header` becomes comment lines at the start."""
     out = []
     if header:
@@ -92,8 +92,62 @@ def dumps_toml(tables, header=None, top=None):
         out += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in top.items()]
         out.append("")
     for name, table in tables.items():
-        out.append(f"[{_toml_key(name)}]")
-        for k, v in table.items():
-            out.append(f"{_toml_key(k)} = {_toml_value(v)}")
-        out.append("")
+        _toml_table(out, [name], table)
     return "\n".join(out)
+
+
+def _toml_table(out, names, table):
+    """[a.b] with the scalars of `table`, then each dict value as a nested table [a.b.key]."""
+    out.append("[" + ".".join(_toml_key(n) for n in names) + "]")
+    for k, v in table.items():
+        if not isinstance(v, dict):
+            out.append(f"{_toml_key(k)} = {_toml_value(v)}")
+    out.append("")
+    for k, v in table.items():
+        if isinstance(v, dict):
+            _toml_table(out, [*names, k], v)
+
+
+# ---- output paths, checked before any work starts ------------------------------------------------
+def _probe_writable(folder, target):
+    """Create and remove a temp file in `folder`: the one test that also holds for root and for
+    read-only mounts (os.access does not)."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".pmp-write-test-")
+    except OSError as exc:
+        raise ValueError(f"{target}: cannot write in {folder} ({exc.strerror})") from None
+    os.close(fd)
+    os.unlink(tmp)
+
+
+def check_output_dir(path, names=()):
+    """Raise ValueError (one line naming the path) unless `path` is, or can be made as, a writable
+    folder whose result files `names` are not folders. Creates nothing; returns Path(path)."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{p}: is a file; an output folder is expected")
+    existing = p
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"{p}: cannot make this folder: {existing} is a file")
+    _probe_writable(existing, p)
+    for name in names:
+        if (p / name).is_dir():
+            raise ValueError(f"{p / name}: is a folder; the result file {name} is written there")
+    return p
+
+
+def check_output_file(path):
+    """Raise ValueError (one line) unless `path` can be written as a file: not a folder, not
+    under a file, in a writable folder. Creates nothing; returns Path(path)."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{p}: is a folder; an output file is expected")
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"{p}: cannot write it: {parent} is a file")
+            break
+    _probe_writable(parent, p)
+    return p

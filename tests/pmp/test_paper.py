@@ -1,16 +1,15 @@
 """The command line, the paper's experiments as scenarios, and the acceptance figures of issue 3."""
 import json
+import runpy
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
+from cosim import Scenario, run
 from pmp.cli import main
-from pmp.paper import SCENARIOS, Comparison, FREQUENCIES
-
-REPO = Path(__file__).resolve().parents[2]
+from pmp.experiments import FREQUENCIES
+from pmp.paper import SCENARIOS, Comparison
 
 
 def test_pmp_build_writes_the_fmus(tmp_path, capsys):
@@ -31,7 +30,6 @@ def test_table1_rbw_beats_bw_at_every_frequency_and_the_gap_grows(fmu_dir):
 
 
 def test_rate_dependent_inverse_at_or_under_05um_on_100hz_sine(fmu_dir):
-    from cosim import Scenario, run
     for c in ("rdi_pid", "rdi_mrac"):
         res = run(Scenario.load(SCENARIOS / "tracking" / f"sine_100hz_{c}.toml", build_dir=fmu_dir),
                   progress=False)
@@ -57,23 +55,33 @@ def test_pmp_check_passes_on_table1_and_lists_a_shortfall(fmu_dir, tmp_path, cap
 
 
 def test_example_script_runs(fmu_dir):
-    sys.path.insert(0, str(SCENARIOS))
-    try:
-        import example_script
-        res = example_script.main(["--build-dir", str(fmu_dir)])
-    finally:
-        sys.path.remove(str(SCENARIOS))
+    # the script as a user runs it: a file, not a module of a package
+    script = runpy.run_path(str(SCENARIOS / "example_script.py"), run_name="example_script")
+    res = script["main"](["--build-dir", str(fmu_dir)])
     assert res["RDI+MRAC"].rms_um < res["IBW+MRAC"].rms_um / 5
 
 
-def test_every_generated_scenario_parses_and_matches_the_generator(fmu_dir):
-    from cosim import Scenario
-    from scenarios.generate import all_scenarios
-    from pmp.tuning import read_gains
-    files = all_scenarios(read_gains())
-    for rel, (text, _) in files.items():
-        on_disk = (SCENARIOS / rel).read_text()
-        assert on_disk.startswith(text), f"{rel} is stale: run python -m scenarios.generate"
-        sc = Scenario.load(SCENARIOS / rel, build_dir=fmu_dir)
-        assert sc.expect, rel
+def test_every_scenario_file_matches_the_generator_script_and_loads(fmu_dir):
+    # the generator is a script on top that nothing imports: run it as one
+    done = subprocess.run([sys.executable, str(SCENARIOS / "generate.py"), "--check"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "82 of 82 scenario files match the generator" in done.stdout
+    files = [p for group in ("table1", "tracking", "fig15", "robustness")
+             for p in sorted((SCENARIOS / group).glob("*.toml"))]
     assert len(files) == 4 + 48 + 12 + 18
+    for path in files:
+        assert Scenario.load(path, build_dir=fmu_dir).expect, path
+
+
+def test_generator_check_names_a_stale_file(tmp_path):
+    # a copy of the scenarios folder with one file changed by hand: --check must name it, exit 1
+    copy = tmp_path / "scenarios"
+    shutil.copytree(SCENARIOS, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    edited = copy / "tracking" / "sine_10hz_icc.toml"
+    edited.write_text(edited.read_text().replace("amplitude = 18.0", "amplitude = 17.0", 1))
+    done = subprocess.run([sys.executable, str(copy / "generate.py"), "--check"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1
+    assert "stale: scenarios/tracking/sine_10hz_icc.toml" in done.stdout
+    assert "81 of 82" in done.stdout

@@ -3,7 +3,8 @@ build the controller from the result, and track with it."""
 from cosim import Scenario, run
 from identification.fit import identify
 from pmp.paper import SCENARIOS
-from pmp.pipeline import _assignment, controller_parameters, record
+from pmp.cli import main
+from pmp.pipeline import controller_parameters, record
 
 
 def test_record_identify_and_track_with_the_identified_controller(fmu_dir, tmp_path):
@@ -20,12 +21,17 @@ def test_record_identify_and_track_with_the_identified_controller(fmu_dir, tmp_p
     assert own.rms_um < 0.5 and own.rms_um < default.rms_um / 2  # built for the rig in front of it
 
 
-def test_rig_assignment_errors_name_the_option():
-    assert _assignment("fn=1200") == ("fn", 1200.0)
-    for bad in ("fn", "fn=fast"):
-        try:
-            _assignment(bad)
-        except ValueError as exc:
-            assert "--rig" in str(exc)
-        else:
-            raise AssertionError(bad)
+def test_bad_rig_options_are_one_line_exit_2_before_any_run(fmu_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    for bad, said in ((["--rig", "fn"], "expected NAME=VALUE"),
+                      (["--rig", "fn=fast"], "'fast' is not a number"),
+                      (["--rig", "nosuch=1"], "nosuch"),
+                      (["--rig", "beta=0.1"], "beta = 0.1: must be > |gamma| = 0.2077")):
+        code = main(["pipeline", "-o", str(out), "--build-dir", str(fmu_dir), *bad])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert not any("Traceback" in line for line in err)
+        # "building ..." when a source changed during the session (the FMUs are rebuilt)
+        err = [line for line in err if not line.startswith("building ")]
+        assert code == 2, bad
+        assert len(err) == 1 and err[0].startswith("pmp pipeline: error: ") and said in err[0], err
+    assert not (out / "recordings").exists()  # nothing recorded, nothing written
