@@ -5,7 +5,7 @@ measured displacement y:
 
     y[k] + a1*y[k-1] + ... + a_na*y[k-na] = b1*w[k-nk] + ... + b_nb*w[k-nk-nb+1] + e[k]
 
-The ZOH discretisation of the second-order G(s) of DESIGN.md is exactly
+The ZOH discretisation of the second-order G(s) of docs/model.md is exactly
 (b1*z^-1 + b2*z^-2) / (1 + a1*z^-1 + a2*z^-2): na = 2, nb = 2, nk = 1 represent it exactly, so
 noiseless data give it back to rounding.
 
@@ -100,7 +100,7 @@ class ARXRLS:
 
     unit_dc: constrain the DC gain to 1 (default). In a Hammerstein model the gain of the linear
     block and the scale of the static block are not separately identifiable (G/c after c*BW
-    gives the same output); DESIGN.md fixes G's DC gain to 1, and the constraint keeps the
+    gives the same output); docs/model.md fixes G's DC gain to 1, and the constraint keeps the
     alternation with the Bouc-Wen fit from drifting along that direction.
 
     lam: forgetting factor (1 = ordinary recursive least squares); p0: initial and reset
@@ -162,7 +162,8 @@ class ARXRLS:
         self.linear_ = self.to_linear_block()
 
     def to_linear_block(self):
-        """The estimate as a LinearBlock b(z)/a(z), both in powers of z^-1, plus fn and zeta."""
+        """The estimate as a LinearBlock b(z)/a(z) (equal lengths: powers of z^-1 and of z alike);
+        fn_ and zeta_ from its poles (the block derives them itself)."""
         n = max(len(self.a_), len(self.b_))
         b = np.concatenate([self.b_, np.zeros(n - len(self.b_))])
         a = np.concatenate([self.a_, np.zeros(n - len(self.a_))])
@@ -171,8 +172,7 @@ class ARXRLS:
             fn, zeta = block.natural_frequency_and_damping()
         except Exception:  # a real-pole or unstable estimate has no meaningful (fn, zeta)
             fn, zeta = math.nan, math.nan
-        block.fn, block.zeta = float(fn), float(zeta)
-        self.fn_, self.zeta_ = block.fn, block.zeta
+        self.fn_, self.zeta_ = float(fn), float(zeta)
         return block
 
 

@@ -1,14 +1,22 @@
-"""The linear dynamic block of the RBW model (the paper's eq. 11; DESIGN.md's assumed default).
+"""The linear dynamic block of the RBW model (the paper's eq. 11; docs/model.md's assumed default).
 
 G(s) = wn^2 / (s^2 + 2*zeta*wn*s + wn^2), unit DC gain, discretised by zero-order hold at the
-sample time. A `LinearBlock` is a value in the manner of python-control: discrete coefficients,
-the sample time, and its own state; scipy.signal does the discretisation and frequency response.
+sample time. A `LinearBlock` is a value in the manner of python-control: the discrete
+coefficients b(z)/a(z), the sample time and the initial input x0 make it; everything else (poles,
+fn, zeta, DC gain, delay, frequency response) is derived from them, and its state z is the one
+thing that changes. scipy.signal does the discretisation and the frequency response.
 
-The discrete system is kept as a difference equation in direct form II transposed,
+Coefficients are given in descending powers of z (scipy.signal's dlti and python-control's
+convention); the shorter of b and a is padded with leading zeros (a lower degree in z), and the
+block is causal only if a's degree is at least b's. After the padding b and a have equal length,
+so the same arrays are also the coefficients of the ascending powers of z^-1 that scipy's lfilter
+and the difference equation use: b[i] multiplies x[k-i] and a[i] multiplies y[k-i].
 
-    y[k] = b0*x[k] + z0;   z_i = b_{i+1}*x[k] - a_{i+1}*y[k] + z_{i+1}
+The difference equation, direct form II transposed (the one place it is written, `df2t_step`),
 
-so that one step costs a handful of float operations (the FMU calls it 10,000 times a second).
+    y[k] = b0*x[k] + z0;   z_i = b_{i+1}*x[k] - a_{i+1}*y[k] + z_{i+1}   (z_n = 0)
+
+costs a handful of float operations per sample (the FMU calls it 10,000 times a second).
 """
 import math
 
@@ -17,76 +25,115 @@ from scipy import signal
 
 from ._check import finite, positive
 
-DT = 1e-4            # s: the platform's 10 kHz sample rate
+DT = 1e-4            # s: the platform's 10 kHz sample rate (the one definition in the project)
 FN_DEFAULT = 1500.0  # Hz
 ZETA_DEFAULT = 0.7
 
 
-class LinearBlock:
-    """A discrete SISO linear system b(z)/a(z) with sample time dt and its state."""
+def df2t_step(b, a, z, x):
+    """One sample of the DF2T difference equation: input x[k], returns y[k]; z advances in place.
 
-    def __init__(self, b, a, dt=DT):
+    b, a: equal-length coefficients with a[0] = 1; z: the len(a) - 1 states.
+    """
+    n = len(z)
+    if n == 0:
+        return b[0] * x
+    y = b[0] * x + z[0]
+    for i in range(n - 1):
+        z[i] = b[i + 1] * x - a[i + 1] * y + z[i + 1]
+    z[n - 1] = b[n] * x - a[n] * y
+    return y
+
+
+def df2t_rest(b, a, z, x0):
+    """Set z in place to the steady state of the constant input x0 (y = dc_gain * x0) exactly."""
+    n = len(z)
+    if x0 == 0.0:
+        for i in range(n):
+            z[i] = 0.0
+        return
+    sb = 0.0
+    sa = 0.0
+    for i in range(n + 1):
+        sb += b[i]
+        sa += a[i]
+    y = sb / sa * x0
+    acc = 0.0
+    for i in range(n - 1, -1, -1):
+        acc = b[i + 1] * x0 - a[i + 1] * y + acc
+        z[i] = acc
+
+
+def zoh(num, den, dt=DT):
+    """(b, a): the zero-order-hold discretisation of num(s)/den(s) (scipy.signal.cont2discrete),
+    in descending powers of z, not yet normalised to a[0] = 1."""
+    bd, ad, _ = signal.cont2discrete((num, den), dt, method="zoh")
+    bd = np.atleast_1d(np.squeeze(bd))
+    bd[np.abs(bd) < 1e-300] = 0.0
+    return bd, np.asarray(ad, dtype=float)
+
+
+def second_order_coefficients(fn=FN_DEFAULT, zeta=ZETA_DEFAULT, dt=DT):
+    """(b, a) of G(s) = wn^2/(s^2 + 2 zeta wn s + wn^2), wn = 2 pi fn, by ZOH: exactly the
+    coefficients LinearBlock.second_order(fn, zeta, dt) holds (a[0] = 1)."""
+    fn = positive("fn", fn)
+    zeta = positive("zeta", zeta)
+    wn = 2.0 * math.pi * fn
+    b, a = zoh([wn * wn], [1.0, 2.0 * zeta * wn, wn * wn], dt)
+    return b / a[0], a / a[0]
+
+
+class LinearBlock:
+    """A discrete SISO linear system b(z)/a(z) with sample time dt, initial input x0, and its state."""
+
+    def __init__(self, b, a, dt=DT, x0=0.0):
         b = np.atleast_1d(np.asarray(b, dtype=float))
         a = np.atleast_1d(np.asarray(a, dtype=float))
         if not (np.all(np.isfinite(b)) and np.all(np.isfinite(a))):
             raise ValueError("linear block: coefficients must be finite")
-        if a[0] == 0.0:
-            raise ValueError("linear block: leading denominator coefficient a0 must be non-zero")
         self.dt = positive("dt", dt)
+        self.x0 = finite("x0", x0)
         n = max(len(a), len(b))
-        b = np.concatenate([np.zeros(n - len(b)), b]) / a[0]  # align as polynomials in z^-1
-        a = np.concatenate([a, np.zeros(n - len(a))]) / a[0]
-        # b was given in powers of z (descending); pad on the left keeps it proper
-        self.b = b
-        self.a = a
-        self._b = [float(x) for x in b]
-        self._a = [float(x) for x in a]
+        # descending powers of z: leading zeros keep each polynomial's value
+        b = np.concatenate([np.zeros(n - len(b)), b])
+        a = np.concatenate([np.zeros(n - len(a)), a])
+        if a[0] == 0.0:
+            raise ValueError("linear block: the leading denominator coefficient a0 must be non-zero "
+                             "(a of lower degree in z than b is not causal)")
+        self.b = b / a[0]
+        self.a = a / a[0]
+        self._b = [float(x) for x in self.b]
+        self._a = [float(x) for x in self.a]
         self.order = n - 1
+        self.z = [0.0] * self.order
         self.reset()
 
     # ---- constructors --------------------------------------------------------------------
     @classmethod
-    def from_continuous(cls, num, den, dt=DT):
+    def from_continuous(cls, num, den, dt=DT, x0=0.0):
         """Zero-order-hold discretisation of num(s)/den(s) (scipy.signal.cont2discrete)."""
-        bd, ad, _ = signal.cont2discrete((num, den), dt, method="zoh")
-        bd = np.atleast_1d(np.squeeze(bd))
-        bd[np.abs(bd) < 1e-300] = 0.0
-        block = cls(bd, ad, dt)
-        block.continuous = (np.asarray(num, float), np.asarray(den, float))
-        return block
+        return cls(*zoh(num, den, dt), dt, x0)
 
     @classmethod
-    def second_order(cls, fn=FN_DEFAULT, zeta=ZETA_DEFAULT, dt=DT):
+    def second_order(cls, fn=FN_DEFAULT, zeta=ZETA_DEFAULT, dt=DT, x0=0.0):
         """G(s) = wn^2/(s^2 + 2 zeta wn s + wn^2) with wn = 2 pi fn, by ZOH."""
-        fn = positive("fn", fn)
-        zeta = positive("zeta", zeta)
-        wn = 2.0 * math.pi * fn
-        block = cls.from_continuous([wn * wn], [1.0, 2.0 * zeta * wn, wn * wn], dt)
-        block.fn, block.zeta = fn, zeta
-        return block
+        return cls(*second_order_coefficients(fn, zeta, dt), dt, x0)
+
+    def copy(self):
+        """The same value (coefficients, dt, x0) with a copy of the present state."""
+        other = LinearBlock(self.b, self.a, self.dt, self.x0)
+        other.z[:] = self.z
+        return other
 
     # ---- simulation ----------------------------------------------------------------------
-    def reset(self, x0=0.0):
-        """Start at rest with a constant input x0 (steady state: y = dc_gain * x0)."""
-        self.z = [0.0] * self.order
-        if x0 != 0.0:
-            # run to the steady state of a constant input exactly: z from the DF2T equations
-            y = self.dc_gain * x0
-            z = [0.0] * self.order
-            for i in range(self.order - 1, -1, -1):
-                z[i] = self._b[i + 1] * x0 - self._a[i + 1] * y + (z[i + 1] if i + 1 < self.order else 0.0)
-            self.z = z
+    def reset(self, x0=None):
+        """Back to the steady state of a constant input (y = dc_gain * x0): the block's own x0 by
+        default (0: at rest)."""
+        df2t_rest(self._b, self._a, self.z, self.x0 if x0 is None else float(x0))
 
     def step(self, x):
         """One sample: input x[k], returns y[k]."""
-        b, a, z = self._b, self._a, self.z
-        y = b[0] * x + (z[0] if z else 0.0)
-        n = self.order
-        for i in range(n - 1):
-            z[i] = b[i + 1] * x - a[i + 1] * y + z[i + 1]
-        if n:
-            z[n - 1] = b[n] * x - a[n] * y
-        return y
+        return df2t_step(self._b, self._a, self.z, x)
 
     def output_now(self):
         """The output due to past inputs only: y[k] exactly when b0 = 0 (a strictly proper block)."""
@@ -98,7 +145,7 @@ class LinearBlock:
         if self.order == 0:
             return self._b[0] * x
         y, zf = signal.lfilter(self.b, self.a, x, zi=np.asarray(self.z))
-        self.z = [float(v) for v in zf]
+        self.z[:] = [float(v) for v in zf]
         return y
 
     def get_state(self):
@@ -108,7 +155,7 @@ class LinearBlock:
         z = [float(v) for v in state["z"]]
         if len(z) != self.order:
             raise ValueError(f"linear block state has {len(z)} values, expected {self.order}")
-        self.z = z
+        self.z[:] = z
 
     # ---- analysis ------------------------------------------------------------------------
     @property
@@ -123,26 +170,40 @@ class LinearBlock:
             k += 1
         return k
 
+    @property
+    def poles(self):
+        """The discrete poles: roots of a(z)."""
+        return np.roots(self.a)
+
+    def damp(self):
+        """Natural frequencies wn [rad/s], damping ratios and poles, each pole mapped back by
+        s = ln(z)/dt (python-control's damp()); ordered by wn, the slowest first."""
+        s = np.log(self.poles.astype(complex)) / self.dt
+        order = np.argsort(np.abs(s))
+        s = s[order]
+        wn = np.abs(s)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            zeta = np.where(wn > 0, -s.real / wn, 1.0)
+        return wn, zeta, self.poles[order]
+
+    @property
+    def fn(self):
+        """Natural frequency [Hz] of the dominant (slowest) pole, from damp(); 0 for no pole."""
+        wn, _, _ = self.damp()
+        return float(wn[0]) / (2.0 * math.pi) if len(wn) else 0.0
+
+    @property
+    def zeta(self):
+        """Damping ratio of the dominant (slowest) pole, from damp(); 1 for no pole."""
+        _, zeta, _ = self.damp()
+        return float(zeta[0]) if len(zeta) else 1.0
+
+    def natural_frequency_and_damping(self):
+        """(fn [Hz], zeta) of the dominant pole pair."""
+        return self.fn, self.zeta
+
     def frequency_response(self, f_hz):
         """Complex response at frequencies f_hz (scipy.signal.freqz)."""
         w = 2.0 * math.pi * np.asarray(f_hz, dtype=float) * self.dt
         _, h = signal.freqz(self.b, self.a, worN=w)
         return h
-
-    def natural_frequency_and_damping(self):
-        """fn [Hz] and zeta of the dominant complex pole pair mapped back by s = ln(z)/dt."""
-        poles = np.roots(self.a)
-        s = np.log(poles.astype(complex)) / self.dt
-        s = s[np.argsort(np.abs(s))]
-        p = s[0] if len(s) else 0j
-        wn = abs(p)
-        zeta = -p.real / wn if wn > 0 else 1.0
-        return wn / (2.0 * math.pi), zeta
-
-    def copy(self):
-        other = LinearBlock(self.b, self.a, self.dt)
-        for attr in ("fn", "zeta", "continuous"):
-            if hasattr(self, attr):
-                setattr(other, attr, getattr(self, attr))
-        other.z = list(self.z)
-        return other

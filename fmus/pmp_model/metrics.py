@@ -1,4 +1,4 @@
-"""The error figures of the paper's Tables 1-3 (DESIGN.md, "Metrics")."""
+"""The error figures of the paper's Tables 1-3 (docs/model.md, "Equations")."""
 import numpy as np
 
 

@@ -1,5 +1,5 @@
 """The virtual platform: rate-dependent Bouc-Wen (RBW) = static Bouc-Wen, then linear dynamics,
-plus what a real rig has and the model lacks (DESIGN.md, "Virtual platform").
+plus what a real rig has and the model lacks (docs/model.md, "Rig effects").
 
 Sample timing (zero-order hold, the FMI co-simulation view): `output()` is y[k], the measured
 displacement at the start of step k; `step(u)` holds u[k] over the step, returns w[k] (the static
@@ -9,6 +9,12 @@ sample.
 
 Measured output chain: y_true = G{w} + creep + disturbance -> travel limits -> + sensor noise ->
 ADC quantisation.
+
+Kernel form (docs/model.md): `plant_step` and `plant_measure` are the per-sample equations, plain
+functions of floats, indexable states (the blocks' own lists here, float64 arrays under numba)
+and parameter tuples, so that engine/jit.py compiles the very same functions. The sensor-noise
+sample is an argument: the seeded generator stays in the class (`noise_samples` gives the same
+stream in bulk).
 """
 import math
 from dataclasses import dataclass, asdict, fields
@@ -16,17 +22,75 @@ from dataclasses import dataclass, asdict, fields
 import numpy as np
 
 from ._check import finite, non_negative, positive
-from .bouc_wen import BW_DEFAULTS, BoucWen
-from .linear import DT, FN_DEFAULT, ZETA_DEFAULT, LinearBlock
+from .bouc_wen import BW_DEFAULTS, BoucWen, bw_step
+from .linear import DT, FN_DEFAULT, ZETA_DEFAULT, LinearBlock, df2t_step
 
 NOISE_BLOCK = 10000  # samples of sensor noise drawn at a time; block b is seeded by (seed, b)
+AMPLIFIER = {"u_min": 0.0, "u_max": 150.0}  # V: the amplifier's output range (physical 0..150 V)
+
+# the order of the plant's parameter tuple p (PlatformExtras' names, then dt)
+PLANT_PARAMETERS = ("u_min", "u_max", "gain_drift", "gain_drift_time", "creep_gain", "creep_tau",
+                    "disturbance", "disturbance_time", "y_min", "y_max", "noise_std", "adc_lsb",
+                    "dt")
+
+
+def plant_step(bw_s, bw_p, b, a, z, s, p, u):
+    """Hold u[k] over one sample; returns w[k] and leaves the state at sample k+1.
+
+    bw_s, bw_p: the Bouc-Wen state and parameters (bouc_wen.bw_step); b, a, z: the linear block's
+    coefficients and DF2T state; s = [creep, k]; p: the parameters in PLANT_PARAMETERS order.
+    """
+    u_min, u_max, gd, gd_time, creep_gain, creep_tau, _, _, _, _, _, _, dt = p
+    if u > u_max:
+        u = u_max
+    elif u < u_min:
+        u = u_min
+    w = bw_step(bw_s, bw_p, u)
+    if gd != 0.0:
+        t = s[1] * dt
+        w += bw_p[0] * gd * min(t / gd_time, 1.0) * u
+    if creep_gain != 0.0:
+        s[0] += dt / creep_tau * (creep_gain * w - s[0])
+    df2t_step(b, a, z, w)
+    s[1] += 1.0
+    return w
+
+
+def plant_measure(z, s, p, noise):
+    """y[k] as the sensor reports it, from the state (z, s) at sample k and the standard-normal
+    noise sample of k (used only when noise_std > 0)."""
+    _, _, _, _, _, _, dist, dist_time, y_min, y_max, noise_std, adc_lsb, dt = p
+    y = z[0] + s[0]  # G's output due to past inputs (RBWPlant requires one sample of delay)
+    if dist != 0.0 and s[1] * dt >= dist_time - 1e-12:
+        y += dist
+    if y > y_max:
+        y = y_max
+    elif y < y_min:
+        y = y_min
+    if noise_std > 0.0:
+        y += noise_std * noise
+    if adc_lsb > 0.0:
+        y = adc_lsb * round(y / adc_lsb)
+    return y
+
+
+def noise_block(seed, b):
+    """Block b of the sensor noise of `seed`: NOISE_BLOCK standard-normal samples, seeded (seed, b)."""
+    return np.random.default_rng([seed, b]).standard_normal(NOISE_BLOCK)
+
+
+def noise_samples(seed, k0, n):
+    """The standard-normal noise samples k0 .. k0+n-1 of `seed`, as RBWPlant draws them."""
+    b0, b1 = k0 // NOISE_BLOCK, (k0 + n - 1) // NOISE_BLOCK + 1
+    stream = np.concatenate([noise_block(seed, b) for b in range(b0, b1)]) if n > 0 else np.empty(0)
+    return stream[k0 - b0 * NOISE_BLOCK:k0 - b0 * NOISE_BLOCK + n]
 
 
 @dataclass
 class PlatformExtras:
     """Rig effects, each off by default. Units: µm, V, s."""
-    u_min: float = 0.0            # V: amplifier output range (physical 0..150 V)
-    u_max: float = 150.0
+    u_min: float = AMPLIFIER["u_min"]  # V: amplifier output range
+    u_max: float = AMPLIFIER["u_max"]
     noise_std: float = 0.0        # µm: Gaussian sensor noise, seeded
     noise_seed: int = 0
     adc_lsb: float = 0.0          # µm per count; 0 = no quantisation
@@ -94,52 +158,53 @@ class RBWPlant:
         return cls(BoucWen(d, alpha, beta, gamma), LinearBlock.second_order(fn, zeta, dt),
                    PlatformExtras(**extras), dt)
 
-    # ---- state ---------------------------------------------------------------------------
+    # ---- state ----------------------------------------------------------------------------
     def reset(self):
         self.bw.reset()
         self.linear.reset()
-        self.k = 0          # sample index of the present output
-        self.creep = 0.0
+        # the plant's own state s = [creep, k] and the kernels' arguments (the blocks' own lists)
+        self.s = [0.0, 0.0]
+        x = self.extras
+        self.p = tuple(float(getattr(x, n)) for n in PLANT_PARAMETERS[:-1]) + (float(self.dt),)
+        self._args = (self.bw.s, self.bw.p, self.linear._b, self.linear._a, self.linear.z, self.s,
+                      self.p)
+        self._noisy = x.noise_std > 0.0
         self._noise_block = -1
         self._noise = None
         self._y = self._measure()
 
+    @property
+    def k(self):
+        """Sample index of the present output."""
+        return int(self.s[1])
+
+    @property
+    def creep(self):
+        return self.s[0]
+
     def get_state(self):
         return {"bw": self.bw.get_state(), "linear": self.linear.get_state(), "k": self.k,
-                "creep": self.creep}
+                "creep": self.s[0]}
 
     def set_state(self, state):
         self.bw.set_state(state["bw"])
         self.linear.set_state(state["linear"])
-        self.k = int(state["k"])
-        self.creep = float(state["creep"])
+        self.s[1] = float(int(state["k"]))
+        self.s[0] = float(state["creep"])
         self._y = self._measure()
 
     # ---- stepping ------------------------------------------------------------------------
     def _noise_at(self, k):
         b = k // NOISE_BLOCK
         if b != self._noise_block:
-            rng = np.random.default_rng([self.extras.noise_seed, b])
-            self._noise = rng.standard_normal(NOISE_BLOCK).tolist()
+            self._noise = noise_block(self.extras.noise_seed, b).tolist()
             self._noise_block = b
         return self._noise[k - b * NOISE_BLOCK]
 
     def _measure(self):
         """y[k] as the sensor reports it, from the present state."""
-        x = self.extras
-        y = self.linear.output_now() + self.creep
-        t = self.k * self.dt
-        if x.disturbance != 0.0 and t >= x.disturbance_time - 1e-12:
-            y += x.disturbance
-        if y > x.y_max:
-            y = x.y_max
-        elif y < x.y_min:
-            y = x.y_min
-        if x.noise_std > 0.0:
-            y += x.noise_std * self._noise_at(self.k)
-        if x.adc_lsb > 0.0:
-            y = x.adc_lsb * round(y / x.adc_lsb)
-        return y
+        return plant_measure(self.linear.z, self.s, self.p,
+                             self._noise_at(int(self.s[1])) if self._noisy else 0.0)
 
     def output(self):
         """y[k]: the measured displacement at the start of the present step [µm]."""
@@ -147,20 +212,9 @@ class RBWPlant:
 
     def step(self, u):
         """Hold u[k] over one sample; returns w[k]. Afterwards output() is y[k+1]."""
-        x = self.extras
-        if u > x.u_max:
-            u = x.u_max
-        elif u < x.u_min:
-            u = x.u_min
-        w = self.bw.step(u)
-        if x.gain_drift != 0.0:
-            t = self.k * self.dt
-            w += self.bw.d * x.gain_drift * min(t / x.gain_drift_time, 1.0) * u
-        if x.creep_gain != 0.0:
-            self.creep += self.dt / x.creep_tau * (x.creep_gain * w - self.creep)
-        self.linear.step(w)
-        self.k += 1
-        self._y = self._measure()
+        w = plant_step(*self._args, u)
+        self._y = plant_measure(self.linear.z, self.s, self.p,
+                                self._noise_at(int(self.s[1])) if self._noisy else 0.0)
         return w
 
     def simulate(self, u):

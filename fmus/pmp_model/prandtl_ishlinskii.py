@@ -17,18 +17,36 @@ import numpy as np
 from scipy.optimize import nnls
 
 from ._check import finite
+from .bouc_wen import BoucWen
+
+
+def play_step(z, r, v):
+    """Advance every play operator by input v (the one place it is written): z_i from z_i[k-1]."""
+    for i in range(len(r)):
+        lo = v - r[i]
+        hi = v + r[i]
+        zi = z[i]
+        z[i] = hi if zi > hi else (lo if zi < lo else zi)
+
+
+def pi_step(z, r, w, v):
+    """One sample of the PI model: advances the operators z in place, returns sum_i w_i * z_i."""
+    play_step(z, r, v)
+    y = 0.0
+    for i in range(len(r)):
+        y += w[i] * z[i]
+    return y
 
 
 def play_operators(v, thresholds, z0=None):
     """Outputs of play operators over an input sequence: array of shape (len(v), len(thresholds))."""
-    v = np.asarray(v, dtype=float)
-    r = np.asarray(thresholds, dtype=float)
-    z = np.zeros(len(r)) if z0 is None else np.array(z0, dtype=float)
-    out = np.empty((len(v), len(r)))
-    for k in range(len(v)):
-        z = np.maximum(v[k] - r, np.minimum(v[k] + r, z))
-        out[k] = z
-    return out
+    r = [float(x) for x in thresholds]
+    z = [0.0] * len(r) if z0 is None else [float(x) for x in z0]
+    out = []
+    for vk in np.asarray(v, dtype=float).tolist():
+        play_step(z, r, vk)
+        out.append(list(z))
+    return np.array(out, dtype=float).reshape(-1, len(r))
 
 
 def check_pi(thresholds, weights, prefix="pi_"):
@@ -56,25 +74,17 @@ class PrandtlIshlinskii:
 
     def __init__(self, thresholds, weights, prefix="pi_"):
         self.r, self.w = check_pi(thresholds, weights, prefix)
-        self.reset()
+        self.z = [0.0] * len(self.r)  # the operators' state, advanced in place by pi_step
 
     def reset(self):
-        self.z = [0.0] * len(self.r)
+        self.z[:] = [0.0] * len(self.r)
 
     def step(self, v):
-        z, r, w = self.z, self.r, self.w
-        y = 0.0
-        for i in range(len(r)):
-            lo = v - r[i]
-            hi = v + r[i]
-            zi = z[i]
-            zi = hi if zi > hi else (lo if zi < lo else zi)
-            z[i] = zi
-            y += w[i] * zi
-        return y
+        return pi_step(self.z, self.r, self.w, v)
 
     def simulate(self, v):
-        return np.array([self.step(x) for x in np.asarray(v, float).tolist()])
+        z, r, w = self.z, self.r, self.w
+        return np.array([pi_step(z, r, w, x) for x in np.asarray(v, float).tolist()])
 
     def inverse(self):
         """The analytic inverse as a PrandtlIshlinskii object (Kuhnen's formulas above)."""
@@ -92,7 +102,7 @@ class PrandtlIshlinskii:
         return {"z": list(self.z)}
 
     def set_state(self, state):
-        self.z = [float(x) for x in state["z"]]
+        self.z[:] = [float(x) for x in state["z"]]
 
 
 def uniform_thresholds(v_max, n):
@@ -113,20 +123,15 @@ def fit_weights(v, y, thresholds, skip=0):
 
 # Default PI model of the default platform's static loop: 10 operators 0.4 V apart (the BW loop
 # turns within a few volts of a reversal, so wider spacing fits it poorly), weights fitted by
-# fit_weights to BoucWen() on the identification sine (regenerate with
-# `python -m fmus.pmp_model.prandtl_ishlinskii`; a test checks these against a fresh fit).
+# fit_weights to BoucWen() on the identification sine (`default_fit`; the test of the core
+# refits them from cosim.references' Sine and checks these constants against the fresh fit).
 PI_DEFAULT_THRESHOLDS = uniform_thresholds(4.0, 10)
 PI_DEFAULT_WEIGHTS = [0.4147477449156826, 0.45088869479236765, 0.1348258563751254, 0.06485783058284042, 0.020016920260426858, 0.008736497709565274, 0.0027481320581850288, 0.0017976847063259703, 0.00020325482526609105, 0.0]
 
 
-def default_fit():
-    """Refit the default weights: 3 s of the identification sine through the default BoucWen."""
-    from .bouc_wen import BoucWen
-    t = np.arange(30000) * 1e-4
-    v = 18.0 * np.sin(2 * np.pi * t + 1.5 * np.pi) + 18.0
+def default_fit(v):
+    """Refit the default weights from the identification sine v (3 s at DT of `Sine(amplitude=18,
+    frequency=1)` of cosim.references, which generates it): BoucWen()'s response to it, first
+    period skipped. Regenerate the constants above with `default_fit(v)` on that signal."""
     y = BoucWen().simulate(v)
     return fit_weights(v, y, PI_DEFAULT_THRESHOLDS, skip=10000)[0]
-
-
-if __name__ == "__main__":
-    print(list(default_fit()))

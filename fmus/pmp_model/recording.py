@@ -21,7 +21,8 @@ import re
 
 import numpy as np
 
-DT = 1e-4  # s: 10 kHz
+from .linear import DT  # s: the platform's 10 kHz sample interval
+
 DEFAULT_COLUMNS = {"t": "t", "u": "u", "y": "y"}
 UNITS = {"t": "s", "u": "V", "y": "um"}
 

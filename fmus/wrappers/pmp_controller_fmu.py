@@ -10,49 +10,67 @@ controller). The Integer parameter `mode` picks the structure:
 The Prandtl-Ishlinskii operators are indexed scalar parameters pi_r[1..10] (thresholds, V) and
 pi_w[1..10] (weights), so that any FMI tool can set them without files.
 """
+import inspect
+
 from pythonfmu import Fmi2Slave
 
 import pmp_fmi_glue as glue
 from pmp_fmi_glue import Var
-from pmp_model import (FN_DEFAULT, IBW_DEFAULTS, MODES, PI_DEFAULT_THRESHOLDS, PI_DEFAULT_WEIGHTS,
-                       ZETA_DEFAULT, Controller)
+from pmp_model import MODES, PI_DEFAULT_THRESHOLDS, PI_DEFAULT_WEIGHTS, Controller
 
 N_PI = len(PI_DEFAULT_THRESHOLDS)
 _modes = ", ".join(f"{v} {k}" for k, v in MODES.items())
+# The parameters, their order and their start values are Controller.from_parameters' signature
+# (the one place the defaults are written; sklearn's _get_param_names reads __init__ alike);
+# this table adds what a signature cannot say: FMI type, unit and description.
+META = {
+    "mode": ("integer", None, f"controller structure: {_modes}"),
+    "d": ("real", "V/um", "inverse Bouc-Wen d' (eq. 12)"),
+    "alpha": ("real", "V/um", "inverse Bouc-Wen alpha' (eq. 12)"),
+    "beta": ("real", "1/um", "inverse Bouc-Wen beta' (eq. 12); must exceed |gamma'|"),
+    "gamma": ("real", "1/um", "inverse Bouc-Wen gamma' (eq. 12)"),
+    "fn": ("real", "Hz", "natural frequency of the identified linear block (reference model, inverse)"),
+    "zeta": ("real", "1", "damping ratio of the identified linear block"),
+    "kp": ("real", "1", "PID proportional gain"),
+    "ki": ("real", "1/s", "PID integral gain"),
+    "kd": ("real", "s", "PID derivative gain"),
+    "tf": ("real", "s", "PID derivative filter time constant"),
+    "pid_limit": ("real", "um", "limit of the PID correction (anti-windup)"),
+    "mu": ("real", "1/(um2.s)", "MRAC adaptation rate mu (eq. 20)"),
+    "km": ("real", "1", "reference model gain km (eq. 14)"),
+    "kc0": ("real", "1", "initial adaptive gain kc[0]"),
+    "kc_min": ("real", "1", "lower bound of kc"),
+    "kc_max": ("real", "1", "upper bound of kc"),
+    "u_min": ("real", "V", "lower limit of the drive voltage"),
+    "u_max": ("real", "V", "upper limit of the drive voltage"),
+}
+# not FMI variables: the sample time is the FMU's step; the PI arrays are indexed scalars below
+NOT_SCALAR = ("dt", "pi_r", "pi_w")
+DEFAULTS = {name: p.default for name, p in inspect.signature(Controller.from_parameters).parameters.items()
+            if name not in NOT_SCALAR and p.default is not inspect.Parameter.empty}
+DEFAULTS["mode"] = MODES[DEFAULTS["mode"]]  # the signature names it; the FMI variable is its number
+SCALARS = list(DEFAULTS)
+
+
+def _scalar(name):
+    kind, unit, description = META[name]
+    return Var(name, "parameter", kind, DEFAULTS[name], unit, description)
+
+
 SPECS = [
     Var("r", "input", "real", 0.0, "um", "desired displacement r[k]"),
     Var("y", "input", "real", 0.0, "um", "measured displacement y[k]"),
     Var("r_next", "input", "real", 0.0, "um", "desired displacement one sample ahead r[k+1] (preview)"),
     Var("u", "output", "real", 0.0, "V", "drive voltage u[k]"),
     Var("ym", "output", "real", 0.0, "um", "reference model output ym[k] = km*Gm{r} (eq. 14)"),
-    Var("kc", "output", "real", 1.0, "1", "adaptive controller gain kc[k] (eq. 20)"),
+    Var("kc", "output", "real", DEFAULTS["kc0"], "1", "adaptive controller gain kc[k] (eq. 20)"),
     Var("e", "output", "real", 0.0, "um", "error the controller acts on: ym - y under MRAC, r - y otherwise"),
-    Var("mode", "parameter", "integer", MODES["ibw_mrac"], None, f"controller structure: {_modes}"),
-    Var("d", "parameter", "real", IBW_DEFAULTS["d"], "V/um", "inverse Bouc-Wen d' (eq. 12)"),
-    Var("alpha", "parameter", "real", IBW_DEFAULTS["alpha"], "V/um", "inverse Bouc-Wen alpha' (eq. 12)"),
-    Var("beta", "parameter", "real", IBW_DEFAULTS["beta"], "1/um", "inverse Bouc-Wen beta' (eq. 12); must exceed |gamma'|"),
-    Var("gamma", "parameter", "real", IBW_DEFAULTS["gamma"], "1/um", "inverse Bouc-Wen gamma' (eq. 12)"),
-    Var("fn", "parameter", "real", FN_DEFAULT, "Hz", "natural frequency of the identified linear block (reference model, inverse)"),
-    Var("zeta", "parameter", "real", ZETA_DEFAULT, "1", "damping ratio of the identified linear block"),
-    Var("kp", "parameter", "real", 0.0, "1", "PID proportional gain"),
-    Var("ki", "parameter", "real", 0.0, "1/s", "PID integral gain"),
-    Var("kd", "parameter", "real", 0.0, "s", "PID derivative gain"),
-    Var("tf", "parameter", "real", 1e-3, "s", "PID derivative filter time constant"),
-    Var("pid_limit", "parameter", "real", 10.0, "um", "limit of the PID correction (anti-windup)"),
-    Var("mu", "parameter", "real", 0.0, "1/(um2.s)", "MRAC adaptation rate mu (eq. 20)"),
-    Var("km", "parameter", "real", 1.0, "1", "reference model gain km (eq. 14)"),
-    Var("kc0", "parameter", "real", 1.0, "1", "initial adaptive gain kc[0]"),
-    Var("kc_min", "parameter", "real", 0.5, "1", "lower bound of kc"),
-    Var("kc_max", "parameter", "real", 2.0, "1", "upper bound of kc"),
-    Var("u_min", "parameter", "real", 0.0, "V", "lower limit of the drive voltage"),
-    Var("u_max", "parameter", "real", 150.0, "V", "upper limit of the drive voltage"),
-] + [Var(f"pi_r[{i + 1}]", "parameter", "real", PI_DEFAULT_THRESHOLDS[i], "V",
+] + [_scalar(name) for name in SCALARS] \
+  + [Var(f"pi_r[{i + 1}]", "parameter", "real", PI_DEFAULT_THRESHOLDS[i], "V",
          f"Prandtl-Ishlinskii play threshold {i + 1} (pi_r[1] = 0)") for i in range(N_PI)] \
   + [Var(f"pi_w[{i + 1}]", "parameter", "real", PI_DEFAULT_WEIGHTS[i], "um/V",
          f"Prandtl-Ishlinskii weight {i + 1}") for i in range(N_PI)]
 DEPENDENCIES = {"u": ["r", "y", "r_next"], "ym": ["r"], "kc": ["r", "y"], "e": ["r", "y"]}
-SCALARS = ["mode", "d", "alpha", "beta", "gamma", "fn", "zeta", "kp", "ki", "kd", "tf", "pid_limit",
-           "mu", "km", "kc0", "kc_min", "kc_max", "u_min", "u_max"]
 
 
 @glue.pmp_slave

@@ -2,39 +2,60 @@
 
 Input u [V] (held over the step); outputs y [um] (the measured displacement, no direct
 feedthrough: after doStep(t, h) it is y(t+h)) and w [um] (the static Bouc-Wen output for the
-held u: direct feedthrough). Every model parameter is an FMI parameter with DESIGN.md's default.
+held u: direct feedthrough). Every model parameter is an FMI parameter with the model core's
+default (docs/model.md): RBWPlant.from_parameters' signature and PlatformExtras' fields.
 """
+import dataclasses
+import inspect
+
 from pythonfmu import Fmi2Slave
 
 import pmp_fmi_glue as glue
 from pmp_fmi_glue import Var
-from pmp_model import BW_DEFAULTS, FN_DEFAULT, ZETA_DEFAULT, PlatformExtras, RBWPlant
+from pmp_model import PlatformExtras, RBWPlant
 
-_X = PlatformExtras()
+# The parameters and their start values come from the core (the one place the defaults are
+# written): RBWPlant.from_parameters' named parameters, then PlatformExtras' fields (its **extras).
+# This table adds what neither can say: unit and description.
+META = {
+    "d": ("um/V", "Bouc-Wen actuator factor d (eq. 2)"),
+    "alpha": ("um/V", "Bouc-Wen alpha (eq. 2)"),
+    "beta": ("1/V", "Bouc-Wen beta (eq. 2); must exceed |gamma|"),
+    "gamma": ("1/V", "Bouc-Wen gamma (eq. 2)"),
+    "fn": ("Hz", "natural frequency of the linear block G(s) (eq. 11)"),
+    "zeta": ("1", "damping ratio of the linear block G(s)"),
+    "u_min": ("V", "lower limit of the drive voltage"),
+    "u_max": ("V", "upper limit of the drive voltage"),
+    "noise_std": ("um", "standard deviation of the sensor noise (0: off)"),
+    "noise_seed": (None, "seed of the sensor noise"),
+    "adc_lsb": ("um", "ADC quantisation step (0: off)"),
+    "y_min": ("um", "lower travel limit of the measured displacement"),
+    "y_max": ("um", "upper travel limit of the measured displacement"),
+    "gain_drift": ("1", "relative drift of d reached at gain_drift_time (0.1 = +10 %)"),
+    "gain_drift_time": ("s", "duration of the linear gain drift ramp"),
+    "disturbance": ("um", "additive displacement step"),
+    "disturbance_time": ("s", "time of the displacement step"),
+    "creep_gain": ("1", "creep reaches creep_gain*w (0: off)"),
+    "creep_tau": ("s", "time constant of the creep"),
+}
+# an FMI start value is a finite number: +-1e30 stands for the core's unlimited travel (+-inf)
+FINITE = {"y_min": -1e30, "y_max": 1e30}
+DEFAULTS = {name: p.default for name, p in inspect.signature(RBWPlant.from_parameters).parameters.items()
+            if name != "dt" and p.default is not inspect.Parameter.empty}
+DEFAULTS.update({f.name: FINITE.get(f.name, f.default) for f in dataclasses.fields(PlatformExtras)})
+
+
+def _parameter(name):
+    unit, description = META[name]
+    kind = "integer" if isinstance(DEFAULTS[name], int) else "real"
+    return Var(name, "parameter", kind, DEFAULTS[name], unit, description)
+
+
 SPECS = [
     Var("u", "input", "real", 0.0, "V", "piezo drive voltage after the 15x amplifier"),
     Var("y", "output", "real", 0.0, "um", "measured displacement (sensor noise, ADC, limits)"),
     Var("w", "output", "real", 0.0, "um", "output of the static Bouc-Wen block, w = d*u + H"),
-    Var("d", "parameter", "real", BW_DEFAULTS["d"], "um/V", "Bouc-Wen actuator factor d (eq. 2)"),
-    Var("alpha", "parameter", "real", BW_DEFAULTS["alpha"], "um/V", "Bouc-Wen alpha (eq. 2)"),
-    Var("beta", "parameter", "real", BW_DEFAULTS["beta"], "1/V", "Bouc-Wen beta (eq. 2); must exceed |gamma|"),
-    Var("gamma", "parameter", "real", BW_DEFAULTS["gamma"], "1/V", "Bouc-Wen gamma (eq. 2)"),
-    Var("fn", "parameter", "real", FN_DEFAULT, "Hz", "natural frequency of the linear block G(s) (eq. 11)"),
-    Var("zeta", "parameter", "real", ZETA_DEFAULT, "1", "damping ratio of the linear block G(s)"),
-    Var("u_min", "parameter", "real", _X.u_min, "V", "lower limit of the drive voltage"),
-    Var("u_max", "parameter", "real", _X.u_max, "V", "upper limit of the drive voltage"),
-    Var("noise_std", "parameter", "real", _X.noise_std, "um", "standard deviation of the sensor noise (0: off)"),
-    Var("noise_seed", "parameter", "integer", _X.noise_seed, None, "seed of the sensor noise"),
-    Var("adc_lsb", "parameter", "real", _X.adc_lsb, "um", "ADC quantisation step (0: off)"),
-    Var("y_min", "parameter", "real", -1e30, "um", "lower travel limit of the measured displacement"),
-    Var("y_max", "parameter", "real", 1e30, "um", "upper travel limit of the measured displacement"),
-    Var("gain_drift", "parameter", "real", _X.gain_drift, "1", "relative drift of d reached at gain_drift_time (0.1 = +10 %)"),
-    Var("gain_drift_time", "parameter", "real", _X.gain_drift_time, "s", "duration of the linear gain drift ramp"),
-    Var("disturbance", "parameter", "real", _X.disturbance, "um", "additive displacement step"),
-    Var("disturbance_time", "parameter", "real", _X.disturbance_time, "s", "time of the displacement step"),
-    Var("creep_gain", "parameter", "real", _X.creep_gain, "1", "creep reaches creep_gain*w (0: off)"),
-    Var("creep_tau", "parameter", "real", _X.creep_tau, "s", "time constant of the creep"),
-]
+] + [_parameter(name) for name in DEFAULTS]
 # outputs and the inputs they depend on within one step (ModelStructure/Outputs)
 DEPENDENCIES = {"y": [], "w": ["u"]}
 PARAMETER_NAMES = [s.name for s in SPECS if s.causality == "parameter"]

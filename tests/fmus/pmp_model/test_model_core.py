@@ -1,4 +1,4 @@
-"""The model core against the equations of DESIGN.md, with numbers that can fail."""
+"""The model core against the equations of docs/model.md, with numbers that can fail."""
 import math
 
 import numpy as np
@@ -8,6 +8,7 @@ from scipy import signal
 from fmus.pmp_model import (DT, BoucWen, Controller, InverseBoucWen, LinearBlock, PlatformExtras,
                             PrandtlIshlinskii, RBWPlant, error_figures, play_operators,
                             simulate_closed_loop, PI_DEFAULT_THRESHOLDS, PI_DEFAULT_WEIGHTS)
+from cosim.references import Sine
 from fmus.pmp_model.prandtl_ishlinskii import default_fit
 
 
@@ -108,7 +109,8 @@ def test_pi_inverse_after_pi_is_identity():
 
 
 def test_pi_default_weights_are_a_fresh_nnls_fit_and_fit_bw_well():
-    assert np.allclose(default_fit(), PI_DEFAULT_WEIGHTS, atol=1e-9)
+    v = Sine(amplitude=18.0, frequency=1.0).sample(30000, DT)  # the identification sine, 3 s
+    assert np.allclose(default_fit(v), PI_DEFAULT_WEIGHTS, atol=1e-9)
     u = id_sine(2.0)
     e = PrandtlIshlinskii(PI_DEFAULT_THRESHOLDS, PI_DEFAULT_WEIGHTS).simulate(u) - BoucWen().simulate(u)
     assert np.sqrt(np.mean(e[10000:] ** 2)) < 0.02
@@ -125,7 +127,7 @@ def test_default_ibw_before_default_bw_leaves_under_02um_at_1hz():
     r = id_sine(2.0)  # a desired displacement of the same shape, 0..36 um
     w = BoucWen().simulate(InverseBoucWen().simulate(r))
     rms = np.sqrt(np.mean((w - r)[10000:] ** 2))
-    assert 0.01 < rms < 0.2, rms  # good, not exact (DESIGN: ~0.15 um)
+    assert 0.01 < rms < 0.2, rms  # good, not exact (~0.15 um)
 
 
 def test_icc_and_rdi_tracking_at_100hz():
