@@ -1,45 +1,45 @@
 """Population fitness of the Bouc-Wen identification (paper eq. 5), compiled with numba.
 
 The fitness of one parameter vector [d, alpha, beta, gamma] is the RMS of model output minus
-measured output over all T samples (DESIGN.md, Metrics):
+measured output over all T samples (docs/model.md, "Equations"):
 
     forward BW  (section 2.2):  w[k] = d*u[k] + H[k],    fitted against the measured y
     inverse IBW (section 3.1):  u[k] = d'*y[k] - H'[k],  fitted against the measured u
 
 optionally followed by the identified linear block G (Hammerstein alternation, see
-docs/identification.md): the model output is then G{w}. The recursion itself is not written here:
-the kernel calls `bw_increment` of the model core, compiled by numba as it stands, so the
-identification, the FMUs and the batch simulator share one equation.
+docs/identification.md): the model output is then G{w}. No equation is written here: the kernel
+calls the model core's `bw_increment`, `df2t_rest` and `df2t_step` as engine/jit.py compiles them,
+so the identification, the FMUs and the fast engine share one equation each.
 
 The kernel loops over (population, time). The time loop cannot be vectorised (H[k] needs
 H[k-1]); the population loop is what `vectorized=True` of CMTPDE and scipy's
 differential_evolution hand over in one call.
 """
 import glob
-import hashlib
-import inspect
 import math
 import os
 
 import numba
 import numpy as np
 
-from fmus.pmp_model.bouc_wen import bw_increment
+from engine import jit
 from fmus.pmp_model.linear import LinearBlock
 
+bw_increment = jit.bw_increment
+df2t_rest = jit.df2t_rest
+df2t_step = jit.df2t_step
 
 
 def _drop_stale_cache():
-    """Delete this package's numba cache when the core's bouc_wen.py has changed.
+    """Delete this package's numba cache when the sources of the compiled kernels have changed.
 
     numba checks only the cached function's own source file for changes, not the functions it
-    calls (nor the globals they read, such as DV_SPLIT); without this an edited bw_increment
-    would keep running in its old, cached form.
+    calls (nor the globals they read); without this an edited core equation would keep running
+    in its old, cached form. engine.jit.sources_digest() covers the core's modules and jit.py.
     """
-    with open(inspect.getsourcefile(bw_increment), "rb") as fh:  # the whole module: constants too
-        digest = hashlib.sha256(fh.read()).hexdigest()
+    digest = jit.sources_digest()
     cache = os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")
-    stamp = os.path.join(cache, "bw_increment.sha256")
+    stamp = os.path.join(cache, "kernels.sha256")
     try:
         with open(stamp) as fh:
             if fh.read().strip() == digest:
@@ -58,11 +58,6 @@ def _drop_stale_cache():
 
 _drop_stale_cache()
 
-# The very same function as the core's, compiled. Not cached itself: it is compiled into the
-# cached kernels below, and caching it would write numba files into the core package (which
-# ships inside the FMUs).
-bw_increment_jit = numba.njit(bw_increment)
-
 PARAMETER_NAMES = ("d", "alpha", "beta", "gamma")
 
 
@@ -76,10 +71,8 @@ def _population_rms(P, v, target, sign, b, a, v0, H0, skip):
     """
     S = P.shape[0]
     N = v.shape[0]
-    n = a.shape[0] - 1
     out = np.empty(S)
-    z = np.zeros(n + 1)
-    dc = np.sum(b) / np.sum(a)
+    z = np.zeros(a.shape[0] - 1)
     for s in range(S):
         d = P[s, 0]
         alpha = P[s, 1]
@@ -91,25 +84,13 @@ def _population_rms(P, v, target, sign, b, a, v0, H0, skip):
         H = H0
         v_prev = v0
         # the linear block starts in the steady state of its first input (at rest for v0 = 0)
-        x0 = d * v0 + sign * H0
-        for i in range(n):
-            acc_z = 0.0
-            for j in range(i + 1, n + 1):
-                acc_z += (b[j] - a[j] * dc) * x0
-            z[i] = acc_z
+        df2t_rest(b, a, z, d * v0 + sign * H0)
         acc = 0.0
         for k in range(N):
             vk = v[k]
-            H = bw_increment_jit(H, vk - v_prev, alpha, beta, gamma)
+            H = bw_increment(H, vk - v_prev, alpha, beta, gamma)
             v_prev = vk
-            x = d * vk + sign * H
-            if n == 0:
-                ym = b[0] * x
-            else:
-                ym = b[0] * x + z[0]
-                for i in range(n - 1):
-                    z[i] = b[i + 1] * x - a[i + 1] * ym + z[i + 1]
-                z[n - 1] = b[n] * x - a[n] * ym
+            ym = df2t_step(b, a, z, d * vk + sign * H)
             if k >= skip:
                 e = ym - target[k]
                 acc += e * e
@@ -125,7 +106,7 @@ def _simulate_bw(p, v, sign, v0, H0):
     H = H0
     v_prev = v0
     for k in range(v.shape[0]):
-        H = bw_increment_jit(H, v[k] - v_prev, p[1], p[2], p[3])
+        H = bw_increment(H, v[k] - v_prev, p[1], p[2], p[3])
         v_prev = v[k]
         out[k] = p[0] * v[k] + sign * H
     return out
@@ -193,8 +174,7 @@ class BoucWenFitness:
         x = self.model_output(p)
         if self.linear is None:
             return x
-        block = LinearBlock(self.b, self.a, self.linear.dt)
-        block.reset(float(p[0] * self.v0 + self.sign * self.H0))
+        block = LinearBlock(self.b, self.a, self.linear.dt, x0=float(p[0] * self.v0 + self.sign * self.H0))
         return block.simulate(x)
 
 
