@@ -23,28 +23,31 @@ from pathlib import Path
 from cosim.cli import add_check_parser, add_run_parser
 from cosim.errors import FMUError
 from fmus.build import FMUS, build_all, default_build_dir, ensure_fmus, package_version
+from fmus.pmp_model.files import check_output_dir, check_output_file
 from identification.cli import add_identify_parser
 from pmp.paper import add_compare_parser
 from pmp.pipeline import add_pipeline_parser
 from pmp.sweep import add_sweep_parser
-from pmp.tuning import gains_only, tune_all, write_gains
+from pmp.tuning import GAINS_FILE, gains_only, tune_all, write_gains
 
 BUILD_DIR_HELP = "$PMP_BUILD_DIR, else ~/.cache/pmp-cosim/fmus-<version>-<digest>"
 
 
 def _build(args):
-    for name, path in build_all(args.out or default_build_dir()).items():
+    out = check_output_dir(args.out or default_build_dir(), [f"{n}.fmu" for n in FMUS])
+    for name, path in build_all(out).items():
         print(f"{name}: {path}")
     return 0
 
 
 def _tune(args):
+    out = check_output_file(args.out or GAINS_FILE)
     gains = tune_all()
     for mode, values in gains.items():
         shown = {**gains_only({mode: values})[mode],
                  **{f"tuning_{k}": v for k, v in values["tuning"].items()}}
         print(f"{mode:9s} " + "  ".join(f"{k}={v:.6g}" for k, v in shown.items()))
-    print(f"written: {write_gains(gains, *([args.out] if args.out else []))}")
+    print(f"written: {write_gains(gains, out)}")
     return 0
 
 
