@@ -31,10 +31,10 @@ class SimBackend:
 
     def apply(self, u):
         self.plant.step(u)
-        return self.plant._y
+        return self.plant.output()
 
     def output(self):
-        return self.plant._y
+        return self.plant.output()
 
     def safe(self):
         pass  # the model holds no voltage between samples; the server holds u = 0 V from now on
