@@ -1,5 +1,10 @@
 """The comparison's figures, laid out like the paper's Figs. 9, 11-15 (docs/results.md).
 
+Every figure has one legend, outside its axes (below them), so that no legend covers a curve.
+The tracking-error figures mark the spikes at the period boundaries: there r = 0, the
+controllers' output is held at u_min = 0 V, and the platform rests at its remanence (y about
+0.43 um above r), which no controller can remove (docs/results.md).
+
 matplotlib is imported when a figure is drawn, so that `pmp --help` and the runs do not load it.
 """
 from pathlib import Path
@@ -18,9 +23,25 @@ def _first_period(f):
     return int(round((1.0 / f) / DT))
 
 
+def remanence_marks(res, f, k0=0):
+    """(t, e) at the period boundaries t = k/f (k >= 1, from sample k0 on) of a tracking run at
+    f Hz: the samples where the reference is at its minimum, r = 0."""
+    n = len(res.t)
+    ks = np.arange(1, int(n * DT * f) + 1)
+    idx = np.rint(ks / f / DT).astype(int)
+    idx[idx == n] = n - 1  # the boundary that ends the run is its last sample
+    idx = idx[(idx >= k0) & (idx < n)]
+    e = res.signals["r"][idx] - res.signals["plant.y"][idx]
+    return res.t[idx], e
+
+
+def draw(plt, cmp):
+    """[(figure, file name)] for what the Comparison's recordings allow (a subset of NAMES)."""
+    return [fig for fn in (_fig09, _fig11_13, _fig12, _fig15) for fig in fn(plt, cmp)]
+
+
 def figures(cmp, out_dir):
-    """Draw the figures of a run Comparison into out_dir (those its recordings allow); returns
-    the paths written, a subset of NAMES."""
+    """Draw the figures of a run Comparison into out_dir; returns the paths written."""
     # matplotlib is heavy: loaded only when figures are drawn; Agg draws without a display
     import matplotlib
     matplotlib.use("Agg")
@@ -29,24 +50,31 @@ def figures(cmp, out_dir):
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-
-    def save(fig, name):
-        p = out_dir / name
-        fig.tight_layout()
-        fig.savefig(p, dpi=110)
+    for fig, name in draw(plt, cmp):
+        fig.savefig(out_dir / name, dpi=110)
         plt.close(fig)
-        written.append(p)
-
-    for draw in (_fig09, _fig11_13, _fig12, _fig15):
-        for fig, name in draw(plt, cmp):
-            save(fig, name)
+        written.append(out_dir / name)
     return written
+
+
+def _figure(plt, title, figsize=(11, 8)):
+    # constrained layout makes room for a legend placed "outside" the axes
+    fig, axes = plt.subplots(2, 2, figsize=figsize, layout="constrained")
+    fig.suptitle(title)
+    return fig, axes
+
+
+def _legend(fig, ax, ncol=7):
+    """One legend for the figure, below the axes: it covers no curve."""
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=ncol, fontsize=8, frameon=False)
 
 
 def _fig09(plt, cmp):
     if ("table1", 1) not in cmp.recordings:
         return
-    fig, axes = plt.subplots(2, 2, figsize=(10, 8))
+    fig, axes = _figure(plt, "Fig. 9: hysteresis loops of the platform, the BW model and the "
+                             "RBW model", figsize=(10, 8))
     for ax, f in zip(axes.flat, FREQUENCIES):
         s = cmp.recordings[("table1", f)].signals
         k0 = _first_period(f)
@@ -57,9 +85,16 @@ def _fig09(plt, cmp):
         ax.set_title(f"{f} Hz")
         ax.set_xlabel("u [V]")
         ax.set_ylabel("y [µm]")
-        ax.legend(fontsize=8)
-    fig.suptitle("Fig. 9: hysteresis loops of the platform, the BW model and the RBW model")
+    _legend(fig, axes.flat[0])
     yield fig, "fig09_loops.png"
+
+
+def _mark_remanence(ax, res, f, k0):
+    t, e = remanence_marks(res, f, k0)
+    if len(t):
+        ax.plot(t, e, "kv", ms=5, ls="none",
+                label=f"period boundary, r = 0: u held at u_min = 0 V,\ny at the remanence "
+                      f"(e = {np.median(e):.2f} µm)")
 
 
 def _fig11_13(plt, cmp):
@@ -67,18 +102,19 @@ def _fig11_13(plt, cmp):
                               ("triangle", "fig13_tracking_triangle.png", 13)):
         if (wave, 1, "icc") not in cmp.recordings:
             continue
-        fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+        fig, axes = _figure(plt, f"Fig. {figno}: tracking errors of the controllers ({wave} "
+                                 "references), first period skipped")
         for ax, f in zip(axes.flat, FREQUENCIES):
             k0 = _first_period(f)
             for c in CONTROLLERS:
                 res = cmp.recordings[(wave, f, c)]
                 e = res.signals["r"][k0:] - res.signals["plant.y"][k0:]
                 ax.plot(res.t[k0:], e, lw=0.9, label=LABELS[c])
+            _mark_remanence(ax, cmp.recordings[(wave, f, CONTROLLERS[0])], f, k0)
             ax.set_title(f"{wave}, {f} Hz: tracking error r - y")
             ax.set_xlabel("t [s]")
             ax.set_ylabel("e [µm]")
-            ax.legend(fontsize=7, ncol=2)
-        fig.suptitle(f"Fig. {figno}: tracking errors of the controllers ({wave} references)")
+        _legend(fig, axes.flat[0], ncol=4)
         yield fig, name
 
 
@@ -86,7 +122,7 @@ def _fig12(plt, cmp):
     rows = [r for r in cmp.rows if r["table"] in (2, 3)]
     if not rows:
         return
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    fig, axes = _figure(plt, "Figs. 12 and 14: performance indices")
     width = 0.8 / len(CONTROLLERS)
     x = np.arange(len(FREQUENCIES))
     for j, (table, wave) in enumerate(((2, "sine"), (3, "triangle"))):
@@ -99,27 +135,28 @@ def _fig12(plt, cmp):
             ax.set_xticks(x + 0.4 - width / 2, [f"{f} Hz" for f in FREQUENCIES])
             ax.set_ylabel("MAX error [%]" if i == 0 else "RMS error [µm]")
             ax.set_title(f"{wave} reference")
-            ax.legend(fontsize=7, ncol=2)
-    fig.suptitle("Figs. 12 and 14: performance indices")
+    _legend(fig, axes[0, 0])
     yield fig, "fig12_indices.png"
 
 
 def _fig15(plt, cmp):
     if (FIG15[0], "icc") not in cmp.recordings:
         return
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    fig, axes = _figure(plt, "Fig. 15: damped amplitude, changing frequency")
     for j, name in enumerate(FIG15):
         res0 = cmp.recordings[(name, "icc")]
-        axes[0, j].plot(res0.t, res0.signals["r"], "k", lw=1, label="reference")
+        # the reference wide and pale under the outputs, so that both stay visible
+        axes[0, j].plot(res0.t, res0.signals["r"], color="0.75", lw=4, label="reference r")
         for c in CONTROLLERS:
             res = cmp.recordings[(name, c)]
             axes[0, j].plot(res.t, res.signals["plant.y"], lw=0.7, label=LABELS[c])
             axes[1, j].plot(res.t, res.signals["r"] - res.signals["plant.y"], lw=0.7,
                             label=LABELS[c])
-        axes[0, j].set_title(name.replace("_", " "))
+        axes[0, j].set_title(name.replace("_", " ") + ": r and every y (all within 0.3 µm of r)")
+        axes[1, j].set_title(name.replace("_", " ") + ": tracking error r - y")
         axes[0, j].set_ylabel("y [µm]")
         axes[1, j].set_ylabel("r - y [µm]")
-        axes[1, j].set_xlabel("t [s]")
-        axes[0, j].legend(fontsize=7, ncol=2)
-    fig.suptitle("Fig. 15: damped amplitude, changing frequency")
+        for ax in axes[:, j]:
+            ax.set_xlabel("t [s]")
+    _legend(fig, axes[0, 0])
     yield fig, "fig15_damped.png"
