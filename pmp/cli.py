@@ -29,6 +29,7 @@ from pmp.paper import add_compare_parser
 from pmp.pipeline import add_pipeline_parser
 from pmp.sweep import add_sweep_parser
 from pmp.tuning import GAINS_FILE, gains_only, tune_all, write_gains
+from rig.cli import add_rig_parser
 
 BUILD_DIR_HELP = "$PMP_BUILD_DIR, else ~/.cache/pmp-cosim/fmus-<version>-<digest>"
 
@@ -121,6 +122,7 @@ def make_parser():
         p.set_defaults(func=_with_fmus(p.get_default("func"), SCENARIO_ARGS[p.prog.split()[-1]]))
     add_compare_parser(sub)
     add_pipeline_parser(sub)
+    add_rig_parser(sub)  # pmp rig serve / describe (docs/rig.md)
     return parser
 
 

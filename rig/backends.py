@@ -12,6 +12,8 @@
 from fmus.pmp_model import RBWPlant
 from fmus.pmp_model.recording import DEFAULT_COLUMNS, DT, load_recording
 
+from .nidaqmx_backend import NidaqmxBackend, check_nidaqmx_config
+
 
 class SimBackend:
     """The model core's RBW plant with every rig effect; defaults are PmpPlant.fmu's."""
@@ -92,5 +94,4 @@ def make_backend(cfg, nidaqmx_module=None):
         return SimBackend(cfg.sim)
     if cfg.backend == "replay":
         return ReplayBackend(cfg.replay)
-    from .nidaqmx_backend import NidaqmxBackend, check_nidaqmx_config
     return NidaqmxBackend(check_nidaqmx_config(cfg.nidaqmx, cfg), nidaqmx_module)

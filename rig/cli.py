@@ -12,7 +12,9 @@ from pathlib import Path
 from fmus.pmp_dcp import PMP_RIG_UUID, slave_description
 from fmus.pmp_model.files import write_text_atomic
 
+from .backends import make_backend
 from .config import BACKENDS, load_config, rig_options
+from .server import RigServer, install_signal_handlers
 
 
 def _say(text):
@@ -20,8 +22,6 @@ def _say(text):
 
 
 def serve(args):
-    from .backends import make_backend
-    from .server import RigServer, install_signal_handlers
     cfg = rig_options(args, load_config(args.config))
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration {args.duration!r}: seconds > 0")

@@ -56,8 +56,9 @@ def check_nidaqmx_config(options, rig):
     if c["rate"] != 10000.0:
         raise ValueError(f"{where} rate = {c['rate']!r}: the rig's DCP resolution is 1/10000 s; use 10000")
     g = c["amplifier_gain"]
-    for u, lim, cmp in ((rig.u_min, "ao_min", lambda v, l: v >= l), (rig.u_max, "ao_max", lambda v, l: v <= l)):
-        if not cmp(u / g, c[lim] - 1e-12):
+    for u, lim, inside in ((rig.u_min, "ao_min", lambda v, l: v >= l - 1e-12),
+                           (rig.u_max, "ao_max", lambda v, l: v <= l + 1e-12)):
+        if not inside(u / g, c[lim]):
             raise ValueError(f"{where}: rig u limit {u!r} V needs {u / g:g} V of AO at amplifier_gain {g:g}, "
                              f"outside {lim} = {c[lim]!r}; narrow rig.u_min/u_max or widen the AO range")
     if not c["ao_min"] <= 0.0 <= c["ao_max"]:
@@ -70,8 +71,8 @@ class NidaqmxBackend:
 
     def __init__(self, config, nidaqmx_module=None):
         if nidaqmx_module is None:
-            try:  # optional dependency, imported only when a real DAQ is asked for
-                import nidaqmx as nidaqmx_module
+            try:
+                import nidaqmx as nidaqmx_module  # optional dependency: only when a DAQ is asked for
             except ImportError:
                 raise ValueError("backend nidaqmx needs NI's nidaqmx package: "
                                  "pip install 'pmp-cosim[nidaqmx]' (and NI-DAQmx itself)") from None

@@ -142,8 +142,7 @@ def test_no_import_cycles():
 # the second test fails once a listed file is clean, so the list only shrinks.
 PENDING = {"benchmarks/bench_master.py", "cosim/fmu.py", "cosim/results.py", "engine/loopgen.py",
            "engine/table.py", "fmus/build.py", "fmus/wrappers/pmp_fmi_glue.py",
-           "identification/cli.py", "pmp/sweep.py", "rig/backends.py", "rig/cli.py",
-           "rig/nidaqmx_backend.py"}
+           "identification/cli.py", "pmp/sweep.py"}
 
 
 def _hidden():
