@@ -52,8 +52,8 @@ def pmp_fmus(build_dir=BUILD_DIR, names=("PmpPlant", "PmpController")):
 
 
 def fixture_fmus():
-    sys.path.insert(0, str(ROOT / "tests/fixtures"))
-    from cosim_fixtures import build_fixture_fmus
+    # the fixtures live in the test tree (a package): only --fixtures needs them
+    from tests.cosim.fixtures.cosim_fixtures import build_fixture_fmus
     fx = build_fixture_fmus(ROOT / "build/fixtures", ["cosim_fx_plant", "cosim_fx_pcontrol"])
     return fx["cosim_fx_plant"], fx["cosim_fx_pcontrol"], "test fixtures"
 
@@ -78,7 +78,7 @@ def floor_loop(sc, calls, instances):
     """Generate the master's per-step fmi2 call sequence as bare calls on fixed arrays."""
     env, keep, body = {"times": [k * sc.step_size for k in range(sc.n_steps)],
                        "h": sc.step_size}, [], []
-    for j, fname, vrs in calls:
+    for j, fname, vrs in ((c.fmu, c.function, c.vrs) for c in calls):
         inst = instances[j]
         name = f"f{len(env)}"
         env[name] = inst.raw(fname)
@@ -126,7 +126,7 @@ def breakdown(sc, calls, reps=5000):
     instances = _started(sc)
     out = []
     try:
-        for j, fname, vrs in calls:
+        for j, fname, vrs in ((c.fmu, c.function, c.vrs) for c in calls):
             inst = instances[j]
             f = inst.raw(fname)
             if fname == "fmi2DoStep":

@@ -7,7 +7,8 @@
 """
 from . import references
 from .errors import FMUError, ScenarioError
-from .master import Master, Plan, run
+from .master import Master, run
+from .plan import Plan
 from .references import make_reference
 from .results import Metrics, Result, Shortfall
 from .scenario import Connection, Expectation, FmuSpec, ReferenceSpec, Scenario

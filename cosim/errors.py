@@ -35,5 +35,12 @@ class FMUError(RuntimeError):
         super().__init__(f"{instance} ({model}): {function} returned {label}{at}{said}")
 
 
-STATUS_NAMES = {0: "fmi2OK", 1: "fmi2Warning", 2: "fmi2Discard", 3: "fmi2Error", 4: "fmi2Fatal",
-                5: "fmi2Pending"}
+# fmi2Status (FMI 2.0 sec. 2.1.3), named as fmpy's fmi2.py names them
+fmi2OK = 0
+fmi2Warning = 1
+fmi2Discard = 2
+fmi2Error = 3
+fmi2Fatal = 4
+fmi2Pending = 5
+STATUS_NAMES = {fmi2OK: "fmi2OK", fmi2Warning: "fmi2Warning", fmi2Discard: "fmi2Discard",
+                fmi2Error: "fmi2Error", fmi2Fatal: "fmi2Fatal", fmi2Pending: "fmi2Pending"}

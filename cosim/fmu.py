@@ -18,7 +18,8 @@ from ctypes import CFUNCTYPE, PYFUNCTYPE, c_double, c_int, c_size_t, c_void_p
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import STATUS_NAMES, FMUError
+from .errors import (STATUS_NAMES, FMUError, fmi2Discard, fmi2Error, fmi2Fatal, fmi2OK,
+                     fmi2Pending, fmi2Warning)
 
 log = logging.getLogger("cosim.fmu")
 
@@ -135,8 +136,8 @@ def read_model_info(path) -> ModelInfo:
 
 _INSTANCES: dict = {}
 _IDS = itertools.count(1)
-_LEVELS = {0: logging.DEBUG, 1: logging.WARNING, 2: logging.ERROR, 3: logging.ERROR,
-           4: logging.CRITICAL, 5: logging.INFO}
+_LEVELS = {fmi2OK: logging.DEBUG, fmi2Warning: logging.WARNING, fmi2Discard: logging.ERROR,
+           fmi2Error: logging.ERROR, fmi2Fatal: logging.CRITICAL, fmi2Pending: logging.INFO}
 
 
 def _dispatch(env, instance_name, status, category, message):
@@ -215,20 +216,20 @@ class FmuInstance:
         try:
             return thunk()
         except FMICallException as e:
-            if e.status == 4:
+            if e.status == fmi2Fatal:
                 self.fatal = True
             raise FMUError(self.name, self.model.model_name, function, e.status, t,
                            self.texts()) from None
         except FMUError:
             raise
         except Exception as e:  # e.g. fmi2Instantiate returned NULL
-            raise FMUError(self.name, self.model.model_name, function, 3, t,
+            raise FMUError(self.name, self.model.model_name, function, fmi2Error, t,
                            self.texts() + [str(e)]) from None
 
     def texts(self):
         """The messages that explain a failure: those logged at discard or worse, else the last
         three."""
-        bad = [m for s, _, m in self.messages if s >= 2]
+        bad = [m for s, _, m in self.messages if s >= fmi2Discard]
         return bad[-5:] if bad else [m for _, _, m in list(self.messages)[-3:]]
 
     def set_values(self, values: dict):

@@ -1,25 +1,20 @@
-"""A run's recording: signals at 10 kHz, its metadata, the paper's metrics, and its files.
-
-Files (all written atomically: a temp file in the same folder, then os.replace):
-    <name>.csv    header `t,<signal>,...`, one row per sample
-    <name>.mat    MATLAB: t, data (matrix), names (cell), signals.<fmu>.<var>, metadata, scenario
-    <name>.json   metadata: scenario text, parameter values, FMU GUIDs, package version, ...
-A run stopped by an FMU error or Ctrl-C is written as <name>.incomplete.* with metadata
-complete = false and the reason in `stopped`.
+"""A run's recording: signals at 10 kHz, its metadata, the paper's metrics; its files are a result
+set (cosim/resultset.py: <name>.csv, .mat and the manifest .json, written as one unit).
 """
 from __future__ import annotations
 
 import datetime
-import json
-import math
-import os
 import platform
-import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from fmus.pmp_model.metrics import error_figures  # the one definition of the paper's figures
+
+from .errors import ScenarioError
+from .resultset import FORMATS, read_set, write_set
+from .scenario import Scenario
 
 
 def package_version(name="pmp-cosim"):
@@ -72,10 +67,11 @@ class Result:
     """Recorded signals (`signals[name]`, numpy arrays; `t`), metadata, metrics, files."""
 
     def __init__(self, scenario, names, data, metadata, complete=True):
-        self.scenario = scenario
+        self.scenario = scenario  # None for a loaded set whose scenario cannot be rebuilt
         self.names = list(names)
         self.data = data
-        self.t = np.arange(data.shape[0]) * scenario.step_size
+        self.t = np.arange(data.shape[0]) * float(metadata.get("step_size")
+                                                  or scenario.step_size)
         self.signals = {n: data[:, i] for i, n in enumerate(self.names)}
         self.metadata = metadata
         self.complete = complete
@@ -91,12 +87,13 @@ class Result:
         names = sc.recorded_names()
         data = np.empty((n, len(names)))
         for i, name in enumerate(names):
-            col, shift = plan.source(name)
-            data[:, i] = buf[1 + shift:1 + shift + n, col]
+            col, offset = plan.column(name)
+            data[:, i] = buf[1 + offset:1 + offset + n, col]
         sim = n * sc.step_size
         meta = {
             "scenario": sc.name,
-            "scenario_file": sc.source,
+            "scenario_file": str(Path(sc.source).resolve()) if Path(sc.source).exists()
+            else sc.source,
             "description": sc.description,
             "complete": complete,
             "stopped": stopped,
@@ -113,17 +110,17 @@ class Result:
             "wall_time_s": wall,
             "real_time_factor": (sim / loop_wall) if loop_wall > 0 else None,
             "fmi_warnings": warnings,
-            "fmus": {f.name: {"path": str(f.path), "model": f.model.model_name,
+            "fmus": {f.name: {"path": str(Path(f.path).resolve()), "model": f.model.model_name,
                               "guid": guids.get(f.name, f.model.guid),
                               "parameters": dict(f.parameters),
-                              "parameter_file": str(f.parameter_file) if f.parameter_file
-                              else None}
+                              "parameter_file": str(Path(f.parameter_file).resolve())
+                              if f.parameter_file else None}
                      for f in sc.fmus},
             "connections": [[c.source, c.target] for c in sc.connections],
             "reference": None if sc.reference is None else {
                 "name": sc.reference.name, **sc.reference.signal.describe(),
                 "to": list(sc.reference.targets), "ahead": list(sc.reference.ahead)},
-            "alignment": _alignment(plan, names),
+            "alignment": {name: plan.alignment(name) for name in names},
             "signals": names,
             "scenario_text": sc.text,
         }
@@ -135,6 +132,8 @@ class Result:
         of `span` (default: desired). desired defaults to the reference; skip (s) defaults to the
         reference's first period (the transient). With no arguments: the first [expect]."""
         sc = self.scenario
+        if sc is None:
+            return self._metrics_without_scenario(actual, desired, error, span, skip)
         if actual is None and error is None:
             if not sc.expect:
                 raise ValueError("metrics: name the actual signal (e.g. actual='plant.y') or "
@@ -153,8 +152,18 @@ class Result:
         scale = self.signals[span or desired or (sc.reference.name if sc.reference else None)]
         skip_s = sc.skip_seconds() if skip is None else float(skip)
         k0 = int(round(skip_s / sc.step_size))
-        from fmus.pmp_model.metrics import error_figures  # the one definition (DESIGN "Metrics")
         mx, rms = error_figures(e, scale, skip=k0)
+        return Metrics(mx, rms, float(np.max(np.abs(e[k0:]))), len(e) - k0, k0)
+
+    def _metrics_without_scenario(self, actual, desired, error, span, skip):
+        ref = (self.metadata.get("reference") or {}).get("name")
+        if (actual is None and error is None) or skip is None or (desired or error or ref) is None:
+            raise ValueError("metrics: this result's scenario could not be rebuilt: name actual "
+                             "(or error), desired and skip (s)")
+        e = (self.signals[error] if error is not None
+             else self.signals[desired or ref] - self.signals[actual])
+        k0 = int(round(float(skip) / float(self.metadata["step_size"])))
+        mx, rms = error_figures(e, self.signals[span or desired or ref], skip=k0)
         return Metrics(mx, rms, float(np.max(np.abs(e[k0:]))), len(e) - k0, k0)
 
     def check(self):
@@ -181,129 +190,30 @@ class Result:
         return out
 
     # --- files ------------------------------------------------------------------------------------
-    def write(self, out_dir, formats=("csv", "mat"), name=None):
-        """Write <name>[.incomplete].{csv,mat,json} into out_dir; returns {format: path}."""
-        out_dir = Path(out_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        stem = _safe_name(name or self.scenario.name)
-        tag = "" if self.complete else ".incomplete"
-        paths = {}
-        unknown = set(formats) - {"csv", "mat", "json"}
-        if unknown:
-            raise ValueError(f"unknown result formats {sorted(unknown)} (accepted: csv, mat)")
-        if "csv" in formats:
-            paths["csv"] = out_dir / f"{stem}{tag}.csv"
-            _atomic(paths["csv"], self._write_csv)
-        if "mat" in formats:
-            paths["mat"] = out_dir / f"{stem}{tag}.mat"
-            _atomic(paths["mat"], self._write_mat)
-        paths["json"] = out_dir / f"{stem}{tag}.json"
-        _atomic(paths["json"], lambda f: f.write(json.dumps(_jsonable(self.metadata),
-                                                            indent=1).encode()))
-        if self.complete:  # a finished run supersedes an earlier interrupted one
-            for ext in ("csv", "mat", "json"):
-                stale = out_dir / f"{stem}.incomplete.{ext}"
-                if stale.exists():
-                    stale.unlink()
-        self.paths = dict(paths)
-        return paths
+    def write(self, out_dir, formats=FORMATS, name=None):
+        """Write the result set <name>[.incomplete].{csv,mat,json} into out_dir as one unit
+        (cosim/resultset.py); returns {format: path}."""
+        self.paths = write_set(self, out_dir, formats, name)
+        return dict(self.paths)
 
-    def _write_csv(self, f):
-        header = ",".join(["t"] + self.names)
-        table = np.column_stack([self.t, self.data]) if self.n \
-            else np.zeros((0, 1 + len(self.names)))
-        np.savetxt(f, table, delimiter=",", header=header, comments="", fmt="%.12g",
-                   encoding="utf-8")
-
-    def _write_mat(self, f):
-        from scipy.io import savemat
-        signals = {}
-        for name, col in self.signals.items():
-            parts = [_mat_name(p) for p in name.split(".", 1)]
-            if len(parts) == 1:
-                signals[parts[0]] = col
-            else:
-                signals.setdefault(parts[0], {})[parts[1]] = col
-        meta = _mat_value(_jsonable({k: v for k, v in self.metadata.items()
-                                     if k != "scenario_text"}))
-        savemat(f, {"t": self.t.reshape(-1, 1), "data": self.data,
-                    "names": np.array(self.names, dtype=object).reshape(-1, 1),
-                    "signals": signals, "metadata": meta,
-                    "scenario": self.metadata.get("scenario_text", ""),
-                    "complete": bool(self.complete)},
-                long_field_names=True, do_compression=True)
-
-
-def _alignment(plan, names):
-    """Per recorded signal: "k" (row k holds the value of sample k as computed in step k, or as
-    given) or "k+1" (an FMU state at the end of step k-1, i.e. at t[k])."""
-    d = plan.describe()
-    return {name: d[plan.nodes[plan.alias[name]].name]["row"] for name in names}
-
-
-def _safe_name(name):
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", str(name)).strip("._") or "run"
-
-
-def _mat_name(name):
-    s = re.sub(r"[^A-Za-z0-9_]", "_", name)
-    return s if re.match(r"^[A-Za-z]", s) else "x" + s
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return None if not math.isfinite(float(x)) else float(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, Path):
-        return str(x)
-    return x
-
-
-def _mat_value(x):
-    """MATLAB has no null and no dotted field names: '' for None, mangled keys."""
-    if isinstance(x, dict):
-        return {_mat_name(k): _mat_value(v) for k, v in x.items()} or {"empty": ""}
-    if isinstance(x, list):
-        if all(isinstance(v, str) for v in x):
-            return np.array(x, dtype=object)
-        return np.array([_mat_value(v) for v in x], dtype=object)
-    if x is None:
-        return ""
-    return x
-
-
-def _umask():
-    try:  # Linux: read it without changing it (os.umask would, for every thread, for a moment)
-        with open("/proc/self/status", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError, IndexError):
-        pass
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def _atomic(path: Path, writer):
-    """Write through writer(binary file) to a temp file beside path, then os.replace. The file
-    gets the mode open() would give it (0o666 & ~umask), not mkstemp's 0600."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            writer(f)
-            f.flush()
-            os.fchmod(f.fileno(), 0o666 & ~_umask())
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
+    @classmethod
+    def load(cls, path) -> "Result":
+        """A written result set (any of its files, or <folder>/<name>), after checking every file
+        against the manifest (OutputError if they do not match). Its scenario is rebuilt from the
+        recorded text and FMU paths when they still load, else it is None (then `metrics` needs
+        its signals and skip named)."""
+        meta, names, data = read_set(path)
         try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+            dirs = {str(Path(f["path"]).parent) for f in meta["fmus"].values()}
+            source = meta["scenario_file"]
+            sc = Scenario.from_text(meta["scenario_text"], source=source,
+                                    base_dir=Path(source).parent,
+                                    build_dir=dirs.pop() if len(dirs) == 1 else None)
+            sc = sc.with_name(meta["scenario"])
+        except (ScenarioError, KeyError, TypeError):
+            sc = None
+        res = cls(sc, names, data, meta, complete=bool(meta.get("complete")))
+        res.paths = {fmt: Path(path).parent / f["name"] for fmt, f in meta["files"].items()}
+        return res
+
+

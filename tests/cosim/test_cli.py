@@ -45,7 +45,11 @@ def test_run_scenario_cli(scenarios, tmp_path):
                            overrides=["controller.kp=0.8", "reference.frequency=50.0"])
     assert res.n == 200 and res.scenario.fmu("controller").parameters["kp"] == 0.8
     assert res.scenario.reference.signal.frequency == 50.0
-    assert (tmp_path / "out" / "loop.csv").exists() and (tmp_path / "out" / "loop.mat").exists()
+    # a changed scenario has a derived name: the base scenario's files stay as they are
+    stem = "loop_reference.frequency_50.0_controller.kp_0.8"
+    assert res.scenario.name == "loop+reference.frequency=50.0+controller.kp=0.8"
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
+        f".{stem}.lock", f"{stem}.csv", f"{stem}.json", f"{stem}.mat"]
 
 
 def test_main_run(scenarios, tmp_path, capsys):
@@ -53,8 +57,9 @@ def test_main_run(scenarios, tmp_path, capsys):
                  "--set", "controller.kp=0.7", "--format", "csv"])
     out = capsys.readouterr().out
     assert code == 0
-    assert "loop: 300 samples" in out and "e = r - plant.y: MAX" in out
-    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["loop.csv", "loop.json"]
+    assert "loop+controller.kp=0.7: 300 samples" in out and "e = r - plant.y: MAX" in out
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == [
+        ".loop_controller.kp_0.7.lock", "loop_controller.kp_0.7.csv", "loop_controller.kp_0.7.json"]
 
 
 def test_main_run_errors(scenarios, capsys):
@@ -160,7 +165,7 @@ def test_main_run_prints_the_paths_it_wrote(scenarios, tmp_path, capsys):
     assert sorted(p.name for p in printed) == ["sine_10_Hz_ibw.csv", "sine_10_Hz_ibw.json",
                                                 "sine_10_Hz_ibw.mat"]
     assert all(p.is_file() for p in printed)
-    assert sorted(printed) == sorted(out_dir.iterdir())
+    assert sorted(printed) == sorted(p for p in out_dir.iterdir() if p.suffix != ".lock")
 
 
 def test_parsers_plug_into_another_cli():

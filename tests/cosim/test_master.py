@@ -17,6 +17,7 @@ from tests.cosim.fixtures.cosim_fixtures import loop_text
 
 from cosim import FMUError, Master, Scenario, run
 from cosim.fmu import read_model_info
+from cosim.progress import Progress
 
 H = 1e-4
 
@@ -204,7 +205,7 @@ def test_mixed_output_timings_take_one_call(scenario):
     text = PROBE.format(timing="", more="")
     master = Master(scenario(text))
     master.run()
-    assert [f for _, f, _ in master.calls].count("fmi2GetReal") == 1
+    assert [c.function for c in master.calls].count("fmi2GetReal") == 1
 
 
 def test_reference_as_a_plain_input_signal(scenario):
@@ -267,12 +268,14 @@ def test_discard_stops_with_the_fmus_message(scenario, tmp_path):
     assert err.status == 2 and err.function == "fmi2DoStep" and err.instance == "plant"
     assert "fmi2Discard at t = 0.0048 s" in str(err) and "discard injected at t=0.0048" in str(err)
     assert not err.result.complete and err.result.n == 48
-    meta = json.loads((tmp_path / "out" / "loop.incomplete.json").read_text())
+    stem = "loop_plant.discard_at_0.00485"  # the changed scenario's derived name, file-safe
+    assert sc.name == "loop+plant.discard_at=0.00485"
+    meta = json.loads((tmp_path / "out" / f"{stem}.incomplete.json").read_text())
     assert meta["complete"] is False and meta["samples"] == 48
     assert meta["stopped"].startswith("FMUError: plant (CosimFxPlant): fmi2DoStep")
-    csv = np.loadtxt(tmp_path / "out" / "loop.incomplete.csv", delimiter=",", skiprows=1)
+    csv = np.loadtxt(tmp_path / "out" / f"{stem}.incomplete.csv", delimiter=",", skiprows=1)
     assert csv.shape[0] == 48
-    assert not (tmp_path / "out" / "loop.csv").exists()
+    assert not (tmp_path / "out" / f"{stem}.csv").exists()
 
 
 def test_fatal_stops_and_the_next_run_still_works(scenario):
@@ -286,21 +289,34 @@ def test_fatal_stops_and_the_next_run_still_works(scenario):
     np.testing.assert_array_equal(a.data, b.data)
 
 
-def test_keyboard_interrupt_writes_what_was_recorded(scenario, tmp_path):
-    sc = scenario(loop_text(duration=20.0))
-    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
-    timer.start()
-    try:
-        with pytest.raises(KeyboardInterrupt) as e:
-            run(sc, tmp_path / "out", progress=False)
-    finally:
-        timer.cancel()
+def signal_after_first_chunk(monkeypatch, signum):
+    """Send `signum` to this process once the step loop has done its first chunk."""
+    sent = []
+
+    def update(self, k):
+        if not sent:
+            sent.append(k)
+            os.kill(os.getpid(), signum)
+    monkeypatch.setattr(Progress, "update", update)
+    return sent
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_writes_what_was_recorded(scenario, tmp_path, monkeypatch, signum):
+    """Ctrl-C and SIGTERM alike: the run stops between chunks, the samples so far are the
+    incomplete set, and the handlers are restored."""
+    sc = scenario(loop_text(duration=2.0))
+    sent = signal_after_first_chunk(monkeypatch, signum)
+    with pytest.raises(KeyboardInterrupt) as e:
+        run(sc, tmp_path / "out", progress=False)
     res = e.value.result
-    assert 0 < res.n < sc.n_steps and res.n % 1000 == 0, "stops between chunks"
-    assert res.metadata["stopped"] == "KeyboardInterrupt"
+    assert sent == [1000] and res.n == 2000 and not res.complete, "stops at the next check"
+    assert e.value.exit_code == 128 + signum
+    assert res.metadata["stopped"] == signal.Signals(signum).name
     mat = scipy.io.loadmat(tmp_path / "out" / "loop.incomplete.mat")
     assert mat["data"].shape[0] == res.n and not mat["complete"].item()
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
 
 
 def test_result_files(scenario, tmp_path, fmus):
@@ -308,7 +324,7 @@ def test_result_files(scenario, tmp_path, fmus):
     res = run(sc)
     paths = res.write(tmp_path / "out")
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
-        "loop.csv", "loop.json", "loop.mat"], "atomic writes leave no temp files"
+        ".loop.lock", "loop.csv", "loop.json", "loop.mat"], "atomic writes leave no temp files"
     with open(paths["csv"]) as f:
         assert f.readline().strip() == "t," + ",".join(res.names)
     table = np.loadtxt(paths["csv"], delimiter=",", skiprows=1)
@@ -347,7 +363,7 @@ def test_direct_pointers_in_the_closed_loop(scenario):
     master = Master(scenario(loop_text(duration=0.01)))
     master.run()
     assert "mv[" not in master.source
-    assert [f for _, f, _ in master.calls] == ["fmi2SetReal", "fmi2DoStep", "fmi2GetReal"] * 2
+    assert [c.function for c in master.calls] == ["fmi2SetReal", "fmi2DoStep", "fmi2GetReal"] * 2
 
 
 @pytest.mark.parametrize("mask", [0o022, 0o027])

@@ -97,7 +97,8 @@ def test_unknown_variable_in_connection(tmp_path, fmu_dir):
     assert msg.endswith("connection[0].from: unknown output 'yy' of plant (did you mean 'y'? "
                         "CosimFxPlant has: y)"), msg
     msg = error(tmp_path, fmu_dir, loop_text().replace('from = "plant.y"', 'from = "plnt.y"'))
-    assert "connection[0].from: 'plnt.y': unknown FMU 'plnt' (FMUs: controller, plant)" in msg
+    assert ("connection[0].from: 'plnt.y': unknown FMU 'plnt' (did you mean 'plant'? "
+            "FMUs: controller, plant)") in msg
     msg = error(tmp_path, fmu_dir, loop_text().replace('to = "controller.y"', 'to = "controller.u"'))
     assert "connection[0].to: 'u' of controller is an output variable, not an input" in msg
 
@@ -161,8 +162,8 @@ def test_record_and_expect(tmp_path, fmu_dir):
 
 def test_parameter_file_with_prefix_map(tmp_path, fmu_dir):
     (tmp_path / "ident.toml").write_text(
-        'fitted = "2026-01-01"\n[first_order]\ntau = 2e-3\ngain = 0.9\nrms_um = 0.1\n'
-        'b = [0.1, 0.2]\n[fit]\nrounds = 3\n')  # fit figures and arrays describe, not set
+        'fitted = "2026-01-01"\n[first_order]\ntau = 2e-3\ngain = 0.9\nb = [0.1, 0.2]\n'
+        '[first_order.fit]\nrms_um = 0.1\n[fit]\nrounds = 3\n')  # arrays, nested tables: skipped
     base = loop_text().replace('path = "CosimFxPlant.fmu"',
                                'path = "CosimFxPlant.fmu"\nparameter_file = "ident.toml"\n'
                                'parameter_prefix = { first_order = "" }')
@@ -171,16 +172,47 @@ def test_parameter_file_with_prefix_map(tmp_path, fmu_dir):
     # the scenario's own parameters override the file
     sc = load(tmp_path, fmu_dir, base)
     assert sc.fmu("plant").parameters["tau"] == 1e-3
-    # without a prefix map every table applies: the [fit] table names no variable
-    msg = error(tmp_path, fmu_dir, base.replace('\nparameter_prefix = { first_order = "" }', ""))
-    assert "fmu[1].parameter_file: " in msg and "ident.toml: [fit] rounds: unknown variable " \
-        "'rounds'" in msg and "parameter_prefix" in msg
     msg = error(tmp_path, fmu_dir, base.replace('first_order = ""', 'first_order = "", bw = "bw_"'))
     assert "fmu[1].parameter_prefix.bw: " in msg and "has no table [bw]" in msg
-    (tmp_path / "ident2.toml").write_text("[lag]\ntau = 2e-3\n")
+    (tmp_path / "ident2.toml").write_text("[lag]\ntau = 2e-3\nrms_um = 0.1\n")
     msg = error(tmp_path, fmu_dir, base.replace("ident.toml", "ident2.toml")
                 .replace('first_order = ""', 'lag = "first_"'))
     assert "[lag] tau -> 'first_tau': unknown variable 'first_tau'" in msg
+    # the master knows no fit-figure names: one in an applied table is an unknown variable, and
+    # with a prefix map given, the error does not suggest giving one
+    msg = error(tmp_path, fmu_dir, base.replace("ident.toml", "ident2.toml")
+                .replace('first_order = ""', 'lag = ""'))
+    assert "[lag] rms_um: unknown variable 'rms_um'" in msg and "parameter_prefix" not in msg
+
+
+def test_parameter_file_without_prefix_map_reads_the_fmus_own_table(tmp_path, fmu_dir):
+    """[plant] applies to the FMU named plant; [controller], [fit], ... are not read."""
+    (tmp_path / "ident.toml").write_text('[plant]\ntau = 2e-3\n[plant.fit]\nrms_um = 0.1\n'
+                                         '[controller]\nkp = 9.0\n[fit]\nrounds = 3\n')
+    base = loop_text().replace('path = "CosimFxPlant.fmu"',
+                               'path = "CosimFxPlant.fmu"\nparameter_file = "ident.toml"')
+    sc = load(tmp_path, fmu_dir, base.replace("tau = 0.001\ngain = 1.0", "y0 = 1.0"))
+    assert sc.fmu("plant").parameters == {"tau": 2e-3, "y0": 1.0}
+    (tmp_path / "ident.toml").write_text('[plant]\ntua = 2e-3\n')
+    msg = error(tmp_path, fmu_dir, base)
+    assert "ident.toml: [plant] tua: unknown variable 'tua' (did you mean 'tau'?" in msg
+    assert msg.endswith("; map tables to prefixes with parameter_prefix)"), msg
+    (tmp_path / "ident.toml").write_text('[lag]\ntau = 2e-3\n')
+    msg = error(tmp_path, fmu_dir, base)
+    assert "fmu[1].parameter_file: " in msg and "has no table [plant], the one for FMU " \
+        "'plant' (tables: lag; map one with parameter_prefix" in msg
+
+
+def test_gains_file_as_a_parameter_file(tmp_path, fmu_dir):
+    """The layout of scenarios/gains.toml: gains in [<set>], tuning figures in [<set>.tuning]."""
+    (tmp_path / "gains.toml").write_text('# gains\n[p_only]\nkp = 0.4\n'
+                                         '[p_only.tuning]\nrms_um = 0.02\ncost_um = 0.02\n')
+    text = loop_text().replace('path = "CosimFxPControl.fmu"',
+                               'path = "CosimFxPControl.fmu"\nparameter_file = "gains.toml"\n'
+                               'parameter_prefix = { p_only = "" }')
+    assert 'parameter_file = "gains.toml"' in text
+    sc = load(tmp_path, fmu_dir, text.replace("kp = 0.5\n", ""))
+    assert sc.fmu("controller").parameters["kp"] == 0.4
 
 
 def test_with_parameters_typed(tmp_path, fmu_dir):

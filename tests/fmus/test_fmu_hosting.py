@@ -47,6 +47,7 @@ created = "now"
 [plant]
 d = 1.2
 fn = 900.0
+[plant.fit]
 rms_um = 0.01
 [linear]
 fn = 900.0

@@ -1,0 +1,264 @@
+"""A run's files as one unit: `<name>.csv`, `<name>.mat` and the manifest `<name>.json`.
+
+    <name>.csv    header `t,<signal>,...`, one row per sample (pyarrow's C CSV writer)
+    <name>.mat    MATLAB 5: t, data (matrix), names (cell), signals.<fmu>.<var>, metadata, scenario
+    <name>.json   metadata (scenario text, parameter values, FMU GUIDs, versions, ...) and `files`:
+                  the name, size and SHA-256 of every data file of the set
+
+How the set stays whole (docs/master.md, "Results"):
+- One writer per output name: `.<name>.lock` in the folder (flock, held from before the run to the
+  last file); a second run of the same name fails at once, before it starts.
+- The old manifest is removed first, the data files are each written to a temp file and renamed
+  into place, and the manifest is written last. A set killed half-way has no manifest, or one
+  whose digests do not match: `read_set` (Result.load, `check`) refuses both.
+- Temp files that a killed run left behind are removed by the next run of that name.
+A run stopped early is the set `<name>.incomplete.*` (metadata complete = false).
+"""
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import math
+import os
+import re
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from fmus.pmp_model.files import atomic_open, write_text_atomic
+
+FORMATS = ("csv", "mat")
+INCOMPLETE = ".incomplete"
+
+
+class OutputError(ValueError):
+    """An output folder or result set that cannot be written or trusted: one line naming it."""
+
+
+def safe_name(name):
+    """The file-safe form of a scenario name: runs of characters other than letters, digits and
+    `_ . -` become `_`."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", str(name)).strip("._") or "run"
+
+
+# --- before the run -------------------------------------------------------------------------------
+
+def check_out_dir(out_dir, stem=None, formats=FORMATS) -> Path:
+    """The output folder exists or can be made, is writable, and no file of the set `stem` is a
+    folder. Creates the folder; raises OutputError."""
+    p = Path(out_dir)
+    if p.exists() and not p.is_dir():
+        raise OutputError(f"{p}: is a file, not a folder (the output is a folder of result files)")
+    above = p
+    while not above.exists() and above != above.parent:
+        above = above.parent
+    if above != p and not above.is_dir():
+        raise OutputError(f"{p}: {above} is a file, so no folder can be made under it")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=p):
+            pass
+    except OSError as e:
+        raise OutputError(f"{p}: cannot write there ({e.strerror or e})") from None
+    if stem is not None:
+        for tag in ("", INCOMPLETE):
+            for ext in (*formats, "json"):
+                f = p / f"{stem}{tag}.{ext}"
+                if f.is_dir():
+                    raise OutputError(f"{f}: is a folder where a result file goes")
+    return p
+
+
+class SetLock:
+    """The one writer of the set `stem` in `out_dir` (an flock on `.<stem>.lock`)."""
+
+    def __init__(self, out_dir, stem):
+        self.out_dir, self.stem = Path(out_dir), stem
+        self.path = self.out_dir / f".{stem}.lock"
+        self.fd = None
+
+    def __enter__(self):
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise OutputError(f"{self.out_dir / self.stem}: another run (pid {holder}) is writing "
+                              "this result set; wait for it to end or choose another output "
+                              "folder") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self.fd = fd
+        remove_stale(self.out_dir, self.stem)
+        return self
+
+    def __exit__(self, *exc):
+        if self.fd is not None:
+            os.ftruncate(self.fd, 0)
+            fcntl.flock(self.fd, fcntl.LOCK_UN)
+            os.close(self.fd)
+            self.fd = None
+
+
+def remove_stale(out_dir, stem):
+    """Temp files of earlier, killed writers of this set (atomic_open's `.<file>.<8>.tmp`)."""
+    pattern = re.compile(rf"^\.{re.escape(stem)}(\.incomplete)?\.(csv|mat|json)\.[^.]+\.tmp$")
+    removed = []
+    for f in Path(out_dir).iterdir():
+        if pattern.match(f.name):
+            f.unlink(missing_ok=True)
+            removed.append(f)
+    return removed
+
+
+# --- writing --------------------------------------------------------------------------------------
+
+def write_set(result, out_dir, formats=FORMATS, name=None, lock=True):
+    """Write the set <name>[.incomplete].{csv,mat,json} (lock=False: the caller holds SetLock);
+    returns {format: path}."""
+    unknown = set(formats) - {*FORMATS, "json"}
+    if unknown:
+        raise ValueError(f"unknown result formats {sorted(unknown)} (accepted: csv, mat)")
+    stem = safe_name(name or result.scenario.name)
+    out_dir = check_out_dir(out_dir, stem, formats)
+    if lock:
+        with SetLock(out_dir, stem):
+            return write_set(result, out_dir, formats, stem, lock=False)
+    tag = "" if result.complete else INCOMPLETE
+    manifest = out_dir / f"{stem}{tag}.json"
+    manifest.unlink(missing_ok=True)  # while the data files change, the set has no manifest
+    paths, files = {}, {}
+    for fmt, writer in (("csv", _write_csv), ("mat", _write_mat)):
+        path = out_dir / f"{stem}{tag}.{fmt}"
+        if fmt not in formats:
+            path.unlink(missing_ok=True)  # an older run's file would pass for this run's
+            continue
+        with atomic_open(path) as f:
+            writer(result, f)
+        paths[fmt], files[fmt] = path, {"name": path.name, **_digest(path)}
+    meta = dict(result.metadata, files=files)
+    write_text_atomic(manifest, json.dumps(jsonable(meta), indent=1))
+    paths["json"] = manifest
+    if result.complete:  # a finished run supersedes an earlier interrupted one
+        for ext in ("json", *FORMATS):
+            (out_dir / f"{stem}{INCOMPLETE}.{ext}").unlink(missing_ok=True)
+    return paths
+
+
+def _digest(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return {"bytes": path.stat().st_size, "sha256": h.hexdigest()}
+
+
+def _write_csv(result, f):
+    # why here: pyarrow takes ~0.1 s to import and only CSV output needs it
+    import pyarrow as pa
+    import pyarrow.csv as pa_csv
+    columns = {"t": result.t, **{n: result.data[:, i] for i, n in enumerate(result.names)}}
+    table = pa.table({k: pa.array(np.ascontiguousarray(v, dtype=float)) for k, v in
+                      columns.items()})
+    pa_csv.write_csv(table, f, pa_csv.WriteOptions(quoting_style="none", quoting_header="none"))
+
+
+def _write_mat(result, f):
+    from scipy.io import savemat  # why here: scipy.io is only needed for .mat output
+    signals = {}
+    for name, col in result.signals.items():
+        parts = [_mat_name(p) for p in name.split(".", 1)]
+        if len(parts) == 1:
+            signals[parts[0]] = col
+        else:
+            signals.setdefault(parts[0], {})[parts[1]] = col
+    meta = _mat_value(jsonable({k: v for k, v in result.metadata.items()
+                                if k != "scenario_text"}))
+    # uncompressed: the buffer as it is (compression cost more than the simulation)
+    savemat(f, {"t": result.t.reshape(-1, 1), "data": result.data,
+                "names": np.array(result.names, dtype=object).reshape(-1, 1),
+                "signals": signals, "metadata": meta,
+                "scenario": result.metadata.get("scenario_text", ""),
+                "complete": bool(result.complete)},
+            long_field_names=True, do_compression=False)
+
+
+# --- reading --------------------------------------------------------------------------------------
+
+def manifest_of(path) -> Path:
+    """The manifest of the set that `path` (any of its files, or <folder>/<name>) belongs to."""
+    p = Path(path)
+    if p.suffix in (".csv", ".mat", ".json"):
+        p = p.with_suffix("")
+    return p.with_name(p.name + ".json")
+
+
+def read_set(path, load_data=True):
+    """(metadata, names, data) of a result set whose files match its manifest; OutputError if
+    the manifest is missing or any file differs from it (a mixed or half-written set)."""
+    manifest = manifest_of(path)
+    try:
+        meta = json.loads(manifest.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise OutputError(f"{manifest}: missing: not a complete result set (a run may have been "
+                          "killed while writing it)") from None
+    except (OSError, ValueError) as e:
+        raise OutputError(f"{manifest}: not a readable result manifest ({e})") from None
+    files = meta.get("files")
+    if not isinstance(files, dict) or not files:
+        raise OutputError(f"{manifest}: names no files (not a result set of this version)")
+    for fmt, entry in files.items():
+        f = manifest.parent / entry["name"]
+        if not f.is_file():
+            raise OutputError(f"{f}: missing from the set {manifest.name} lists")
+        if _digest(f) != {"bytes": entry["bytes"], "sha256": entry["sha256"]}:
+            raise OutputError(f"{f}: does not match {manifest.name} (another run's file, or "
+                              "changed since): the set is refused")
+    if not load_data:
+        return meta, meta.get("signals", []), None
+    names = list(meta["signals"])
+    if "mat" in files:
+        from scipy.io import loadmat  # why here: scipy.io is only needed for .mat input
+        data = loadmat(manifest.parent / files["mat"]["name"], variable_names=["data"])["data"]
+        data = data.reshape(-1, len(names))
+    else:
+        data = np.loadtxt(manifest.parent / files["csv"]["name"], delimiter=",", skiprows=1,
+                          ndmin=2)[:, 1:]
+    return meta, names, np.ascontiguousarray(data, dtype=float)
+
+
+# --- value conversions ----------------------------------------------------------------------------
+
+def _mat_name(name):
+    s = re.sub(r"[^A-Za-z0-9_]", "_", name)
+    return s if re.match(r"^[A-Za-z]", s) else "x" + s
+
+
+def jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return None if not math.isfinite(float(x)) else float(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def _mat_value(x):
+    """MATLAB has no null and no dotted field names: '' for None, mangled keys."""
+    if isinstance(x, dict):
+        return {_mat_name(k): _mat_value(v) for k, v in x.items()} or {"empty": ""}
+    if isinstance(x, list):
+        if all(isinstance(v, str) for v in x):
+            return np.array(x, dtype=object)
+        return np.array([_mat_value(v) for v in x], dtype=object)
+    if x is None:
+        return ""
+    return x
