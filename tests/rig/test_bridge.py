@@ -166,3 +166,27 @@ to = "rig.u"
     applied = [float(r["u"]) for r in rig_side]
     assert min(asked) < -100 and max(asked) > 190           # sent as asked ...
     assert min(applied) == 0.0 and max(applied) == 150.0    # ... and clamped by the rig
+
+
+def test_srt_the_rig_clocks_itself(fmu_dir, rig_server, tmp_path):
+    rig = rig_server()
+    f = tmp_path / "srt.toml"
+    f.write_text(f"""duration = 0.05
+[[fmu]]
+name = "rig"
+path = "PmpBridge.fmu"
+[fmu.parameters]
+port = {rig.port}
+op_mode = "srt"
+[reference]
+kind = "constant"
+value = 30.0
+to = "rig.u"
+""")
+    res = run(Scenario.load(f, build_dir=fmu_dir), progress=False)
+    y = res.signals["rig.y"]
+    assert np.all(np.isfinite(y)) and 20.0 < y[-1] < 40.0     # settled near d * 30 V
+    rows = read_log(rig.logs()[-1])
+    samples = [r for r in rows if not r["event"]]
+    assert samples and {float(r["u"]) for r in samples[-10:]} == {30.0}
+    assert any(r["event"].startswith("srt end") for r in rows)

@@ -1,0 +1,46 @@
+"""`pmp rig describe` and `pmp rig serve` on the command line: one-line errors, exit 2."""
+import subprocess
+import sys
+from xml.etree import ElementTree as ET
+
+from pmp.cli import main
+
+from .conftest import ROOT, free_port
+
+
+def test_describe_writes_the_slave_description(tmp_path, capsys):
+    out = tmp_path / "rig.xml"
+    assert main(["rig", "describe", "--host", "127.0.0.1", "--port", "9123", "-o", str(out)]) == 0
+    root = ET.parse(out).getroot()
+    assert root.get("dcpMajorVersion") == "1" and root.find("OpMode/NonRealTime") is not None
+    assert root.find("OpMode/SoftRealTime") is not None
+    res = root.find("TimeRes/Resolution")
+    assert (res.get("numerator"), res.get("denominator")) == ("1", "10000")
+    assert root.find("TransportProtocols/UDP_IPv4/Control").attrib == {"host": "127.0.0.1", "port": "9123"}
+    assert root.find("TransportProtocols/UDP_IPv4/DAT_input_output/AvailablePort").get("port") == "9123"
+    var = {v.get("name"): v for v in root.iter("Variable")}
+    assert var["u"].find("Input/Float64").get("unit") == "V" and var["y"].find("Output/Float64").get("unit") == "um"
+
+
+def run_serve(*args):
+    return subprocess.run([sys.executable, "-m", "pmp.cli", "rig", "serve", "--duration", "0.5", *args],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+
+
+def test_serve_errors_are_one_line_exit_2(tmp_path):
+    for args, fragment in ((["--set", "noise=1"], "sim parameter 'noise' is unknown"),
+                           (["--port", "0"], "rig.port = 0"),
+                           (["--config", str(tmp_path / "none.toml")], "no such file"),
+                           (["--backend", "nidaqmx"], "nidaqmx")):
+        p = run_serve(*args, "--log-dir", str(tmp_path / "logs"))
+        assert p.returncode == 2, (args, p.stderr)
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in p.stderr
+
+
+def test_serve_refuses_a_port_in_use(tmp_path):
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", free_port()))
+        p = run_serve("--port", str(s.getsockname()[1]), "--log-dir", str(tmp_path / "logs"))
+    assert p.returncode == 2 and "cannot listen on udp 127.0.0.1" in p.stderr
