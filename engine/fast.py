@@ -1,0 +1,248 @@
+"""The fast engine: a whole scenario of the project's FMUs (PmpPlant, PmpController, PmpDaq) as one
+numba-compiled loop over the model core's own kernels (docs/scale.md).
+
+    from engine import fast
+    res = fast.run(Scenario.load("scenarios/tracking/sine_100hz_ibw_mrac.toml"))  # a cosim.Result
+
+What is the master's, unchanged: the scenario and its parameter values (each FMU's model
+description gives the defaults), the reference samples (`Reference.sample`, N + 1 values), the
+buffer's columns and row offsets (`cosim.Plan`: recording alignment, Gauss-Seidel or Jacobi
+order), the recording and the metrics (`cosim.Result`). What is the FMUs': the model objects are
+made by the same constructors the FMU scripts call (`RBWPlant.from_parameters`,
+`Controller.from_parameters`), and each step calls the core's kernels on their own state arrays
+(engine/jit.py compiles them). The sensor noise is drawn up front by the core's own generator
+scheme (`noise_samples`) and passed as an array. So the samples equal the FMU path's (the suite
+checks every scenario in scenarios/ to 1e-12).
+
+`record="metrics"` records only what the [expect] bounds need and skips the other writes.
+"""
+from __future__ import annotations
+
+import dataclasses
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cosim import Plan, Result
+from cosim.plan import Kind
+from fmus.pmp_model import DT, Controller, RBWPlant
+from fmus.pmp_model.plant import noise_samples
+from fmus.pmp_model.recording import load_recording
+
+from . import loopgen
+
+INPUTS = {"PmpPlant": ("u",), "PmpController": ("r", "y", "r_next"), "PmpDaq": ()}
+OUTPUTS = {"PmpPlant": ("y", "w"), "PmpController": ("u", "ym", "kc", "e"),
+           "PmpDaq": ("u", "y", "t_data", "end_of_data")}
+_INDEXED = re.compile(r"^(\w+)\[(\d+)\]$")
+
+
+def unsupported(sc):
+    """None if the fast engine runs this scenario, else the reason (one line)."""
+    for f in sc.fmus:
+        name = f.model.model_name
+        if name not in INPUTS:
+            return f"{f.name} is {name}, not one of the project's FMUs (fast engine)"
+        ins = set(f.model.names(("input",)))
+        outs = set(f.model.names(("output",)))
+        if ins != set(INPUTS[name]) or not outs <= set(OUTPUTS[name]):
+            return f"{f.name} ({name}) has other inputs/outputs than the fast engine knows"
+        if name == "PmpDaq":
+            path = Path(str(f.parameters.get("file", "")))
+            if not path.is_file():
+                return f"{f.name}: recording {str(path)!r} is not a file here (the FMU may " \
+                       "find it in its resources)"
+    if abs(sc.step_size - DT) > 1e-15:
+        return f"step size {sc.step_size:g} s (the fast engine steps at {DT:g} s)"
+    if any(n.kind == Kind.LOCAL for n in Plan(sc).nodes):
+        return "it records FMU locals"
+    return None
+
+
+def _values(f):
+    """The FMU's parameter values: the scenario's, else the model description's start values;
+    indexed names (pi_r[1] ...) become lists, as the FMU scripts pass them."""
+    out, lists = {}, {}
+    for v in f.model.variables.values():
+        if v.causality != "parameter" or v.type == "String":
+            continue
+        value = f.parameters.get(v.name, v.start)
+        value = int(value) if v.type == "Integer" else float(value)
+        m = _INDEXED.match(v.name)
+        if m:
+            lists.setdefault(m.group(1), {})[int(m.group(2))] = value
+        else:
+            out[v.name] = value
+    out.update({k: [d[i] for i in sorted(d)] for k, d in lists.items()})
+    return out
+
+
+def _array(x):
+    """Kernel arguments for numba: lists become float64 arrays; numbers and tuples stay."""
+    return np.array(x, dtype=np.float64) if isinstance(x, list) else x
+
+
+class _Fmu:
+    """One FMU of the scenario as kernel arguments, initial outputs and its lines of the loop."""
+
+    def __init__(self, j, f, sc):
+        self.j, self.spec, self.kind = j, f, f.model.model_name
+        params = _values(f)
+        try:
+            if self.kind == "PmpPlant":
+                m = RBWPlant.from_parameters(**params)
+                args = getattr(m, "kernel_arguments", lambda: m._args)()
+                self.args = [_array(a) for a in args]
+                noise = (noise_samples(m.extras.noise_seed, 0, sc.n_steps + 2)
+                         if m.extras.noise_std > 0.0 else np.zeros(sc.n_steps + 2))
+                self.args.append(np.ascontiguousarray(noise, dtype=np.float64))
+                self.initial = {"y": m.output(), "w": 0.0}
+            elif self.kind == "PmpController":
+                m = Controller.from_parameters(**params)
+                self.args = [_array(a) for a in m.kernel_arguments()]
+                self.initial = {"u": m.u, "e": m.e, "ym": m.ym, "kc": m.kc}
+            else:
+                self.args, self.initial = [], {}
+                self.recording = load_recording(
+                    params.get("file", ""), columns={c: params.get(f"column_{c}") for c in "tuy"},
+                    dt=DT, check_input=False)
+        except ValueError as e:
+            raise ValueError(f"{sc.source}: {f.name} ({self.kind}): {e}") from None
+
+    def lines(self, o, read, write):
+        """The loop lines of this FMU; its arguments are a{o} ... ; read(var) / write(var, expr)."""
+        a = [f"a{o + i}" for i in range(len(self.args))]
+        if self.kind == "PmpPlant":
+            u = read("u")
+            return [f"w = plant_step({', '.join(a[:7])}, {u})", *write("w", "w"),
+                    *write("y", f"plant_measure({a[4]}, {a[5]}, {a[6]}, {a[7]}[k + 1])")]
+        if self.kind == "PmpController":
+            ins = ", ".join(read(v) for v in INPUTS[self.kind])
+            # the mode as a literal: the compiled loop keeps only that controller's branch
+            a[0] = str(int(self.args[0]))
+            return [f"u, e, ym, kc = controller_step({', '.join(a)}, {ins})",
+                    *[line for v in ("u", "e", "ym", "kc") for line in write(v, v)]]
+        return []
+
+    def prefill(self, buf, plan, n):
+        """The DAQ's outputs: after step k it shows sample min(k + 1, last) of its recording."""
+        rec = self.recording
+        data = {"u": rec.u, "y": rec.y, "t_data": rec.t,
+                "end_of_data": (np.arange(len(rec.t)) >= len(rec.t) - 1).astype(float)}
+        idx = np.minimum(np.arange(1, n + 1), len(rec.t) - 1)
+        for var in OUTPUTS["PmpDaq"]:
+            name = f"{self.spec.name}.{var}"
+            col, _ = plan.column(name)
+            off = plan.nodes[col_node(plan, name)].offset
+            buf[1 + off:1 + off + n, col] = data[var][idx]
+            buf[1 if off else 0, col] = data[var][0]
+
+
+def col_node(plan, name):
+    """Index of the node that holds signal `name` (by its column)."""
+    col, _ = plan.column(name)
+    return next(i for i, nd in enumerate(plan.nodes) if nd.col == col)
+
+
+def _fill(buf, sc, plan):
+    """Reference, r[k+1] and constant columns, as the master fills them."""
+    N = sc.n_steps
+    r = None
+    if sc.reference is not None:
+        r = sc.reference.signal.sample(N + 1, sc.step_size, sc.duration)
+        if not np.all(np.isfinite(r)):
+            bad = int(np.argmax(~np.isfinite(r)))
+            raise ValueError(f"{sc.source}: reference: not finite at t = {bad * sc.step_size:g} s")
+    for n in plan.nodes:
+        if n.kind == Kind.REF:
+            buf[1:, n.col] = r
+            buf[0, n.col] = r[0]
+        elif n.kind == Kind.AHEAD:
+            buf[1:N + 1, n.col] = r[1:]
+            buf[N + 1, n.col] = r[N]
+            buf[0, n.col] = r[0]
+        elif n.kind == Kind.CONST:
+            buf[:, n.col] = n.value
+
+
+def _needed(sc, plan, recorded):
+    """Columns something reads: an FMU input, or a recorded signal."""
+    cols = {plan.nodes[x.node].col for ins in plan.inputs for x in ins}
+    return cols | {plan.column(name)[0] for name in recorded}
+
+
+def build(sc, record="all"):
+    """(loop, args, buf, plan, scenario as recorded): everything of a run but the stepping."""
+    if record not in ("all", "metrics"):
+        raise ValueError(f"record={record!r}: accepted are 'all' and 'metrics'")
+    why = unsupported(sc)
+    if why is not None:
+        raise ValueError(f"{sc.source}: the fast engine cannot run it: {why}")
+    rec_sc = sc if record == "all" else dataclasses.replace(sc, record=())
+    plan = Plan(rec_sc)
+    N = sc.n_steps
+    buf = np.zeros((N + 2, plan.ncols))
+    _fill(buf, sc, plan)
+    needed = _needed(rec_sc, plan, rec_sc.recorded_names())
+    fmus = [_Fmu(j, f, sc) for j, f in enumerate(sc.fmus)]
+    steps, args = [], []
+    for fm in fmus:
+        name = fm.spec.name
+        inputs = {x.var: x for x in plan.inputs[fm.j]}
+
+        def read(var, name=name, inputs=inputs):
+            if var in inputs:
+                x = inputs[var]
+                return f"buf[k + {1 + x.offset}, {plan.nodes[x.node].col}]"
+            return f"buf[k + 1, {plan.column(f'{name}.{var}')[0]}]"  # held at its value
+
+        def write(var, expr, name=name):
+            full = f"{name}.{var}"
+            try:
+                col, _ = plan.column(full)
+            except KeyError:
+                return []
+            if col not in needed:
+                return []
+            off = plan.nodes[col_node(plan, full)].offset
+            return [f"buf[k + {1 + off}, {col}] = {expr}"]
+
+        steps.append(fm.lines(len(args), read, write))
+        args.extend(fm.args)
+        if fm.kind == "PmpDaq":
+            fm.prefill(buf, plan, N)
+        for var, value in fm.initial.items():  # the outputs after initialisation
+            col, _ = plan.column(f"{name}.{var}")
+            off = plan.nodes[col_node(plan, f"{name}.{var}")].offset
+            buf[1 if off else 0, col] = value
+    loop = loopgen.compiled(loopgen.source(steps, len(args)))
+    return loop, args, buf, plan, rec_sc
+
+
+def run(sc, record="all", progress=None, **_):
+    """Run the scenario; returns a cosim.Result (metadata engine = "fast"). Ctrl-C between chunks
+    stops it with the samples so far in `.result` of the KeyboardInterrupt, marked incomplete."""
+    started = time.perf_counter()
+    loop, args, buf, plan, rec_sc = build(sc, record)
+    N, k = sc.n_steps, 0
+    t0 = time.perf_counter()
+    stopped = None
+    try:
+        while k < N:
+            k = loop(buf, k, min(N, k + loopgen.CHUNK), *args)
+    except KeyboardInterrupt:
+        stopped = "KeyboardInterrupt"
+    loop_wall = time.perf_counter() - t0
+    res = Result.from_run(rec_sc, plan, buf, k, complete=stopped is None, stopped=stopped,
+                          guids={}, wall=time.perf_counter() - started, loop_wall=loop_wall,
+                          warnings=0)
+    res.metadata["engine"] = "fast"
+    res.metadata["record"] = record
+    if stopped is not None:
+        e = KeyboardInterrupt(f"interrupted at t = {k * sc.step_size:.4g} s: {k} of {N} "
+                              "samples recorded")
+        e.result = res
+        raise e
+    return res
