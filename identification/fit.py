@@ -17,21 +17,24 @@ measurements), so the fit alternates: BW against y with no linear block, RLS of 
 resulting w on the sweep, then BW again with G in the fitness (model output G{d*u + H}), and RLS
 again, `alternations` times. Two rounds bring noiseless data to the parameters' last digits.
 """
+import math
 import time
 
 import numpy as np
 from scipy import signal
 
 from fmus.pmp_model.bouc_wen import BoucWen, InverseBoucWen
-from fmus.pmp_model.linear import DT
+from fmus.pmp_model.linear import DT, FN_DEFAULT, ZETA_DEFAULT, LinearBlock
 # max_error_percent is re-exported for callers of this module
 from fmus.pmp_model.metrics import error_figures, max_error_percent, rms_error  # noqa: F401
 from fmus.pmp_model.prandtl_ishlinskii import PI_DEFAULT_THRESHOLDS, fit_weights, play_operators
 
 from . import params, report
 from .cmtpde import cmtpde
-from .data import as_recording, classify, dominant_frequency, first_period_samples
+from .data import as_recording, dominant_frequency, first_period_samples
 from .fitness import PARAMETER_NAMES, BoucWenFitness, InverseBoucWenFitness
+from .guards import bound_warnings, check_stable, checked_records
+from .refine import refine_output_error, response_figures
 from .rls import ARXRLS
 
 # Search ranges [Pmin, Pmax] (the paper gives none): wide around the paper's values for a
@@ -143,32 +146,6 @@ def rbw_output(bw, linear, u):
     return w, block.simulate(w)
 
 
-def _checked_records(sine, sweep):
-    """The two recordings as Recordings, each with y and of the kind it is given as."""
-    sine = as_recording(sine, "sine")
-    sweep = as_recording(sweep, "sweep")
-    for rec, want in ((sine, "sine"), (sweep, "sweep")):
-        if rec.y is None:
-            raise ValueError(f"{rec.source}: the {want} recording has no measured output y")
-        got = classify(rec)
-        if got != want:
-            raise ValueError(f"{rec.source}: given as the {want} recording but its input looks "
-                             f"like a {got} (mid-range crossing rate)")
-    return sine, sweep
-
-
-def _check_stable(linear, r, res):
-    """A BW fit far off (too few generations) can leave the RLS an unstable G, whose overflow
-    would then score every BW of the next round +inf: say which fit failed."""
-    pole = float(np.max(np.abs(np.roots(linear.a)))) if len(linear.a) > 1 else 0.0
-    if not pole < 1.0:
-        raise ValueError(
-            f"linear block fit (RLS, round {r + 1}): the estimate is unstable (pole "
-            f"|z| = {pole:.3g} >= 1), the Bouc-Wen fit before it (fitness "
-            f"{float(res.fun):.3g} um) being too far off; raise --popsize/--maxiter "
-            "(popsize, maxiter)")
-
-
 # ---- the estimator --------------------------------------------------------------------------
 class RBWIdentification:
     """Identification of the RBW model, IBW and PI from a 1 Hz sine and a 1..100 Hz sweep.
@@ -184,7 +161,7 @@ class RBWIdentification:
     def __init__(self, popsize=20, maxiter=200, K=10, F1=0.5, F2=0.8, CR=0.9, Pcm=0.5, rng=0,
                  bw_bounds=BW_BOUNDS, ibw_bounds=IBW_BOUNDS, alternations=2, bw_records="sine",
                  na=2, nb=2, nk=1, lam=1.0, p0=1e8, reset_every=0, iv_iterations=2,
-                 ibw_smooth_hz=50.0, pi_thresholds=PI_DEFAULT_THRESHOLDS):
+                 ibw_smooth_hz=50.0, pi_thresholds=PI_DEFAULT_THRESHOLDS, refine=True):
         self.popsize, self.maxiter, self.K = popsize, maxiter, K
         self.F1, self.F2, self.CR, self.Pcm, self.rng = F1, F2, CR, Pcm, rng
         self.bw_bounds, self.ibw_bounds = bw_bounds, ibw_bounds
@@ -192,11 +169,12 @@ class RBWIdentification:
         self.na, self.nb, self.nk, self.lam, self.p0 = na, nb, nk, lam, p0
         self.reset_every, self.iv_iterations = reset_every, iv_iterations
         self.ibw_smooth_hz, self.pi_thresholds = ibw_smooth_hz, pi_thresholds
+        self.refine = refine
 
     def get_params(self):
         keys = ("popsize", "maxiter", "K", "F1", "F2", "CR", "Pcm", "rng", "bw_bounds",
                 "ibw_bounds", "alternations", "bw_records", "na", "nb", "nk", "lam", "p0",
-                "reset_every", "iv_iterations", "ibw_smooth_hz", "pi_thresholds")
+                "reset_every", "iv_iterations", "ibw_smooth_hz", "pi_thresholds", "refine")
         return {k: getattr(self, k) for k in keys}
 
     def _de(self):
@@ -212,14 +190,22 @@ class RBWIdentification:
         if self.bw_records not in ("sine", "sine+sweep"):
             raise ValueError(f"bw_records = {self.bw_records!r}: accepted are 'sine' and "
                              "'sine+sweep'")
-        sine, sweep = _checked_records(sine, sweep)
+        sine, sweep = checked_records(sine, sweep)
         seeds = np.random.SeedSequence(self.rng).spawn(self.alternations + 2)
         self.sources_ = {"sine": sine.source, "sweep": sweep.source}
         self.timings_ = {}
         self.rounds_ = []
+        self.warnings_ = []
         t0 = time.perf_counter()
         self._alternate(sine, sweep, seeds)
         self.timings_["bouc_wen_and_linear"] = time.perf_counter() - t0
+        self.warnings_ += bound_warnings("Bouc-Wen fit (CMTPDE)", self.bw_result_.x,
+                                         self.bw_bounds)
+        self.fit_ = {}
+        if self.refine:
+            ts = time.perf_counter()
+            self._refine(sine, sweep)
+            self.timings_["output_error"] = time.perf_counter() - ts
 
         ts = time.perf_counter()
         ires = fit_inverse_bouc_wen(sine.u, sine.y, bounds=self.ibw_bounds,
@@ -227,6 +213,7 @@ class RBWIdentification:
         self.ibw_result_ = ires
         self.ibw_ = dict(ires.params)
         self.timings_["inverse_bouc_wen"] = time.perf_counter() - ts
+        self.warnings_ += bound_warnings("inverse Bouc-Wen fit (CMTPDE)", ires.x, self.ibw_bounds)
 
         skip = first_period_samples(sine.u)
         ts = time.perf_counter()
@@ -235,7 +222,27 @@ class RBWIdentification:
         self.timings_["prandtl_ishlinskii"] = time.perf_counter() - ts
 
         self.quality_ = self._quality(sine, sweep, skip)
+        self.fit_.update(response_figures(self.fn_, self.zeta_))
+        if self.warnings_:
+            self.fit_["warnings"] = list(self.warnings_)
         return self
+
+    def _refine(self, sine, sweep):
+        """Output-error least squares of all six RBW parameters over both records (refine.py)."""
+        fn = self.fn_ if math.isfinite(self.fn_) and self.fn_ > 0 else FN_DEFAULT
+        zeta = self.zeta_ if math.isfinite(self.zeta_) and self.zeta_ > 0 else ZETA_DEFAULT
+        x0 = [self.bw_[k] for k in PARAMETER_NAMES] + [fn, zeta]
+        x, info = refine_output_error([(sine.u, sine.y), (sweep.u, sweep.y)], x0,
+                                      self.bw_bounds)
+        self.bw_ = dict(zip(PARAMETER_NAMES, (float(v) for v in x[:4])))
+        self.fn_, self.zeta_ = float(x[4]), float(x[5])
+        self.linear_ = LinearBlock.second_order(self.fn_, self.zeta_, sine.dt)
+        at_bound = info.pop("at_bound")
+        if at_bound:
+            self.warnings_.append(f"output-error fit ended on a search bound of "
+                                  f"{', '.join(at_bound)}: the bound, not the data, set it "
+                                  "(widen bw_bounds or check the data)")
+        self.fit_.update(info)
 
     def _alternate(self, sine, sweep, seeds):
         """Hammerstein alternation: BW (no G) -> RLS -> [BW with G -> RLS] * alternations."""
@@ -252,7 +259,7 @@ class RBWIdentification:
             w_sweep = bw_output(res.params, sweep.u)
             est = self._rls().fit(w_sweep, sweep.y)
             linear = est.linear_
-            _check_stable(linear, r, res)
+            check_stable(linear, r, res)
             self.rounds_.append({"bouc_wen": res.params, "fitness": float(res.fun),
                                  "nfev": int(res.nfev), "seconds_bouc_wen": tb,
                                  "fn": est.fn_, "zeta": est.zeta_})

@@ -163,7 +163,6 @@ def from_dict(d, into, source="<dict>"):
     fn, zeta = into.linear_.natural_frequency_and_damping()
     into.fn_ = float(lin.get("fn", fn))
     into.zeta_ = float(lin.get("zeta", zeta))
-    into.linear_.fn, into.linear_.zeta = into.fn_, into.zeta_
     PrandtlIshlinskii(pi["thresholds"], pi["weights"], prefix="prandtl_ishlinskii.")
     into.pi_thresholds_ = [float(x) for x in pi["thresholds"]]
     into.pi_weights_ = [float(x) for x in pi["weights"]]

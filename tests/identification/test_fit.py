@@ -342,3 +342,33 @@ def test_pi_fit_recovers_the_weights_of_a_pi_platform():
     assert r == list(PI_DEFAULT_THRESHOLDS)
     assert np.max(np.abs(np.array(w) - truth)) < 1e-9
     assert all(isinstance(x, float) and x >= 0.0 for x in r + w)
+
+
+# ---- output-error refinement (issue 8.1) -----------------------------------------------------
+def test_output_error_refinement_on_another_linear_block(tmp_path):
+    """Data of the model class (the core's platform with fn = 750 Hz, zeta = 0.45, 5 nm noise):
+    the joint output-error fit lands on the truth, and the parameter file says how it went."""
+    def rig(u, seed):
+        y = LinearBlock.second_order(750.0, 0.45).simulate(BoucWen().simulate(u))
+        return y + 0.005 * np.random.default_rng(seed).standard_normal(len(u))
+
+    (ts, us), (tw, uw) = ident_sine(), ident_sweep()
+    model = identify((ts, us, rig(us, 1)), (tw, uw, rig(uw, 2)), rng=0, **FAST)
+    assert model.fn_ == pytest.approx(750.0, rel=2e-3)
+    assert model.zeta_ == pytest.approx(0.45, rel=2e-3)
+    assert np.all(rel_errors(model) < 0.005)
+    fit = model.fit_
+    assert fit["cost_after_um"] <= fit["cost_before_um"] and fit["cost_after_um"] < 0.0052
+    assert fit["iterations"] >= 1 and fit["method"].startswith("output error")
+    for f in (10, 50, 100):  # G(j 2 pi f) of the continuous second-order G
+        r = f / 750.0
+        h = 1.0 / (1.0 - r * r + 2j * 0.45 * r)
+        assert fit[f"phase_deg_{f}hz"] == pytest.approx(np.degrees(np.angle(h)), abs=0.05)
+        assert fit[f"gain_db_{f}hz"] == pytest.approx(20 * np.log10(abs(h)), abs=1e-3)
+    # the [plant] table is G as the FMU builds it: the refined fn, zeta, and [linear] agrees
+    d = tomllib.loads(model.write(tmp_path / "p.toml").read_text())
+    assert d["plant"]["fn"] == model.fn_ and d["linear"]["fn"] == model.fn_
+    assert {"method", "cost_before_um", "cost_after_um", "iterations",
+            "gain_db_100hz", "phase_deg_100hz"} <= set(d["fit"])
+    assert np.allclose(d["linear"]["a"], LinearBlock.second_order(model.fn_, model.zeta_).a,
+                       rtol=0, atol=1e-15)
