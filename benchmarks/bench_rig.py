@@ -94,9 +94,13 @@ def nrt(tmp, build_dir, seconds):
 
 
 class TimedMaster(DcpMaster):
-    """Keeps the arrival time of every DAT y by its seq."""
+    """Keeps the arrival time of every DAT y by its seq, unwrapped past 2^16."""
     def _take_dat(self, msg, what):
-        self.arrivals[msg.seq] = time.monotonic()
+        if self.y_seq is None:
+            self.unwrapped = msg.seq
+        else:
+            self.unwrapped += (msg.seq - self.y_seq) & 0xFFFF
+        self.arrivals[self.unwrapped] = time.monotonic()
         return super()._take_dat(msg, what)
 
 
@@ -120,8 +124,8 @@ def srt(tmp, seconds):
         proc.terminate()
         proc.wait(10)
     log = sorted(logs.glob("rig-*.csv"))[-1]
-    end = re.search(r"srt end: (\d+) samples in ([\d.]+) s, (\d+) late by more than one sample, max late (\d+) us",
-                    log.read_text())
+    end = re.search(r"srt end: (\d+) samples in ([\d.]+) s, (\d+) late by more than one sample, "
+                    r"(\d+) by more than 1 ms, max late (\d+) us", log.read_text())
     first = {}
     for line in log.read_text().splitlines():
         parts = line.split(",")
@@ -130,11 +134,13 @@ def srt(tmp, seconds):
     lat = []
     for u, t_send in sent:
         k = first.get(u)
-        arrival = m.arrivals.get((k + 1) & 0xFFFF) if k is not None else None
+        arrival = m.arrivals.get(k + 1) if k is not None else None
         if arrival is not None and arrival >= t_send:
             lat.append(arrival - t_send)
-    n, wall, misses, max_late = int(end.group(1)), float(end.group(2)), int(end.group(3)), int(end.group(4))
-    return {"samples": n, "seconds": wall, "rate_hz": n / wall, "misses": misses, "max_late_us": max_late,
+    n, wall, misses, misses_1ms, max_late = (int(end.group(1)), float(end.group(2)), int(end.group(3)),
+                                             int(end.group(4)), int(end.group(5)))
+    return {"samples": n, "seconds": wall, "rate_hz": n / wall, "misses": misses, "misses_1ms": misses_1ms,
+            "max_late_us": max_late,
             "master_steps": len(sent), "latency_us": np.array(lat) * 1e6, "y_gaps": m.y_gaps}
 
 
@@ -159,7 +165,8 @@ def main():
         print(f"SRT, {s['seconds']:.2f} s of the rig's own 10 kHz clock:")
         print(f"  rate achieved        {s['rate_hz']:9.1f} Hz ({s['samples']} samples)")
         print(f"  deadline misses      {s['misses']:9d} samples started > 1 period late "
-              f"({100 * s['misses'] / max(s['samples'], 1):.2f} %), worst {s['max_late_us']} us late")
+              f"({100 * s['misses'] / max(s['samples'], 1):.2f} %); {s['misses_1ms']} > 1 ms late "
+              f"({100 * s['misses_1ms'] / max(s['samples'], 1):.2f} %); worst {s['max_late_us']} us late")
         print(f"  master               {s['master_steps']:9d} u sent ({s['master_steps'] / s['seconds']:.0f}/s), "
               f"{s['y_gaps']} y samples skipped by the master")
         if len(lat):

@@ -78,7 +78,7 @@ class RigServer:
         self.stopping = False
         self.watchdog_fired = 0
         self.sent_errors = 0
-        self.srt = {"ticks": 0, "misses": 0, "max_late_s": 0.0}
+        self.srt = {"ticks": 0, "misses": 0, "misses_1ms": 0, "max_late_s": 0.0}
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((cfg.host, cfg.port))
@@ -178,7 +178,7 @@ class RigServer:
         wd_ticks = max(1, round(self.cfg.watchdog_ms * 1e-3 / DT))
         tick = last_rx_tick = 0
         last_rx = slave.last_rx
-        t0 = time.monotonic()
+        t0 = due = time.monotonic()
         stats = self.srt
         sock.setblocking(False)
         try:
@@ -204,13 +204,18 @@ class RigServer:
                 tick += 1
                 if hw:
                     continue
-                due = t0 + tick * DT
+                due += DT
                 now = time.monotonic()
                 late = now - due
                 if late > DT:
+                    # a deadline missed by more than a sample: count it and take up the clock from
+                    # now (the samples of the gap are not made up in a burst, as a DAQ would not)
                     stats["misses"] += 1
-                if late > stats["max_late_s"]:
-                    stats["max_late_s"] = late
+                    if late > 1e-3:
+                        stats["misses_1ms"] += 1
+                    if late > stats["max_late_s"]:
+                        stats["max_late_s"] = late
+                    due = now
                 while time.monotonic() < due:
                     pass
         finally:
@@ -219,7 +224,8 @@ class RigServer:
             elapsed = time.monotonic() - t0
             log.event(self.k, self.u, self.backend.output(),
                       f"srt end: {tick} samples in {elapsed:.6f} s, {stats['misses']} late by more "
-                      f"than one sample, max late {stats['max_late_s'] * 1e6:.0f} us")
+                      f"than one sample, {stats['misses_1ms']} by more than 1 ms, max late "
+                      f"{stats['max_late_s'] * 1e6:.0f} us")
 
     def close(self):
         try:
