@@ -66,10 +66,10 @@ def _values(f):
     indexed names (pi_r[1] ...) become lists, as the FMU scripts pass them."""
     out, lists = {}, {}
     for v in f.model.variables.values():
-        if v.causality != "parameter" or v.type == "String":
+        if v.causality != "parameter":
             continue
         value = f.parameters.get(v.name, v.start)
-        value = int(value) if v.type == "Integer" else float(value)
+        value = {"Integer": int, "String": str, "Boolean": bool}.get(v.type, float)(value)
         m = _INDEXED.match(v.name)
         if m:
             lists.setdefault(m.group(1), {})[int(m.group(2))] = value
