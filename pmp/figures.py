@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fmus.pmp_model import DT, MODE_LABELS
-from pmp.experiments import CONTROLLERS, FIG15, FREQUENCIES
+from fmus.pmp_model import DT, MODE_LABELS, RBWPlant
+from pmp.experiments import CONTROLLERS, FIG15, FREQUENCIES, IDENT_SINE
 
 LABELS = {**MODE_LABELS, "bw": "BW", "rbw": "RBW"}
 NAMES = ("fig09_loops.png", "fig11_tracking_sine.png", "fig12_indices.png",
@@ -24,15 +24,21 @@ def _first_period(f):
 
 
 def remanence_marks(res, f, k0=0):
-    """(t, e) at the period boundaries t = k/f (k >= 1, from sample k0 on) of a tracking run at
-    f Hz: the samples where the reference is at its minimum, r = 0."""
+    """(t, e) of the lowest error near each period boundary t = k/f (k >= 1, from sample k0 on,
+    within 2 % of a period, at least 5 samples) of a tracking run at f Hz: where the reference
+    is at its minimum, r = 0, and y cannot go below the remanence."""
     n = len(res.t)
-    ks = np.arange(1, int(n * DT * f) + 1)
-    idx = np.rint(ks / f / DT).astype(int)
-    idx[idx == n] = n - 1  # the boundary that ends the run is its last sample
-    idx = idx[(idx >= k0) & (idx < n)]
-    e = res.signals["r"][idx] - res.signals["plant.y"][idx]
-    return res.t[idx], e
+    half = max(5, int(round(0.02 / f / DT)))
+    e_all = res.signals["r"] - res.signals["plant.y"]
+    t, e = [], []
+    for k in np.arange(1, int(n * DT * f) + 1):
+        centre = int(round(k / f / DT))
+        lo, hi = max(centre - half, k0), min(centre + half + 1, n)
+        if lo < hi and centre - half < n:
+            i = lo + int(np.argmin(e_all[lo:hi]))
+            t.append(res.t[i])
+            e.append(e_all[i])
+    return np.array(t), np.array(e)
 
 
 def draw(plt, cmp):
@@ -89,12 +95,24 @@ def _fig09(plt, cmp):
     yield fig, "fig09_loops.png"
 
 
-def _mark_remanence(ax, res, f, k0):
-    t, e = remanence_marks(res, f, k0)
-    if len(t):
-        ax.plot(t, e, "kv", ms=5, ls="none",
-                label=f"period boundary, r = 0: u held at u_min = 0 V,\ny at the remanence "
-                      f"(e = {np.median(e):.2f} µm)")
+def remanence():
+    """y [um] of the default platform where u is back at u_min = 0 V after one period of the
+    experiments' 18 V sine: the remanent displacement (docs/model.md), which no controller can
+    undo while u >= u_min = 0."""
+    u = IDENT_SINE.sample(int(round(IDENT_SINE.period / DT)) + 1, DT)
+    y, _ = RBWPlant.from_parameters().simulate(u)
+    return float(y[-1])
+
+
+def _mark_remanence(ax, runs, f, k0, rem):
+    """A line at e = -remanence and a triangle on every boundary spike that reaches it (within
+    0.05 um); a controller that lags (ICC at 100 Hz) is further below and is not marked."""
+    ax.axhline(-rem, color="k", lw=0.6, ls=":")
+    t, e = map(np.concatenate, zip(*[remanence_marks(res, f, k0) for res in runs]))
+    at = np.abs(e + rem) < 0.05
+    ax.plot(t[at], e[at], "kv", ms=5, ls="none",
+            label=f"spike at a period boundary: r = 0, u held at u_min = 0 V,\n"
+                  f"y at the remanence {rem:.2f} µm (dotted: e = -{rem:.2f} µm)")
 
 
 def _fig11_13(plt, cmp):
@@ -102,6 +120,7 @@ def _fig11_13(plt, cmp):
                               ("triangle", "fig13_tracking_triangle.png", 13)):
         if (wave, 1, "icc") not in cmp.recordings:
             continue
+        rem = remanence()
         fig, axes = _figure(plt, f"Fig. {figno}: tracking errors of the controllers ({wave} "
                                  "references), first period skipped")
         for ax, f in zip(axes.flat, FREQUENCIES):
@@ -110,7 +129,7 @@ def _fig11_13(plt, cmp):
                 res = cmp.recordings[(wave, f, c)]
                 e = res.signals["r"][k0:] - res.signals["plant.y"][k0:]
                 ax.plot(res.t[k0:], e, lw=0.9, label=LABELS[c])
-            _mark_remanence(ax, cmp.recordings[(wave, f, CONTROLLERS[0])], f, k0)
+            _mark_remanence(ax, [cmp.recordings[(wave, f, c)] for c in CONTROLLERS], f, k0, rem)
             ax.set_title(f"{wave}, {f} Hz: tracking error r - y")
             ax.set_xlabel("t [s]")
             ax.set_ylabel("e [µm]")

@@ -1,6 +1,6 @@
 """A scenario script: load a scenario, change a parameter, run, read the signals and metrics.
 
-    python scenarios/example_script.py [--build-dir build/fmus]
+    python scenarios/example_script.py [--build-dir DIR]
 
 Runs the paper's proposed controller (IBW+MRAC) and the rate-dependent inverse on the 100 Hz sine
 of Table 2, with the stage made 10 % stiffer than the model (d lower), and prints both errors.
@@ -9,16 +9,19 @@ import argparse
 from pathlib import Path
 
 from cosim import Scenario, run
+from fmus.build import ensure_fmus
 
 HERE = Path(__file__).resolve().parent
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--build-dir", default="build/fmus")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--build-dir", help="where the FMUs are, built there if missing "
+                                        "(default: fmus.build.default_build_dir())")
     args = ap.parse_args(argv)
 
-    base = Scenario.load(HERE / "tracking" / "sine_100hz_ibw_mrac.toml", build_dir=args.build_dir)
+    build_dir = ensure_fmus(["PmpPlant", "PmpController"], args.build_dir)
+    base = Scenario.load(HERE / "tracking" / "sine_100hz_ibw_mrac.toml", build_dir=build_dir)
     results = {}
     for label, mode in (("IBW+MRAC", 3), ("RDI+MRAC", 5)):
         sc = base.with_parameters({"controller.mode": mode, "plant.d": 0.9 * 1.0988})

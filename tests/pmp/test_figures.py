@@ -17,11 +17,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after use("Agg"))
 
 
-def _recording(f, periods=3, signals=("r", "plant.y", "platform.u", "platform.y", "model.w",
-                                      "model.y")):
+def _recording(f, periods=3, rest=0.43, signals=("r", "plant.y", "platform.u", "platform.y",
+                                                 "model.w", "model.y")):
+    """A run whose y stays `rest` above r (the remanence, or more for a controller that lags)."""
     t = np.arange(int(periods / f / DT)) * DT
     r = 18 - 18 * np.cos(2 * np.pi * f * t)
-    return SimpleNamespace(t=t, signals={s: r + (0.43 if s.endswith("y") else 0) for s in signals})
+    return SimpleNamespace(t=t, signals={s: r + (rest if s.endswith("y") else 0) for s in signals})
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +32,7 @@ def drawn():
         cmp.recordings[("table1", f)] = _recording(f)
         for wave, table in (("sine", 2), ("triangle", 3)):
             for n, c in enumerate(CONTROLLERS):
-                cmp.recordings[(wave, f, c)] = _recording(f)
+                cmp.recordings[(wave, f, c)] = _recording(f, rest=1.5 if c == "icc" else 0.43)
                 cmp.rows.append(dict(table=table, frequency_hz=f, method=c,
                                      max_error_percent=1.0 + n, rms_error_um=0.1 * (n + 1)))
     for name in FIG15:
@@ -73,13 +74,21 @@ def test_tracking_figures_mark_the_remanence_spikes(drawn):
         assert any("u_min = 0 V" in t and "remanence" in t for t in labels), labels
 
 
+def test_the_marks_are_at_the_remanence_not_at_a_lagging_controller(drawn):
+    rem = figures.remanence()
+    assert 0.40 < rem < 0.46  # the default platform's remanent displacement at u = 0 V
+    for ax in drawn["fig11_tracking_sine.png"].axes:
+        (marks,) = [line for line in ax.get_lines() if line.get_marker() == "v"]
+        assert len(marks.get_ydata()) >= 1 and np.allclose(marks.get_ydata(), -0.43), ax.get_title()
+
+
 def test_remanence_marks_sit_on_the_spikes_of_a_real_run(fmu_dir):
     # 100 Hz sine, IBW+PID: at every period boundary after the first the error is the remanence
     sc = Scenario.load(SCENARIOS / tracking_file("sine", 100, "ibw_pid"), build_dir=fmu_dir)
     res = run(sc, progress=False)
     k0 = int(round(0.01 / DT))
     t, e = figures.remanence_marks(res, 100, k0)
-    assert np.allclose(t, [0.01, 0.02, 0.03, 0.04, 0.05, 0.06 - DT], atol=DT / 2)
+    assert len(t) == 6 and np.allclose(t, [0.01, 0.02, 0.03, 0.04, 0.05, 0.06], atol=6 * DT)
     assert np.all((e > -0.5) & (e < -0.35)), e  # about -0.43 um
     full = res.signals["r"][k0:] - res.signals["plant.y"][k0:]
     assert e.min() <= np.quantile(full, 0.02) + 0.05  # the marks are at the low spikes
