@@ -2,35 +2,34 @@
 
 Used by `pmp` (pmp/cli.py: add_run_parser / add_check_parser on its subparsers) and standalone:
 
-    python -m cosim.cli run scenarios/x.toml --out runs --duration 0.5 --set controller.mode=3
-    python -m cosim.cli check scenarios --json
+    python -m cosim.cli run scenarios/x.toml -o runs --duration 0.5 --set controller.mode=3
+    python -m cosim.cli check scenarios --junit report.xml --workers 2
+
+Exit status: 0 done; 1 an FMU failed mid-run or a bound was missed; 2 bad input (scenario, output
+folder, a parameter an FMU rejects at initialisation: nothing was run or written); 130 / 143
+stopped by SIGINT / SIGTERM (the samples so far written, marked incomplete).
 """
 from __future__ import annotations
 
 import argparse
-import json as _json
+import contextlib
 import logging
-import os
 import sys
 import tomllib
-from pathlib import Path
 
+from fmus.pmp_model.files import check_output_file
+
+from .check import check
 from .errors import FMUError, ScenarioError
 from .master import run as run_master
-from .results import Shortfall
-from .scenario import Scenario
+from .ranges import warn
+from .resultset import FORMATS, OutputError, output_set, safe_name, write_set
+from .scenario import Scenario, default_build_dir
 
-DEFAULT_BUILD_DIR = Path("build") / "fmus"
+__all__ = ["ENGINES", "add_run_parser", "add_check_parser", "apply_overrides", "check",
+           "default_build_dir", "main", "parse_overrides", "run_scenario_cli"]
 
-
-def default_build_dir(given=None):
-    """--build-dir, else $PMP_BUILD_DIR, else build/fmus if it exists."""
-    if given:
-        return Path(given)
-    env = os.environ.get("PMP_BUILD_DIR")
-    if env:
-        return Path(env)
-    return DEFAULT_BUILD_DIR if DEFAULT_BUILD_DIR.is_dir() else None
+ENGINES = {"fmu": run_master}  # the default registry of `run --engine`
 
 
 def parse_overrides(items):
@@ -63,50 +62,90 @@ def apply_overrides(sc: Scenario, overrides) -> Scenario:
     return sc
 
 
-def run_scenario_cli(path, out_dir=None, duration=None, overrides=(), *, build_dir=None,
-                     progress=None, formats=("csv", "mat")):
-    """Load, override, run and (with out_dir) write one scenario; returns the Result."""
+def load_scenario(path, duration=None, overrides=(), build_dir=None) -> Scenario:
     sc = Scenario.load(path, build_dir=default_build_dir(build_dir))
     if duration is not None:
         sc = sc.with_duration(duration)
-    sc = apply_overrides(sc, overrides)
-    return run_master(sc, out_dir, progress=progress, formats=formats)
+    return apply_overrides(sc, overrides)
 
 
-def add_run_parser(subparsers):
-    p = subparsers.add_parser("run", help="run one scenario through the co-simulation master",
-                              description="Run a scenario (TOML) and write its recording.")
+def run_scenario_cli(path, out_dir=None, duration=None, overrides=(), *, build_dir=None,
+                     progress=None, formats=FORMATS, engine=None):
+    """Load, override, run (with `engine`, a callable(scenario, **kw) -> Result; default the
+    master) and, with out_dir, write one scenario; returns the Result. The output folder is
+    checked and the set's lock taken before the run starts."""
+    sc = load_scenario(path, duration, overrides, build_dir)
+    engine = engine or run_master
+    warn(sc)
+    if out_dir is None:
+        return engine(sc, progress=progress)
+    stem = safe_name(sc.name)
+    with output_set(out_dir, stem, formats) as out:
+        try:
+            res = engine(sc, progress=progress)
+        except (FMUError, KeyboardInterrupt) as e:
+            partial = getattr(e, "result", None)
+            if partial is not None:  # a run that never started has nothing to write
+                partial.paths = write_set(partial, out, formats, stem, lock=False)
+                print(f"[cosim] {sc.name}: run stopped; {partial.n} samples written to "
+                      f"{partial.paths['json']} (marked incomplete)", file=sys.stderr)
+            raise
+        res.paths = write_set(res, out, formats, stem, lock=False)
+    return res
+
+
+def add_run_parser(subparsers, engines=None):
+    """`run`; `engines` = {name: callable(scenario, **kw) -> Result} for --engine (default
+    {"fmu": cosim.run}; kw is progress=...). The chosen engine only runs: the CLI writes."""
+    engines = dict(engines or ENGINES)
+    default = "fmu" if "fmu" in engines else next(iter(engines))
+    p = subparsers.add_parser("run", help="run one scenario and write its result set",
+                              description="Run a scenario (TOML) and write its recording: "
+                              "<out>/<name>.csv, .mat and the manifest .json.")
     p.add_argument("scenario", help="scenario file (.toml)")
-    p.add_argument("-o", "--out", default="runs", help="output folder (default: runs)")
+    p.add_argument("-o", "--out", default="runs", metavar="DIR",
+                   help="output FOLDER for the result set (default: runs)")
     p.add_argument("--duration", type=float, help="override the duration (s)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a value: fmu.variable=value or reference.param=value "
-                        "(repeatable)")
+                        "(repeatable; the run gets a derived name)")
+    p.add_argument("--engine", choices=list(engines), default=default,
+                   help=f"what runs the scenario (default: {default})")
     p.add_argument("--build-dir", help="where relative FMU paths are looked up first "
-                   "(default: $PMP_BUILD_DIR or build/fmus)")
-    p.add_argument("--format", action="append", choices=["csv", "mat"],
-                   help="result formats (default: csv and mat)")
+                   "(default: $PMP_BUILD_DIR, else the FMU cache folder)")
+    p.add_argument("--format", action="append", choices=list(FORMATS),
+                   help="result formats (repeatable; default: csv and mat)")
     p.add_argument("--no-write", action="store_true", help="run and report, write nothing")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=handle_run)
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
+    p.add_argument("--progress", action="store_true",
+                   help="show the progress line even when stderr is not a terminal")
+    p.set_defaults(func=handle_run, engines=engines)
     return p
 
 
 def handle_run(args) -> int:
+    engines = getattr(args, "engines", None) or ENGINES
+    progress = False if args.quiet else (True if getattr(args, "progress", False) else None)
     try:
         res = run_scenario_cli(args.scenario, None if args.no_write else args.out,
                                args.duration, args.set, build_dir=args.build_dir,
-                               progress=False if args.quiet else None,
-                               formats=tuple(args.format or ("csv", "mat")))
-    except ScenarioError as e:
+                               progress=progress, formats=tuple(args.format or FORMATS),
+                               engine=engines[getattr(args, "engine", None) or "fmu"])
+    except (ScenarioError, OutputError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except FMUError as e:
         print(f"error: {e}", file=sys.stderr)
-        return 1
+        return 2 if e.result is None else 1  # rejected before the first step: bad input
     except KeyboardInterrupt as e:
-        print(f"interrupted: {e}", file=sys.stderr)
-        return 130
+        print(f"{'stopped' if getattr(e, 'signum', 2) != 2 else 'interrupted'}: {e}",
+              file=sys.stderr)
+        return getattr(e, "exit_code", 130)
+    report(res, written=not args.no_write)
+    return 0
+
+
+def report(res, written=True):
     rt = res.metadata.get("real_time_factor")
     print(f"{res.scenario.name}: {res.n} samples, {res.n * res.scenario.step_size:g} s"
           + (f", {rt:.1f}x real time" if rt else ""))
@@ -117,104 +156,40 @@ def handle_run(args) -> int:
         except ValueError as e:  # e.g. a run shorter than the skipped first period
             m = f"not computed ({e})"
         print(f"  e = {x.label()}: {m}")
-    if not args.no_write:
+    if written:
         print("  written: " + ", ".join(str(p) for p in res.paths.values()))
-    return 0
-
-
-# A TOML file with any of these top-level keys is a scenario (and must load); one with none of
-# them (gains, identification results: tables of parameters) is not one and is skipped.
-SCENARIO_KEYS = ("duration", "fmu", "connection", "reference", "expect", "record", "algorithm",
-                 "step_size")
-
-
-def _scenario_files(target: Path):
-    """[(path, is_scenario)]: every .toml file under target (or target itself)."""
-    files = []
-    for p in ([target] if target.is_file() else sorted(target.rglob("*.toml"))):
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-            files.append((p, True))  # cannot tell: let the loader report it as failing
-            continue
-        files.append((p, any(k in data for k in SCENARIO_KEYS)))
-    return files
-
-
-def check(directory, json=False, *, build_dir=None, stream=None, progress=False):
-    """Run every scenario under `directory` (or the one file) that states [expect]; print a
-    report (text, or JSON with json=True) and return the list of Shortfalls (empty: every
-    expectation met). A .toml file with any SCENARIO_KEYS key is a scenario and must load (else
-    a failing entry); one with none is skipped as "not a scenario". Nothing checked at all is a
-    shortfall too."""
-    stream = stream or sys.stdout
-    target = Path(directory)
-    bdir = default_build_dir(build_dir)
-    shortfalls, report = [], []
-    if not target.exists():
-        shortfalls.append(Shortfall(str(target), "check", detail="no such file or folder"))
-    for path, is_scenario in (_scenario_files(target) if target.exists() else []):
-        if not is_scenario:
-            report.append({"scenario": str(path), "ok": True, "skipped": "not a scenario",
-                           "metrics": [], "shortfalls": []})
-            continue
-        entry = {"scenario": str(path), "ok": True, "metrics": [], "shortfalls": []}
-        try:
-            sc = Scenario.load(path, build_dir=bdir)
-            if not sc.expect:
-                entry["skipped"] = "no [expect]"
-                report.append(entry)
-                continue
-            res = run_master(sc, progress=progress)
-            for x in sc.expect:
-                m = res.metrics(x.actual, x.desired, error=x.error, span=x.span,
-                                skip=sc.skip_seconds(x))
-                entry["metrics"].append({"e": x.label(), **m.as_dict()})
-            found = res.check()
-        except (ScenarioError, FMUError, ValueError, KeyError) as e:
-            found = [Shortfall(str(path), "error", detail=str(e))]
-        entry["shortfalls"] = [s.as_dict() for s in found]
-        entry["ok"] = not found
-        shortfalls.extend(found)
-        report.append(entry)
-    n_checked = sum(1 for e in report if "skipped" not in e)
-    if target.exists() and not n_checked:  # nothing verified is not a pass
-        shortfalls.append(Shortfall(str(target), "check", detail=(
-            "no scenario with [expect] found" + (f" ({len(report)} file(s) skipped)"
-                                                 if report else " (no .toml files)"))))
-    if json:
-        stream.write(_json.dumps({"ok": not shortfalls, "scenarios": report,
-                                  "shortfalls": [s.as_dict() for s in shortfalls]}, indent=1))
-        stream.write("\n")
-    else:
-        for entry in report:
-            if "skipped" in entry:
-                stream.write(f"skip  {entry['scenario']} ({entry['skipped']})\n")
-                continue
-            figures = "; ".join(f"MAX {m['max_percent']:.4g} % RMS {m['rms_um']:.4g} µm"
-                                for m in entry["metrics"])
-            stream.write(f"{'ok  ' if entry['ok'] else 'FAIL'}  {entry['scenario']}"
-                         + (f"  {figures}" if figures else "") + "\n")
-        for s in shortfalls:
-            stream.write(f"shortfall: {s}\n")
-        stream.write(f"{n_checked} scenario(s) checked, {len(shortfalls)} shortfall(s)\n")
-    return shortfalls
 
 
 def add_check_parser(subparsers):
     p = subparsers.add_parser("check", help="run every scenario's [expect] bounds",
-                              description="Run each scenario that has [expect] and list every "
-                                          "bound it misses; exit status 1 if any.")
+                              description="Run each scenario that has [expect], verify each "
+                              "result set, and list every bound missed; exit status 1 if any.")
     p.add_argument("directory", nargs="?", default="scenarios",
-                   help="folder of scenarios (or one file); default: scenarios")
+                   help="folder of scenarios and result sets (or one file); default: scenarios")
     p.add_argument("--json", action="store_true", help="report as JSON on stdout")
+    p.add_argument("--junit", metavar="FILE", help="also write the report as JUnit XML to FILE")
+    p.add_argument("--filter", metavar="PATTERN", dest="pattern",
+                   help="only files whose path (relative to the folder), name or stem matches "
+                        "this fnmatch pattern, e.g. '*100hz*'")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="run scenarios in N processes (default: 1)")
     p.add_argument("--build-dir", help="where relative FMU paths are looked up first")
     p.set_defaults(func=handle_check)
     return p
 
 
 def handle_check(args) -> int:
-    found = check(args.directory, args.json, build_dir=args.build_dir)
+    if args.workers < 1:
+        print(f"error: --workers {args.workers}: expected 1 or more", file=sys.stderr)
+        return 2
+    if args.junit:
+        try:
+            check_output_file(args.junit)
+        except ValueError as e:
+            print(f"error: --junit {e}", file=sys.stderr)
+            return 2
+    found = check(args.directory, args.json, build_dir=default_build_dir(args.build_dir),
+                  junit=args.junit, pattern=args.pattern, workers=args.workers)
     return 1 if found else 0
 
 
@@ -226,7 +201,9 @@ def main(argv=None) -> int:
     add_check_parser(sub)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    return args.func(args)
+    with contextlib.suppress(BrokenPipeError):
+        return args.func(args)
+    return 1
 
 
 if __name__ == "__main__":

@@ -18,6 +18,12 @@ from ctypes import CFUNCTYPE, PYFUNCTYPE, c_double, c_int, c_size_t, c_void_p
 from dataclasses import dataclass
 from pathlib import Path
 
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.logging import addLoggerProxy
+
 from .errors import (STATUS_NAMES, FMUError, fmi2Discard, fmi2Error, fmi2Fatal, fmi2OK,
                      fmi2Pending, fmi2Warning)
 
@@ -37,6 +43,8 @@ class Variable:
     start: object
     unit: str | None = None
     description: str | None = None
+    min: float | None = None  # the model description's range (FMI 2.0 sec. 2.2.7), if given
+    max: float | None = None
 
 
 @dataclass(frozen=True)
@@ -97,6 +105,13 @@ def _start_value(v):
     return s
 
 
+def _number(text):
+    try:
+        return None if text is None else float(text)
+    except (TypeError, ValueError):
+        return None
+
+
 def read_model_info(path) -> ModelInfo:
     """Parse an FMU's model description once per (path, mtime, size)."""
     path = Path(path).resolve()
@@ -105,7 +120,6 @@ def read_model_info(path) -> ModelInfo:
     info = _MD_CACHE.get(key)
     if info is not None:
         return info
-    from fmpy import read_model_description
     md = read_model_description(str(path), validate=False)
     if md.coSimulation is None:
         raise ValueError(f"{path}: the FMU has no CoSimulation interface (model exchange only)")
@@ -114,7 +128,9 @@ def read_model_info(path) -> ModelInfo:
         vtype = "Integer" if v.type == "Enumeration" else v.type
         variables[v.name] = Variable(v.name, int(v.valueReference), vtype, v.causality or "local",
                                      v.variability or "continuous", _start_value(v),
-                                     getattr(v, "unit", None), v.description)
+                                     getattr(v, "unit", None), v.description,
+                                     _number(getattr(v, "min", None)),
+                                     _number(getattr(v, "max", None)))
     deps = {}
     for u in md.outputs:
         deps[u.variable.name] = (None if u.dependencies is None
@@ -136,8 +152,9 @@ def read_model_info(path) -> ModelInfo:
 
 _INSTANCES: dict = {}
 _IDS = itertools.count(1)
-_LEVELS = {fmi2OK: logging.DEBUG, fmi2Warning: logging.WARNING, fmi2Discard: logging.ERROR,
-           fmi2Error: logging.ERROR, fmi2Fatal: logging.CRITICAL, fmi2Pending: logging.INFO}
+# discard and worse go to DEBUG: the FMUError that follows carries them (printed once, not twice)
+_LEVELS = {fmi2OK: logging.DEBUG, fmi2Warning: logging.WARNING, fmi2Discard: logging.DEBUG,
+           fmi2Error: logging.DEBUG, fmi2Fatal: logging.DEBUG, fmi2Pending: logging.INFO}
 
 
 def _dispatch(env, instance_name, status, category, message):
@@ -148,7 +165,7 @@ def _dispatch(env, instance_name, status, category, message):
         cat = category.decode("utf-8", "replace") if category else ""
         if owner is not None:
             owner.messages.append((int(status), cat, text))
-        logging.getLogger(f"cosim.fmu.{name}").log(_LEVELS.get(status, logging.ERROR),
+        logging.getLogger(f"cosim.fmu.{name}").log(_LEVELS.get(status, logging.DEBUG),
                                                    "%s: [%s] %s", name,
                                                    cat or STATUS_NAMES.get(status, status), text)
     except Exception:  # a logger callback must never raise into the FMU
@@ -156,15 +173,11 @@ def _dispatch(env, instance_name, status, category, message):
 
 
 def _callbacks():
-    from fmpy import calloc, free
-    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
     cb = fmi2CallbackFunctions()
     cb.logger = _LOGGER_FN.setdefault("fn", fmi2CallbackLoggerTYPE(_dispatch))
     cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
     try:
-        from fmpy.logging import addLoggerProxy
         addLoggerProxy(ctypes.byref(cb))
     except Exception as e:  # without the proxy, messages arrive unformatted: still useful
         log.debug("fmpy logger proxy unavailable: %s", e)
@@ -183,8 +196,6 @@ class FmuInstance:
 
     def __init__(self, name: str, model: ModelInfo, *, logging_on: bool = True,
                  hold_gil: bool = True):
-        from fmpy import extract
-        from fmpy.fmi2 import FMU2Slave
         self.name = name
         self.model = model
         self.messages = deque(maxlen=200)
@@ -212,7 +223,6 @@ class FmuInstance:
     # --- calls through fmpy (setup and teardown: not timed) ---------------------------------------
     def call(self, function: str, thunk, t=None):
         """Run an fmpy call; turn FMICallException (status > warning) into FMUError."""
-        from fmpy.fmi1 import FMICallException
         try:
             return thunk()
         except FMICallException as e:

@@ -32,8 +32,9 @@ from .errors import FMUError, fmi2Fatal, fmi2Warning
 from .fmu import FmuInstance
 from .plan import GET, Kind, Plan
 from .progress import Progress
+from .ranges import warn
 from .results import Result
-from .resultset import FORMATS, SetLock, check_out_dir, safe_name, write_set
+from .resultset import FORMATS, output_set, safe_name, write_set
 from .scenario import Scenario
 
 log = logging.getLogger("cosim.master")
@@ -260,12 +261,12 @@ def run(scenario: Scenario, out_dir=None, *, progress=None, formats=FORMATS, hol
     The folder is checked and the set's lock taken before the run (OutputError: nothing is run).
     A run stopped by an FMU error or a signal writes the samples so far as the incomplete set and
     re-raises the error with `.result`; one that never started writes nothing."""
+    warn(scenario)
     master = Master(scenario, progress=progress, hold_gil=hold_gil, logging_on=logging_on)
     if out_dir is None:
         return master.run()
     stem = safe_name(scenario.name)
-    out_dir = check_out_dir(out_dir, stem, formats)
-    with SetLock(out_dir, stem):
+    with output_set(out_dir, stem, formats) as out_dir:
         try:
             result = master.run()
         except (FMUError, KeyboardInterrupt) as e:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import datetime
 import platform
+from importlib.metadata import PackageNotFoundError, version
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +19,6 @@ from .scenario import Scenario
 
 
 def package_version(name="pmp-cosim"):
-    from importlib.metadata import PackageNotFoundError, version
     try:
         return version(name)
     except PackageNotFoundError:

@@ -16,18 +16,18 @@ A run stopped early is the set `<name>.incomplete.*` (metadata complete = false)
 """
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import json
 import math
 import os
 import re
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from fmus.pmp_model.files import atomic_open, write_text_atomic
+from fmus.pmp_model.files import atomic_open, check_output_dir, write_text_atomic
 
 FORMATS = ("csv", "mat")
 INCOMPLETE = ".incomplete"
@@ -46,33 +46,25 @@ def safe_name(name):
 # --- before the run -------------------------------------------------------------------------------
 
 def check_out_dir(out_dir, stem=None, formats=FORMATS) -> Path:
-    """The output folder exists or can be made, is writable, and no file of the set `stem` is a
-    folder. Creates the folder; raises OutputError."""
-    p = Path(out_dir)
-    if p.exists() and not p.is_dir():
-        raise OutputError(f"{p}: is a file, not a folder (the output is a folder of result files)")
-    above = p
-    while not above.exists() and above != above.parent:
-        above = above.parent
-    if above != p and not above.is_dir():
-        raise OutputError(f"{p}: {above} is a file, so no folder can be made under it")
+    """Before a run: the output folder is, or can be made as, a writable folder, and no file of
+    the set `stem` is a folder (fmus.pmp_model.files.check_output_dir); then the folder is made.
+    Raises OutputError."""
+    names = [f"{stem}{tag}.{ext}" for tag in ("", INCOMPLETE) for ext in (*formats, "json")] \
+        if stem is not None else ()
     try:
+        p = check_output_dir(out_dir, names)
         p.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=p):
-            pass
+    except ValueError as e:
+        raise OutputError(str(e)) from None
     except OSError as e:
-        raise OutputError(f"{p}: cannot write there ({e.strerror or e})") from None
-    if stem is not None:
-        for tag in ("", INCOMPLETE):
-            for ext in (*formats, "json"):
-                f = p / f"{stem}{tag}.{ext}"
-                if f.is_dir():
-                    raise OutputError(f"{f}: is a folder where a result file goes")
+        raise OutputError(f"{out_dir}: cannot make this folder ({e.strerror or e})") from None
     return p
 
 
 class SetLock:
-    """The one writer of the set `stem` in `out_dir` (an flock on `.<stem>.lock`)."""
+    """The one writer of the set `stem` in `out_dir`: an flock on `.<stem>.lock`, which exists only
+    while it is held (removed before the unlock; a writer that locked a file already removed
+    retries on the new one, so no two ever hold the lock of one name)."""
 
     def __init__(self, out_dir, stem):
         self.out_dir, self.stem = Path(out_dir), stem
@@ -80,16 +72,25 @@ class SetLock:
         self.fd = None
 
     def __enter__(self):
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+        for _ in range(10):  # bounded: each retry means another writer just finished
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+                os.close(fd)
+                raise OutputError(f"{self.out_dir / self.stem}: another run (pid {holder}) is "
+                                  "writing this result set; wait for it to end or choose another "
+                                  "output folder") from None
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
             os.close(fd)
-            raise OutputError(f"{self.out_dir / self.stem}: another run (pid {holder}) is writing "
-                              "this result set; wait for it to end or choose another output "
-                              "folder") from None
-        os.ftruncate(fd, 0)
+        else:
+            raise OutputError(f"{self.path}: could not be locked (it keeps being replaced)")
         os.write(fd, f"{os.getpid()}\n".encode())
         self.fd = fd
         remove_stale(self.out_dir, self.stem)
@@ -97,10 +98,26 @@ class SetLock:
 
     def __exit__(self, *exc):
         if self.fd is not None:
-            os.ftruncate(self.fd, 0)
+            with contextlib.suppress(OSError):
+                os.unlink(self.path)
             fcntl.flock(self.fd, fcntl.LOCK_UN)
             os.close(self.fd)
             self.fd = None
+
+
+@contextlib.contextmanager
+def output_set(out_dir, stem, formats=FORMATS):
+    """Before a run: check the folder (check_out_dir) and take the set's lock; yields the folder.
+    A folder made here and left empty (a run that never started) is removed again."""
+    made = not Path(out_dir).exists()
+    out = check_out_dir(out_dir, stem, formats)
+    try:
+        with SetLock(out, stem):
+            yield out
+    finally:
+        if made:
+            with contextlib.suppress(OSError):
+                out.rmdir()  # only if empty
 
 
 def remove_stale(out_dir, stem):
@@ -157,9 +174,8 @@ def _digest(path):
 
 
 def _write_csv(result, f):
-    # why here: pyarrow takes ~0.1 s to import and only CSV output needs it
-    import pyarrow as pa
-    import pyarrow.csv as pa_csv
+    import pyarrow as pa  # why here: pyarrow takes ~0.1 s to import; only CSV output needs it
+    import pyarrow.csv as pa_csv  # (as above)
     columns = {"t": result.t, **{n: result.data[:, i] for i, n in enumerate(result.names)}}
     table = pa.table({k: pa.array(np.ascontiguousarray(v, dtype=float)) for k, v in
                       columns.items()})

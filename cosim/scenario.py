@@ -42,13 +42,22 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from fmus.build import default_build_dir as _built_fmus_dir
+
 from . import references
 from .errors import ScenarioError
 from .parser import Parser
 from .spec import (STEP_SIZE, Connection, Expectation, FmuSpec, ReferenceSpec, did_you_mean,
                    driven, duration, reference_covers, signal_names, typed_value)
 
-__all__ = ["Scenario", "FmuSpec", "Connection", "ReferenceSpec", "Expectation", "STEP_SIZE"]
+__all__ = ["default_build_dir", "Scenario", "FmuSpec", "Connection", "ReferenceSpec",
+           "Expectation", "STEP_SIZE"]
+
+
+def default_build_dir(given=None) -> Path:
+    """--build-dir, else fmus.build.default_build_dir() ($PMP_BUILD_DIR, else the FMU cache
+    folder keyed by version and sources; never the current folder)."""
+    return Path(given) if given else _built_fmus_dir()
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
 """`python -m cosim.cli run|check` and the functions pmp/cli.py calls."""
 import argparse
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -49,7 +50,7 @@ def test_run_scenario_cli(scenarios, tmp_path):
     stem = "loop_reference.frequency_50.0_controller.kp_0.8"
     assert res.scenario.name == "loop+reference.frequency=50.0+controller.kp=0.8"
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
-        f".{stem}.lock", f"{stem}.csv", f"{stem}.json", f"{stem}.mat"]
+        f"{stem}.csv", f"{stem}.json", f"{stem}.mat"]
 
 
 def test_main_run(scenarios, tmp_path, capsys):
@@ -59,7 +60,7 @@ def test_main_run(scenarios, tmp_path, capsys):
     assert code == 0
     assert "loop+controller.kp=0.7: 300 samples" in out and "e = r - plant.y: MAX" in out
     assert sorted(p.name for p in (tmp_path / "o").iterdir()) == [
-        ".loop_controller.kp_0.7.lock", "loop_controller.kp_0.7.csv", "loop_controller.kp_0.7.json"]
+        "loop_controller.kp_0.7.csv", "loop_controller.kp_0.7.json"]
 
 
 def test_main_run_errors(scenarios, capsys):
@@ -145,13 +146,13 @@ def test_check_skips_parameter_files_and_fails_when_nothing_is_checked(tmp_path,
 
 
 def test_repo_scenarios_folder_skips_only_its_parameter_files():
-    from cosim.cli import _scenario_files
+    from cosim.check import files_to_check
     root = Path(__file__).resolve().parents[2] / "scenarios"
-    files = _scenario_files(root)
-    skipped = [p for p, is_scenario in files if not is_scenario]
+    files = files_to_check(root)
+    skipped = [p for p, kind in files if kind == "parameters"]
     assert "gains.toml" in {p.name for p in skipped}
     assert all(p.parent == root for p in skipped), "no scenario in tracking/, fig15/, ... skipped"
-    assert sum(is_scenario for _, is_scenario in files) >= 80
+    assert sum(kind == "scenario" for _, kind in files) >= 80
 
 
 def test_main_run_prints_the_paths_it_wrote(scenarios, tmp_path, capsys):
@@ -165,7 +166,7 @@ def test_main_run_prints_the_paths_it_wrote(scenarios, tmp_path, capsys):
     assert sorted(p.name for p in printed) == ["sine_10_Hz_ibw.csv", "sine_10_Hz_ibw.json",
                                                 "sine_10_Hz_ibw.mat"]
     assert all(p.is_file() for p in printed)
-    assert sorted(printed) == sorted(p for p in out_dir.iterdir() if p.suffix != ".lock")
+    assert sorted(printed) == sorted(out_dir.iterdir())
 
 
 def test_parsers_plug_into_another_cli():
@@ -186,3 +187,71 @@ def test_standalone_module(scenarios, tmp_path):
     assert p.returncode == 0, p.stderr
     assert "loop: 100 samples" in p.stdout
     assert "not computed (error figures: nothing left after skipping 100 samples)" in p.stdout
+
+
+def test_check_ok_lines_show_their_bounds(scenarios, capsys):
+    check(scenarios)
+    line = next(x for x in capsys.readouterr().out.splitlines() if "good.toml" in x)
+    # three significant figures, each with its bound: "MAX 19.8 % <= 90.0, RMS 5.04 µm <= 50.0"
+    m = re.fullmatch(r"ok    \S+good\.toml  MAX (\S+) % <= 90\.0, RMS (\S+) µm <= 50\.0", line)
+    assert m, line
+    assert all(len(x.replace(".", "").lstrip("0")) == 3 for x in m.groups()), line
+
+
+def test_check_filter_and_workers(scenarios, capsys):
+    """--filter picks files by name; --workers 2 gives the same report as one process."""
+    assert main(["check", str(scenarios), "--filter", "good*", "--json"]) == 0
+    one = json.loads(capsys.readouterr().out)
+    assert [Path(s["scenario"]).name for s in one["scenarios"]] == ["good.toml"]
+    assert main(["check", str(scenarios), "--filter", "nothing*"]) == 1
+    assert "no scenario with [expect] or result set matching 'nothing*'" in capsys.readouterr().out
+    assert main(["check", str(scenarios), "--json"]) == 1
+    serial = json.loads(capsys.readouterr().out)
+    assert main(["check", str(scenarios), "--json", "--workers", "2"]) == 1
+    parallel = json.loads(capsys.readouterr().out)
+    strip = [{k: v for k, v in s.items() if k != "time_s"} for s in serial["scenarios"]]
+    assert strip == [{k: v for k, v in s.items() if k != "time_s"}
+                     for s in parallel["scenarios"]]
+    assert main(["check", str(scenarios), "--workers", "0"]) == 2
+
+
+def test_check_junit_xml(scenarios, tmp_path, capsys):
+    """JUnit XML: one testcase per file; the tight bound is a failure, files without [expect]
+    and parameter files are skipped."""
+    import xml.etree.ElementTree as ET
+    out = tmp_path / "junit.xml"
+    assert main(["check", str(scenarios), "--junit", str(out)]) == 1
+    suite = ET.parse(out).getroot()
+    assert suite.tag == "testsuite" and suite.get("tests") == "4"
+    assert (suite.get("failures"), suite.get("skipped")) == ("1", "2")
+    cases = {c.get("name"): c for c in suite.iter("testcase")}
+    assert set(cases) == {"good.toml", "tight.toml", "plain.toml", "ident.toml"}
+    fail = cases["tight.toml"].find("failure")
+    assert "expect.rms_um" in fail.get("message") and "exceeds 0.001" in fail.get("message")
+    assert cases["plain.toml"].find("skipped").get("message") == "no [expect]"
+    assert "RMS" in cases["good.toml"].find("system-out").text
+    capsys.readouterr()
+    assert main(["check", str(scenarios), "--junit", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
+
+
+def test_engine_registry(scenarios, tmp_path, capsys):
+    """`run --engine NAME` picks a callable(scenario, **kw) -> Result from the registry the
+    caller passes; the CLI writes what it returns."""
+    from cosim import run
+    used = []
+
+    def traced(sc, **kw):
+        used.append((sc.name, sorted(kw)))
+        return run(sc, **kw)
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers()
+    add_run_parser(sub, engines={"fmu": run, "traced": traced})
+    args = parser.parse_args(["run", str(scenarios / "good.toml"), "--engine", "traced", "-o",
+                              str(tmp_path / "o"), "-q"])
+    assert args.func(args) == 0
+    assert used == [("loop", ["progress"])]
+    assert (tmp_path / "o" / "loop.json").is_file()
+    with pytest.raises(SystemExit):
+        parser.parse_args(["run", "x.toml", "--engine", "nosuch"])
+    assert "invalid choice: 'nosuch'" in capsys.readouterr().err

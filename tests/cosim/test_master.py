@@ -324,7 +324,7 @@ def test_result_files(scenario, tmp_path, fmus):
     res = run(sc)
     paths = res.write(tmp_path / "out")
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
-        ".loop.lock", "loop.csv", "loop.json", "loop.mat"], "atomic writes leave no temp files"
+        "loop.csv", "loop.json", "loop.mat"], "no temp or lock files are left"
     with open(paths["csv"]) as f:
         assert f.readline().strip() == "t," + ",".join(res.names)
     table = np.loadtxt(paths["csv"], delimiter=",", skiprows=1)

@@ -259,3 +259,33 @@ def test_a_value_for_a_driven_input_is_an_error(tmp_path, fmu_dir):
         sc.with_parameters({"controller.r": 1.0})
     with pytest.raises(ScenarioError, match=r"controller.r_next is driven by r\[k\+1\]"):
         sc.with_parameters({"controller.r_next": 1.0})
+
+
+def test_edge_cases_are_load_errors(tmp_path, fmu_dir):
+    """issue 12.7: a skip longer than the run, an infinite duration, a [[fmus]] typo."""
+    msg = error(tmp_path, fmu_dir, loop_text(duration=0.05)
+                + '\n[expect]\nactual = "plant.y"\nrms_um = 1.0\nskip = 0.05\n')
+    assert msg.endswith("expect.skip: 0.05 s leaves nothing of the 0.05 s run to check "
+                        "(expected < 0.05 s)"), msg
+    msg = error(tmp_path, fmu_dir, loop_text().replace("duration = 0.05", "duration = inf"))
+    assert msg.endswith("duration: inf s: must be finite"), msg
+    typo = loop_text().replace("[[fmu]]", "[[fmus]]").replace("[fmu.", "[fmus.")
+    msg = error(tmp_path, fmu_dir, typo)
+    assert ": fmus: unknown key (did you mean 'fmu'? accepted: " in msg, msg
+    sc = load(tmp_path, fmu_dir, loop_text(duration=0.05)
+              + '\n[expect]\nactual = "plant.y"\nrms_um = 1.0\nskip = 0.04\n')
+    assert sc.expect[0].skip == 0.04
+
+
+def test_changed_scenarios_get_derived_names(tmp_path, fmu_dir):
+    """issue 12.12: the copy's files do not overwrite the base scenario's."""
+    sc = load(tmp_path, fmu_dir, loop_text())
+    assert sc.with_parameters({"controller.kp": 0.8}).name == "loop+controller.kp=0.8"
+    assert sc.with_reference(frequency=50.0).name == "loop+reference.frequency=50.0"
+    assert sc.with_parameters({}).name == "loop" and sc.with_duration(0.02).name == "loop"
+    many = sc.with_parameters({"controller.kp": 0.8, "controller.kff": 0.9, "plant.tau": 2e-3,
+                               "plant.gain": 0.7})
+    assert many.name.startswith("loop+") and len(many.name) == len("loop+") + 10
+    assert many.name != sc.with_parameters({"controller.kp": 0.8, "controller.kff": 0.9,
+                                            "plant.tau": 2e-3, "plant.gain": 0.6}).name
+    assert sc.with_parameters({"controller.kp": 0.8}).with_name("mine").name == "mine"

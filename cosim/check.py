@@ -1,0 +1,202 @@
+"""`check`: run every scenario's [expect] bounds, and verify every result set, under a folder.
+
+A .toml file with any SCENARIO_KEYS key is a scenario and must load (else a failing entry); one
+with none (gains, identification results: tables of parameters) is skipped as "not a scenario".
+A .json file with a `files` manifest is a result set (cosim/resultset.py): its files must match.
+Nothing checked at all is a shortfall too. Reports: text lines with each bound, JSON, JUnit XML.
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import fnmatch
+import json as _json
+import multiprocessing
+import sys
+import time
+import tomllib
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from fmus.pmp_model.files import write_text_atomic
+
+from .errors import FMUError, ScenarioError
+from .master import run as run_master
+from .results import Shortfall
+from .resultset import OutputError, read_set
+from .scenario import Scenario, default_build_dir
+
+# A TOML file with any of these top-level keys is a scenario (and must load)
+SCENARIO_KEYS = ("duration", "fmu", "connection", "reference", "expect", "record", "algorithm",
+                 "step_size")
+LABELS = {"max_percent": ("MAX", "%"), "rms_um": ("RMS", "µm"), "max_abs_um": ("max|e|", "µm")}
+
+
+def _kind(p: Path):
+    """'scenario', 'parameters' (a TOML file that is no scenario), 'set' (a result manifest) or
+    None (any other .json)."""
+    if p.suffix == ".json":
+        try:
+            data = _json.loads(p.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError):
+            return None
+        return "set" if isinstance(data, dict) and "files" in data and "signals" in data else None
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return "scenario"  # cannot tell: let the loader report it as failing
+    return "scenario" if any(k in data for k in SCENARIO_KEYS) else "parameters"
+
+
+def files_to_check(target: Path, pattern=None):
+    """[(path, kind)] under target (or target itself), filtered by an fnmatch pattern on the path
+    relative to target, the file name or its stem."""
+    if target.is_file():
+        found = [target]
+    else:
+        found = sorted([*target.rglob("*.toml"), *target.rglob("*.json")])
+    out = []
+    for p in found:
+        rel = p.relative_to(target).as_posix() if p != target else p.name
+        if pattern and not any(fnmatch.fnmatchcase(x, pattern) for x in (rel, p.name, p.stem)):
+            continue
+        kind = _kind(p)
+        if kind is not None:
+            out.append((p, kind))
+    return out
+
+
+def check_one(path, kind, build_dir=None, progress=False):
+    """The report entry of one file: {"scenario", "ok", "metrics", "shortfalls", ...}."""
+    entry = {"scenario": str(path), "ok": True, "metrics": [], "shortfalls": []}
+    t0 = time.perf_counter()
+    found = []
+    if kind == "parameters":
+        entry["skipped"] = "not a scenario"
+    elif kind == "set":
+        entry["kind"] = "result set"
+        try:
+            read_set(path, load_data=False)
+        except OutputError as e:
+            found = [Shortfall(str(path), "result set", detail=str(e))]
+    else:
+        try:
+            sc = Scenario.load(path, build_dir=build_dir)
+            if not sc.expect:
+                entry["skipped"] = "no [expect]"
+            else:
+                res = run_master(sc, progress=progress)
+                for x in sc.expect:
+                    m = res.metrics(x.actual, x.desired, error=x.error, span=x.span,
+                                    skip=sc.skip_seconds(x))
+                    entry["metrics"].append({"e": x.label(), **m.as_dict(),
+                                             "bounds": x.bounds()})
+                found = res.check()
+        except (ScenarioError, FMUError, ValueError, KeyError) as e:
+            found = [Shortfall(str(path), "error", detail=str(e))]
+    entry["shortfalls"] = [s.as_dict() for s in found]
+    entry["ok"] = not found
+    entry["time_s"] = time.perf_counter() - t0
+    return entry
+
+
+def _check_one_args(args):
+    return check_one(*args)
+
+
+def check(directory, json=False, *, build_dir=None, stream=None, progress=False, junit=None,
+          pattern=None, workers=1):
+    """Check every scenario (run its [expect]) and result set under `directory` (or the one
+    file); print a report (text, or JSON with json=True), write JUnit XML to `junit` if given,
+    and return the list of Shortfalls (empty: all met). `workers` > 1 runs scenarios in that many
+    processes; the report keeps the files' order."""
+    stream = stream or sys.stdout
+    build_dir = default_build_dir(build_dir)
+    target = Path(directory)
+    shortfalls, report = [], []
+    if not target.exists():
+        shortfalls.append(Shortfall(str(target), "check", detail="no such file or folder"))
+    files = files_to_check(target, pattern) if target.exists() else []
+    jobs = [(p, kind, build_dir, progress) for p, kind in files]
+    if workers > 1 and len(jobs) > 1:
+        # spawn: a fresh interpreter per worker (no FMU library state copied by fork)
+        ctx = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+            report = list(pool.map(_check_one_args, jobs))
+    else:
+        report = [check_one(*job) for job in jobs]
+    for entry in report:
+        shortfalls.extend(Shortfall(**s) for s in entry["shortfalls"])
+    n_checked = sum(1 for e in report if "skipped" not in e)
+    if target.exists() and not n_checked:  # nothing verified is not a pass
+        what = f" matching {pattern!r}" if pattern else ""
+        shortfalls.append(Shortfall(str(target), "check", detail=(
+            f"no scenario with [expect] or result set{what} found"
+            + (f" ({len(report)} file(s) skipped)" if report else " (no .toml files)"))))
+    if junit:
+        write_junit(junit, report, shortfalls)
+    if json:
+        stream.write(_json.dumps({"ok": not shortfalls, "scenarios": report,
+                                  "shortfalls": [s.as_dict() for s in shortfalls]}, indent=1))
+        stream.write("\n")
+    else:
+        write_text(stream, report, shortfalls, n_checked)
+    return shortfalls
+
+
+def figures(m):
+    """`MAX 2.60 % <= 3.0, RMS 0.0771 µm <= 0.2`: each figure with its bound, if it has one."""
+    parts = []
+    for key, (label, unit) in LABELS.items():
+        bound = m.get("bounds", {}).get(key)
+        if bound is None and key == "max_abs_um":
+            continue
+        parts.append(f"{label} {m[key]:#.3g} {unit}" + (f" <= {bound}" if bound is not None
+                                                          else ""))
+    return ", ".join(parts)
+
+
+def write_text(stream, report, shortfalls, n_checked):
+    for entry in report:
+        if "skipped" in entry:
+            stream.write(f"skip  {entry['scenario']} ({entry['skipped']})\n")
+            continue
+        text = "; ".join(figures(m) for m in entry["metrics"])
+        stream.write(f"{'ok  ' if entry['ok'] else 'FAIL'}  {entry['scenario']}"
+                     + (f"  {text}" if text else "")
+                     + ("  (result set matches its manifest)" if entry.get("kind") and entry["ok"]
+                        else "") + "\n")
+    for s in shortfalls:
+        stream.write(f"shortfall: {s}\n")
+    stream.write(f"{n_checked} scenario(s) checked, {len(shortfalls)} shortfall(s)\n")
+
+
+def write_junit(path, report, shortfalls):
+    """JUnit XML (the schema CI systems read): one testcase per file, failure = its shortfalls,
+    skipped = not a scenario / no [expect]; a check-level shortfall is a testcase of its own."""
+    suite = ET.Element("testsuite", name="pmp check")
+    cases = []
+    for entry in report:
+        p = Path(entry["scenario"])
+        case = ET.SubElement(suite, "testcase", classname=p.parent.as_posix().replace("/", "."),
+                             name=p.name, time=f"{entry.get('time_s', 0.0):.3f}")
+        if "skipped" in entry:
+            ET.SubElement(case, "skipped", message=entry["skipped"])
+        elif not entry["ok"]:
+            text = "\n".join(str(Shortfall(**s)) for s in entry["shortfalls"])
+            fail = ET.SubElement(case, "failure", message=text.splitlines()[0])
+            fail.text = text
+        else:
+            ET.SubElement(case, "system-out").text = "; ".join(figures(m)
+                                                               for m in entry["metrics"])
+        cases.append(case)
+    for s in shortfalls:
+        if s.what == "check":
+            case = ET.SubElement(suite, "testcase", classname="check", name=s.scenario)
+            ET.SubElement(case, "failure", message=str(s))
+            cases.append(case)
+    suite.set("tests", str(len(cases)))
+    suite.set("failures", str(sum(1 for c in cases if c.find("failure") is not None)))
+    suite.set("skipped", str(sum(1 for c in cases if c.find("skipped") is not None)))
+    suite.set("errors", "0")
+    ET.indent(suite)
+    write_text_atomic(path, ET.tostring(suite, encoding="unicode", xml_declaration=True) + "\n")

@@ -1,0 +1,44 @@
+"""Warnings before a run from what the FMUs declare (model description min/max) and from hooks."""
+import logging
+
+import pytest
+
+from tests.cosim.fixtures.cosim_fixtures import RANGES, loop_text
+
+from cosim import Scenario, run
+from cosim import ranges
+from cosim.ranges import range_warnings
+
+
+@pytest.fixture
+def sc(tmp_path, fmus):
+    path = tmp_path / "x.toml"
+    path.write_text(loop_text(duration=0.01))
+    return Scenario.load(path, build_dir=fmus["cosim_fx_plant"].parent)
+
+
+def test_declared_ranges_are_read(sc):
+    assert RANGES["cosim_fx_plant"]["tau"] == (1e-6, 1.0)
+    v = sc.fmu("plant").model.variables["tau"]
+    assert (v.min, v.max) == (1e-6, 1.0)
+    assert sc.fmu("plant").model.variables["gain"].min is None
+
+
+def test_values_inside_the_ranges_warn_nothing(sc):
+    assert range_warnings(sc) == []  # tau = 1e-3; r spans 0..36 within r's 0..40
+
+
+def test_a_parameter_and_a_reference_outside_their_ranges_warn(sc, caplog):
+    far = sc.with_parameters({"plant.tau": 5.0}).with_reference(amplitude=30.0)
+    found = range_warnings(far)
+    assert [w.split(": ", 1)[1] for w in found] == [
+        "plant.tau = 5 is outside the range 1e-06..1 that CosimFxPlant declares",
+        "reference r spans -12..48, outside the range 0..40 of controller.r"]  # offset stays 18
+    with caplog.at_level(logging.WARNING, logger="cosim.ranges"):
+        run(far)
+    assert sum("outside the range" in r.getMessage() for r in caplog.records) == 2
+
+
+def test_hooks_add_their_warnings(sc, monkeypatch):
+    monkeypatch.setattr(ranges, "HOOKS", [lambda s: [f"{s.name}: kp too large"]])
+    assert range_warnings(sc) == ["loop: kp too large"]
