@@ -28,7 +28,7 @@ from fmus.pmp_model import bouc_wen, controllers, linear, plant, prandtl_ishlins
 KERNELS = {
     bouc_wen: ("bw_increment", "bw_increment_n", "bw_step"),
     linear: ("df2t_step", "df2t_rest"),
-    prandtl_ishlinskii: ("play_step", "pi_step"),
+    prandtl_ishlinskii: ("pi_step",),
     controllers: ("pid_step", "mrac_step", "rdi_step", "controller_step"),
     plant: ("plant_step", "plant_measure"),
 }

@@ -2,8 +2,11 @@
 
 Forward, driven by the increment of its input each sample (n = 1 by default):
 
-    H[k] = H[k-1] + alpha*dv - beta*|dv|*|H[k-1]|^(n-1)*H[k-1] - gamma*dv*|H[k-1]|^n,  dv = v[k]-v[k-1]
+    dH = alpha*dv - beta*|dv|*|H|^(n-1)*H - gamma*dv*|H|^n,   dv = v[k] - v[k-1]
     w[k] = d*v[k] + H[k]
+
+integrated over each sample's increment exactly for n = 1 (`bw_increment`, closed form) and by
+sub-stepped explicit Euler for other n (`bw_increment_n`).
 
 Inverse (IBW), driven by the desired displacement r, with the opposite output sign:
 
@@ -25,21 +28,19 @@ BW_DEFAULTS = {"d": 1.0988, "alpha": -0.5257, "beta": 1.0185, "gamma": -0.2077}
 IBW_DEFAULTS = {"d": 0.9050, "alpha": -0.4448, "beta": 1.0806, "gamma": -0.1527}
 
 
-# Largest input increment taken in one go. The one-step recursion is explicit Euler in v and
-# diverges once |dv| > 2/(beta + |gamma|) (about 1.6 V with the defaults, while a 100 Hz sine of
-# 18 V moves 1.1 V a sample and a saturating controller 150 V): a larger increment is split into
-# equal parts, i.e. the same recursion on a finer grid of v. Below it the recursion is the one of
-# docs/model.md to the bit (the 1 Hz identification sine moves at most 0.011 V a sample).
-DV_SPLIT = 0.25
+# n != 1 has no closed form: explicit Euler in v, in parts small enough that each moves H by at
+# most this fraction of its relaxation (h * (beta + |gamma|) * |H|max^(n-1)): stable for any
+# increment, first-order accurate.
+EULER_FRACTION = 0.01
 
 
 def bw_increment_n(H, dv, alpha, beta, gamma, n):
-    """H[k] from H[k-1] over the input increment dv: the recursion of eq. 1 for any n >= 1.
-
-    |dv| > DV_SPLIT is taken in m equal parts (the same recursion on a finer grid of v).
-    """
-    adv = abs(dv)
-    m = 1 if adv <= DV_SPLIT else int(adv / DV_SPLIT) + 1
+    """H[k] from H[k-1] over the input increment dv: the recursion of eq. 1 for any n >= 1, by
+    explicit Euler in v sub-stepped after EULER_FRACTION (the n = 1 block uses bw_increment)."""
+    bound = (abs(alpha) / (beta - abs(gamma))) ** (1.0 / n)
+    aH = abs(H)
+    rate = (beta + abs(gamma)) * (aH if aH > bound else bound) ** (n - 1.0)
+    m = int(abs(dv) * rate / EULER_FRACTION) + 1
     h = dv / m
     ah = abs(h)
     for _ in range(m):
@@ -49,8 +50,36 @@ def bw_increment_n(H, dv, alpha, beta, gamma, n):
 
 
 def bw_increment(H, dv, alpha, beta, gamma):
-    """One sample of the n = 1 Bouc-Wen recursion (eq. 3, docs/model.md): H[k] from H[k-1]."""
-    return bw_increment_n(H, dv, alpha, beta, gamma, 1.0)  # |H|**0 == 1, |H|**1 == |H| exactly
+    """H[k] from H[k-1] over the input increment dv: eq. 3 (n = 1) integrated exactly.
+
+    Over a monotone increment (s = sign(dv)) and while sigma = sign(H) holds, eq. 3 in xi = |v - v[k-1]|
+    is linear: dH/dxi = s*(alpha - (beta*s + gamma*sigma)*H), an exponential approach with rate
+    c = beta + gamma*s*sigma (> 0 as beta > |gamma|) to H* = alpha/(beta*s + gamma*sigma). If H* lies
+    beyond zero, H crosses zero once, at xi0 = log1p(-H/H*)/c, and the rest of the increment runs
+    on the other sign (whose H* has the same sign: no second crossing). Rate-independent: any split
+    of an increment gives the same H to rounding, and stable for any |dv| (docs/model.md).
+    """
+    if dv == 0.0:
+        return H
+    if dv > 0.0:
+        x = dv
+        s = 1.0
+    else:
+        x = -dv
+        s = -1.0
+    sa = s * alpha
+    # the sign H has while it moves: its own, or at H = 0 the way it leaves zero (that of s*alpha)
+    sigma = 1.0 if H > 0.0 or (H == 0.0 and sa > 0.0) else -1.0
+    c = beta + gamma * s * sigma
+    H_inf = sa / c
+    if sigma * H_inf < 0.0:
+        x0 = math.log1p(-H / H_inf) / c
+        if x0 < x:
+            x -= x0
+            H = 0.0
+            c = beta - gamma * s * sigma
+            H_inf = sa / c
+    return H - (H_inf - H) * math.expm1(-c * x)
 
 
 def bw_step(s, p, v):

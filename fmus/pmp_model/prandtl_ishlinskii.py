@@ -20,21 +20,17 @@ from ._check import finite
 from .bouc_wen import BoucWen
 
 
-def play_step(z, r, v):
-    """Advance every play operator by input v (the one place it is written): z_i from z_i[k-1]."""
+def pi_step(z, r, w, v):
+    """One sample of the PI model: every play operator z_i advances by input v in place (the one
+    place the operator is written), returns sum_i w_i * z_i."""
+    y = 0.0
     for i in range(len(r)):
         lo = v - r[i]
         hi = v + r[i]
         zi = z[i]
-        z[i] = hi if zi > hi else (lo if zi < lo else zi)
-
-
-def pi_step(z, r, w, v):
-    """One sample of the PI model: advances the operators z in place, returns sum_i w_i * z_i."""
-    play_step(z, r, v)
-    y = 0.0
-    for i in range(len(r)):
-        y += w[i] * z[i]
+        zi = hi if zi > hi else (lo if zi < lo else zi)
+        z[i] = zi
+        y += w[i] * zi
     return y
 
 
@@ -42,9 +38,10 @@ def play_operators(v, thresholds, z0=None):
     """Outputs of play operators over an input sequence: array of shape (len(v), len(thresholds))."""
     r = [float(x) for x in thresholds]
     z = [0.0] * len(r) if z0 is None else [float(x) for x in z0]
+    w = [0.0] * len(r)  # the operators alone: their weighted sum is not needed
     out = []
     for vk in np.asarray(v, dtype=float).tolist():
-        play_step(z, r, vk)
+        pi_step(z, r, w, vk)
         out.append(list(z))
     return np.array(out, dtype=float).reshape(-1, len(r))
 
@@ -126,7 +123,7 @@ def fit_weights(v, y, thresholds, skip=0):
 # fit_weights to BoucWen() on the identification sine (`default_fit`; the test of the core
 # refits them from cosim.references' Sine and checks these constants against the fresh fit).
 PI_DEFAULT_THRESHOLDS = uniform_thresholds(4.0, 10)
-PI_DEFAULT_WEIGHTS = [0.4147477449156826, 0.45088869479236765, 0.1348258563751254, 0.06485783058284042, 0.020016920260426858, 0.008736497709565274, 0.0027481320581850288, 0.0017976847063259703, 0.00020325482526609105, 0.0]
+PI_DEFAULT_WEIGHTS = [0.415200887997963, 0.45058679318845585, 0.1344643569511548, 0.06490513486096978, 0.020068222854402167, 0.008787472673437295, 0.0027815222827360544, 0.0017970086964156434, 0.00023122988960111568, 0.0]
 
 
 def default_fit(v):

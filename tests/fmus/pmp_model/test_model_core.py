@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from fmus.pmp_model import (DT, BoucWen, Controller, InverseBoucWen, LinearBlock, PlatformExtras,
+from fmus.pmp_model import (BW_DEFAULTS, DT, IBW_DEFAULTS, BoucWen, Controller, InverseBoucWen, LinearBlock, PlatformExtras,
                             PrandtlIshlinskii, RBWPlant, error_figures, play_operators,
                             simulate_closed_loop, PI_DEFAULT_THRESHOLDS, PI_DEFAULT_WEIGHTS)
 from cosim.references import Sine
+from fmus.pmp_model.bouc_wen import bw_increment, bw_loop_bound
 from fmus.pmp_model.prandtl_ishlinskii import default_fit
 
 
@@ -43,26 +44,94 @@ def test_default_loop_is_counter_clockwise_and_09um_wide_at_mid_span():
     assert 38.5 < w.max() < 40.5 and abs(w.min()) < 0.05
 
 
-def test_bw_step_matches_recursion_written_out():
-    bw = BoucWen(1.0988, -0.5257, 1.0185, -0.2077)
-    v = id_sine(0.5)
-    w = bw.simulate(v)
+def euler(H, dv, alpha, beta, gamma, m):
+    """The n = 1 recursion written out (explicit Euler in v) over dv in m equal parts."""
+    h = dv / m
+    for _ in range(m):
+        H = H + alpha * h - beta * abs(h) * H - gamma * h * abs(H)
+    return H
+
+
+BW = (BW_DEFAULTS["alpha"], BW_DEFAULTS["beta"], BW_DEFAULTS["gamma"])
+IBW = (IBW_DEFAULTS["alpha"], IBW_DEFAULTS["beta"], IBW_DEFAULTS["gamma"])
+INCREMENTS = [(0.0, 1.0), (0.3, -2.0), (-0.3, 2.0), (0.4, 0.5), (-0.1, -0.05), (0.2, 0.01),
+              (0.0, -3.0), (0.35, 5.0), (-0.42, 0.3), (0.05, -0.7)]
+
+
+@pytest.mark.parametrize("params", [BW, IBW, (0.8, 1.5, 1.2), (-0.3, 0.9, 0.0)])
+def test_exact_step_equals_a_finely_substepped_recursion(params):
+    # Richardson's extrapolation of 1e5 and 2e5 Euler parts: its own error is ~1e-11
+    for H, dv in INCREMENTS:
+        fine = 2.0 * euler(H, dv, *params, 200000) - euler(H, dv, *params, 100000)
+        assert abs(bw_increment(H, dv, *params) - fine) <= 1e-9, (H, dv)
+
+
+def test_exact_step_crosses_zero_once_within_an_increment():
+    # from H = 0.4 a rising input drives H toward H* = alpha/(beta + gamma) < 0; it reaches zero
+    # after 0.59 V, so dv = 1 crosses inside the increment and dv = 0.5 does not
+    alpha, beta, gamma = BW
+    x0 = math.log1p(0.4 * (beta + gamma) / -alpha) / (beta + gamma)
+    assert 0.5 < x0 < 1.0
+    assert bw_increment(0.4, x0 * (1 - 1e-9), *BW) > 0.0 > bw_increment(0.4, x0 * (1 + 1e-9), *BW)
+    for dv in (0.5, 1.0):
+        fine = 2.0 * euler(0.4, dv, *BW, 200000) - euler(0.4, dv, *BW, 100000)
+        assert abs(bw_increment(0.4, dv, *BW) - fine) <= 1e-9
+    # the second leg runs on the other sign: same as stepping to the crossing, then on from zero
+    assert abs(bw_increment(0.4, 1.0, *BW) - bw_increment(0.0, 1.0 - x0, *BW)) < 1e-12
+
+
+@pytest.mark.parametrize("parts", [2, 7, 100, 1000])
+def test_hysteresis_is_rate_independent_at_any_step_size(parts):
+    # the same path of v sampled coarsely (one sample per monotone leg) and finely
+    corners = [0.0, 30.0, 5.0, 25.0, -3.0, 40.0, 12.0, 12.5, 0.0]
+    fine = np.concatenate([np.linspace(a, b, parts, endpoint=False)
+                           for a, b in zip(corners[:-1], corners[1:])] + [corners[-1:]])
+    bw_c, bw_f = BoucWen(), BoucWen()
+    coarse_H = []
+    for v in corners[1:]:
+        bw_c.step(v)
+        coarse_H.append(bw_c.H)
+    fine_H = []
+    for k, v in enumerate(fine.tolist()):
+        bw_f.step(v)
+        if k > 0 and k % parts == 0:
+            fine_H.append(bw_f.H)
+    assert np.max(np.abs(np.array(coarse_H) - np.array(fine_H))) < 1e-12
+
+
+def test_exact_step_is_stable_for_huge_increments():
+    bound = bw_loop_bound(*BW)
+    for H0 in (-0.4, 0.0, 0.4):
+        for dv in (150.0, -150.0, 1e6, -1e6, 1e300):
+            H = bw_increment(H0, dv, *BW)
+            assert math.isfinite(H) and abs(H) <= bound * (1 + 1e-12), (H0, dv, H)
+    # after a huge increment H sits at its limit H* = alpha/(beta*s + gamma*sigma)
+    assert abs(bw_increment(0.0, 1e6, *BW) - BW[0] / (BW[1] - BW[2])) < 1e-15
+
+
+def test_exact_step_agrees_with_the_one_step_recursion_at_1hz():
+    # the 1 Hz identification sine moves at most 0.011 V a sample: the recursion of the previous
+    # core (one Euler step a sample) and the exact step differ by less than half a nanometre
+    v = id_sine(2.0)
+    w = BoucWen().simulate(v)
     H, vp, ref = 0.0, 0.0, []
-    for vk in v:
-        dv = vk - vp
-        H = H + (-0.5257) * dv - 1.0185 * abs(dv) * H - (-0.2077) * dv * abs(H)
+    for vk in v.tolist():
+        H = euler(H, vk - vp, *BW, 1)
         vp = vk
-        ref.append(1.0988 * vk + H)
-    assert np.max(np.abs(w - np.array(ref))) < 1e-12
+        ref.append(BW_DEFAULTS["d"] * vk + H)
+    assert np.max(np.abs(w - np.array(ref))) < 5e-4  # um
+    assert np.sqrt(np.mean((w - np.array(ref)) ** 2)) < 2e-4
 
 
 def test_general_n_reduces_to_n1():
     v = id_sine(0.5)
-    a = BoucWen(n=1.0).simulate(v)
-    b = BoucWen(n=1.0000000001).simulate(v)
-    assert np.max(np.abs(a - b)) < 1e-6
+    a = BoucWen(n=1.0000000001).simulate(v)
+    b = BoucWen(n=1.0000000002).simulate(v)
+    assert np.max(np.abs(a - b)) < 1e-6  # the general recursion is continuous in n ...
+    exact = BoucWen(n=1.0).simulate(v)
+    assert np.max(np.abs(a - exact)) < 5e-4  # ... and its n -> 1 limit is the exact n = 1 block
     c = BoucWen(n=2.0).simulate(v)
-    assert np.max(np.abs(a - c)) > 1e-3  # n changes the loop's sharpness
+    assert np.max(np.abs(exact - c)) > 1e-3  # n changes the loop's sharpness
 
 
 @pytest.mark.parametrize("f", [10.0, 50.0, 100.0])
