@@ -22,15 +22,24 @@ def _notice(sc, why):
         print(f"[engine] {sc.name}: {why}; running it with --engine fmu", file=sys.stderr)
 
 
-def run_with(sc, engine="fast", **kw):
-    """(Result, engine used) of one scenario."""
+def run_with(sc, engine="fast", record="all", progress=False):
+    """(Result, engine used) of one scenario; record="metrics" records only what [expect] needs
+    (fast engine only)."""
     if engine not in ENGINES:
         raise ValueError(f"--engine {engine!r}: unknown (accepted: {', '.join(ENGINES)})")
     if engine == "fast":
-        from engine import fast  # why: numba compiles on first import; fmu runs need none of it
+        from engine import fast  # why: numba loads only when the fast engine runs
         why = fast.unsupported(sc)
         if why is None:
-            return fast.run(sc, **kw), "fast"
+            return fast.run(sc, record=record), "fast"
         _notice(sc, why)
-    kw.pop("record", None)
-    return run_master(sc, progress=kw.get("progress", False)), "fmu"
+    return run_master(sc, progress=progress), "fmu"
+
+
+def run_fast(sc, progress=None, **_):
+    """`pmp run --engine fast`: the fast engine, or the master for other FMUs (one notice)."""
+    return run_with(sc, "fast", progress=progress)[0]
+
+
+# for cosim.cli.add_run_parser(subparsers, engines=RUN_ENGINES): fmu stays the default
+RUN_ENGINES = {"fmu": run_master, "fast": run_fast}

@@ -19,6 +19,7 @@ checks every scenario in scenarios/ to 1e-12).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 import time
 from pathlib import Path
@@ -56,9 +57,30 @@ def unsupported(sc):
                        "find it in its resources)"
     if abs(sc.step_size - DT) > 1e-15:
         return f"step size {sc.step_size:g} s (the fast engine steps at {DT:g} s)"
-    if any(n.kind == Kind.LOCAL for n in Plan(sc).nodes):
+    if any(n.kind == Kind.LOCAL for n in plan_of(sc).nodes):
         return "it records FMU locals"
     return None
+
+
+_plans = {}
+
+
+def plan_of(sc):
+    """cosim.Plan of the scenario, memoised on what it depends on: the structure and the values
+    of unconnected inputs (a sweep's variants differ only in parameter values)."""
+    inputs = {f.name: tuple(sorted((k, v) for k, v in f.parameters.items()
+                                   if k in f.model.variables
+                                   and f.model.variables[k].causality == "input"))
+              for f in sc.fmus}
+    key = (sc.source, sc.text, sc.record, sc.expect, sc.algorithm, sc.connections,
+           sc.reference and (sc.reference.name, sc.reference.targets, sc.reference.ahead),
+           tuple((f.name, str(f.path), f.timing, tuple(sorted(f.output_timing.items())),
+                  inputs[f.name]) for f in sc.fmus))
+    if key not in _plans:
+        if len(_plans) > 64:
+            _plans.clear()
+        _plans[key] = Plan(sc)
+    return _plans[key]
 
 
 def _values(f):
@@ -84,32 +106,53 @@ def _array(x):
     return np.array(x, dtype=np.float64) if isinstance(x, list) else x
 
 
+def _key(params):
+    return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in params.items()))
+
+
+@functools.lru_cache(maxsize=256)
+def _model(kind, key):
+    """(kernel arguments, initial outputs, noise seed or None) of a model made by the core's own
+    constructor, memoised on its parameter values (a sweep or a tuning run makes the same plant
+    or controller many times; each construction discretises G by scipy). Callers copy the state
+    arrays before stepping."""
+    params = {k: list(v) if isinstance(v, tuple) else v for k, v in key}
+    if kind == "PmpPlant":
+        m = RBWPlant.from_parameters(**params)
+        args = getattr(m, "kernel_arguments", lambda: m._args)()
+        seed = m.extras.noise_seed if m.extras.noise_std > 0.0 else None
+        return [_array(a) for a in args], {"y": m.output(), "w": 0.0}, seed
+    m = Controller.from_parameters(**params)
+    return [_array(a) for a in m.kernel_arguments()], \
+        {"u": m.u, "e": m.e, "ym": m.ym, "kc": m.kc}, None
+
+
+@functools.lru_cache(maxsize=64)
+def _noise(seed, n):
+    noise = np.ascontiguousarray(noise_samples(seed, 0, n), dtype=np.float64)
+    return noise
+
+
 class _Fmu:
     """One FMU of the scenario as kernel arguments, initial outputs and its lines of the loop."""
 
     def __init__(self, j, f, sc):
         self.j, self.spec, self.kind = j, f, f.model.model_name
         params = _values(f)
+        self.args, self.initial = [], {}
         try:
-            if self.kind == "PmpPlant":
-                m = RBWPlant.from_parameters(**params)
-                args = getattr(m, "kernel_arguments", lambda: m._args)()
-                self.args = [_array(a) for a in args]
-                noise = (noise_samples(m.extras.noise_seed, 0, sc.n_steps + 2)
-                         if m.extras.noise_std > 0.0 else np.zeros(sc.n_steps + 2))
-                self.args.append(np.ascontiguousarray(noise, dtype=np.float64))
-                self.initial = {"y": m.output(), "w": 0.0}
-            elif self.kind == "PmpController":
-                m = Controller.from_parameters(**params)
-                self.args = [_array(a) for a in m.kernel_arguments()]
-                self.initial = {"u": m.u, "e": m.e, "ym": m.ym, "kc": m.kc}
-            else:
-                self.args, self.initial = [], {}
+            if self.kind == "PmpDaq":
                 self.recording = load_recording(
                     params.get("file", ""), columns={c: params.get(f"column_{c}") for c in "tuy"},
                     dt=DT, check_input=False)
+                return
+            args, self.initial, seed = _model(self.kind, _key(params))
         except ValueError as e:
             raise ValueError(f"{sc.source}: {f.name} ({self.kind}): {e}") from None
+        self.args = [a.copy() if isinstance(a, np.ndarray) else a for a in args]  # fresh state
+        if self.kind == "PmpPlant":
+            n = sc.n_steps + 2
+            self.args.append(_noise(seed, n) if seed is not None else np.zeros(n))
 
     def lines(self, o, read, write):
         """The loop lines of this FMU; its arguments are a{o} ... ; read(var) / write(var, expr)."""
@@ -181,7 +224,7 @@ def build(sc, record="all"):
     if why is not None:
         raise ValueError(f"{sc.source}: the fast engine cannot run it: {why}")
     rec_sc = sc if record == "all" else dataclasses.replace(sc, record=())
-    plan = Plan(rec_sc)
+    plan = plan_of(rec_sc)
     N = sc.n_steps
     buf = np.zeros((N + 2, plan.ncols))
     _fill(buf, sc, plan)
@@ -235,9 +278,21 @@ def run(sc, record="all", progress=None, **_):
     except KeyboardInterrupt:
         stopped = "KeyboardInterrupt"
     loop_wall = time.perf_counter() - t0
-    res = Result.from_run(rec_sc, plan, buf, k, complete=stopped is None, stopped=stopped,
-                          guids={}, wall=time.perf_counter() - started, loop_wall=loop_wall,
-                          warnings=0)
+    wall = time.perf_counter() - started
+    if record == "all":
+        res = Result.from_run(rec_sc, plan, buf, k, complete=stopped is None, stopped=stopped,
+                              guids={}, wall=wall, loop_wall=loop_wall, warnings=0)
+    else:  # the samples the bounds need and a short metadata (a sweep makes thousands)
+        names = rec_sc.recorded_names()
+        data = np.empty((k, len(names)))
+        for i, name in enumerate(names):
+            col, off = plan.column(name)
+            data[:, i] = buf[1 + off:1 + off + k, col]
+        res = Result(rec_sc, names, data, {
+            "scenario": sc.name, "scenario_file": sc.source, "complete": stopped is None,
+            "stopped": stopped, "samples": k, "samples_planned": N, "wall_time_s": wall,
+            "real_time_factor": k * sc.step_size / loop_wall if loop_wall > 0 else None,
+            "signals": names}, complete=stopped is None)
     res.metadata["engine"] = "fast"
     res.metadata["record"] = record
     if stopped is not None:

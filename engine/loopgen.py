@@ -17,6 +17,7 @@ machine, not once per run) and is never reused after the core's equations change
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 import os
@@ -35,8 +36,9 @@ def cache_dir():
     return Path(base) / "pmp-cosim" / "engine"
 
 
+@functools.lru_cache(maxsize=None)
 def kernels_digest():
-    """The digest of the sources numba compiles (engine.jit.sources_digest)."""
+    """The digest of the sources numba compiles (engine.jit.sources_digest), once a process."""
     from engine import jit  # why: numba loads with the kernels, only when a loop is built
     return jit.sources_digest()[:16]
 

@@ -18,13 +18,13 @@ import itertools
 import math
 import re
 import time
-import traceback
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from cosim.cli import apply_overrides
 from cosim.errors import ScenarioError
+from engine.engines import run_with
 from fmus.pmp_model import MODE_NAMES
 
 METRICS = ("max_percent", "rms_um", "max_abs_um")
@@ -164,7 +164,6 @@ def metric_columns(sc, metrics):
 def run_one(sc, run, engine, metrics):
     """One table row: values, controller, metrics, pass/fail, error, wall time. A failing run is
     a row with its error, never an exception."""
-    from engine.engines import run_with  # the engines import numba lazily (why: worker start)
     t0 = time.perf_counter()
     row = {"index": run.index, **run.values, "controller": "", "engine": engine}
     cols = metric_columns(sc, metrics)
@@ -173,7 +172,7 @@ def run_one(sc, run, engine, metrics):
     try:
         variant = apply_overrides(sc, run.values)
         row["controller"] = controller_label(variant)
-        res, row["engine"] = run_with(variant, engine)
+        res, row["engine"] = run_with(variant, engine, record="metrics")
         if not variant.expect:
             raise ValueError(f"{sc.source}: no [expect]: the sweep's metrics need one")
         for x in variant.expect:
@@ -186,7 +185,7 @@ def run_one(sc, run, engine, metrics):
         row["passed"] = not found
         row["shortfalls"] = "; ".join(str(s) for s in found)
     except Exception as e:  # noqa: BLE001 - any failure is the run's result, reported in its row
-        row["error"] = f"{type(e).__name__}: {e}".splitlines()[0] or traceback.format_exc(0)
+        row["error"] = (f"{type(e).__name__}: {e}".splitlines() or [type(e).__name__])[0]
     row["wall_s"] = time.perf_counter() - t0
     return row
 
