@@ -16,12 +16,14 @@ FMUs are built, when missing or older than their sources, into $PMP_BUILD_DIR, e
 the FMUs it runs.
 """
 import argparse
+import functools
 import sys
 import tomllib
 from pathlib import Path
 
 from cosim.cli import add_check_parser, add_run_parser
 from cosim.errors import FMUError
+from engine.engines import RUN_ENGINES
 from fmus.build import FMUS, build_all, default_build_dir, ensure_fmus, package_version
 from fmus.pmp_model.files import check_output_dir, check_output_file
 from identification.cli import add_identify_parser
@@ -117,7 +119,8 @@ def make_parser():
                    help="gains file to write (default: scenarios/gains.toml of this project)")
     p.set_defaults(func=_tune)
 
-    for add in (add_run_parser, add_check_parser, add_identify_parser, add_sweep_parser):
+    run_parser = functools.partial(add_run_parser, engines=RUN_ENGINES)  # --engine fmu|fast
+    for add in (run_parser, add_check_parser, add_identify_parser, add_sweep_parser):
         p = add(sub)
         p.set_defaults(func=_with_fmus(p.get_default("func"), SCENARIO_ARGS[p.prog.split()[-1]]))
     add_compare_parser(sub)

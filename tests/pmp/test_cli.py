@@ -86,17 +86,27 @@ def _subparsers(parser):
     return action.choices, helps
 
 
+def _check_options(name, p):
+    for a in p._actions:
+        if isinstance(a, argparse._HelpAction):
+            continue
+        if isinstance(a, argparse._SubParsersAction):  # pmp rig serve|describe: each in turn
+            commands, helps = _subparsers(p)
+            for sub, q in commands.items():
+                assert helps[sub], f"pmp {name} {sub}"
+                _check_options(f"{name} {sub}", q)
+            continue
+        assert a.help and a.help != argparse.SUPPRESS, f"pmp {name} {a.option_strings or a.dest}"
+        assert str(REPO) not in str(a.default), f"pmp {name} {a.dest}: {a.default}"
+        assert str(REPO) not in a.help, f"pmp {name} {a.dest}: {a.help}"
+
+
 def test_every_subcommand_and_option_has_help_and_no_source_path_default():
     commands, helps = _subparsers(make_parser())
     assert {"build", "tune", "run", "check", "compare", "identify", "pipeline"} <= set(commands)
     for name, p in commands.items():
         assert helps[name] and "\n" not in helps[name], name  # one line in `pmp --help`
-        for a in p._actions:
-            if isinstance(a, argparse._HelpAction):
-                continue
-            assert a.help and a.help != argparse.SUPPRESS, f"pmp {name} {a.option_strings or a.dest}"
-            assert str(REPO) not in str(a.default), f"pmp {name} {a.dest}: {a.default}"
-            assert str(REPO) not in a.help, f"pmp {name} {a.dest}: {a.help}"
+        _check_options(name, p)
 
 
 WRITES_FOLDER = {"build", "run", "compare", "pipeline", "sweep"}
