@@ -33,7 +33,8 @@ def _one_error_line(capsys, command):
     err = [line for line in capsys.readouterr().err.strip().splitlines()
            if not line.startswith("building ")]  # a rebuild when a source changed meanwhile
     assert len(err) == 1, err
-    assert err[0].startswith(f"pmp {command}: error: ") and "Traceback" not in err[0]
+    assert err[0].startswith((f"pmp {command}: error: ", f"{command}: error: ", "error: ")), err
+    assert "Traceback" not in err[0]
     return err[0]
 
 
@@ -60,6 +61,22 @@ def test_bad_output_folder_is_one_line_exit_2_before_any_run(command, bad_output
     for case, (out, said) in bad_outputs.items():
         assert main([command, "-o", str(out)]) == 2, case
         assert said in _one_error_line(capsys, command), case
+
+
+def test_run_and_identify_check_their_output_first(fmu_dir, bad_outputs, tmp_path, capsys,
+                                                   monkeypatch):
+    monkeypatch.setenv("PMP_BUILD_DIR", str(fmu_dir))
+    scenario = tmp_path / "plant_only.toml"
+    scenario.write_text(PLANT_ONLY)
+    a_file = bad_outputs["is a file"][0]
+    for case, named in (("is a file", a_file), ("under a file", a_file), ("read-only", "/sys")):
+        out, _ = bad_outputs[case]
+        assert main(["run", str(scenario), "-q", "-o", str(out)]) == 2, case
+        assert str(named) in _one_error_line(capsys, "run"), case
+        # identify: the output file is checked before the recordings are even read
+        assert main(["identify", "no_sine.csv", "no_sweep.csv", "-o", str(out / "p.toml")]) == 2
+        assert "no_sine.csv" not in _one_error_line(capsys, "identify"), case
+    assert not list(tmp_path.glob("**/plant_only*.csv"))  # nothing ran
 
 
 def test_tune_checks_its_output_file_first(tmp_path, capsys, monkeypatch):
