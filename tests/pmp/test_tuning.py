@@ -3,7 +3,9 @@ import math
 
 import pytest
 
-from pmp.tuning import TUNED, read_gains, tuning_cost
+from cosim import Scenario
+from pmp.paper import SCENARIOS
+from pmp.tuning import TUNED, read_gains, tuning_cost, write_gains
 
 
 @pytest.mark.parametrize("mode", ["ibw_pid", "ibw_mrac", "rdi_pid"])
@@ -20,3 +22,26 @@ def test_every_feedback_controller_has_frozen_gains_and_icc_has_none():
     gains = read_gains()
     assert set(gains) == set(TUNED)
     assert all(all(math.isfinite(v) and v > 0 for v in g.values()) for g in gains.values())
+
+
+def test_gains_file_applies_as_a_parameter_file(fmu_dir):
+    # issue 12.8: a scenario may take its gains from scenarios/gains.toml; the tuning figures
+    # ([ibw_pid.tuning]) are skipped, the gains set
+    gains = read_gains()
+    for mode, number in (("ibw_mrac", 3), ("ibw_pid", 1)):
+        text = (f'name = "gains_{mode}"\nduration = 0.01\n[[fmu]]\nname = "controller"\n'
+                f'path = "PmpController.fmu"\nparameter_file = "gains.toml"\n'
+                f'parameter_prefix = {{ {mode} = "" }}\n[fmu.parameters]\nmode = {number}\n')
+        sc = Scenario.from_text(text, source="<gains>", base_dir=SCENARIOS, build_dir=fmu_dir)
+        assert sc.fmus[0].parameters == {**gains[mode], "mode": number}
+
+
+def test_write_gains_round_trips_and_keeps_the_figures_apart(tmp_path):
+    tuned = {"ibw_pid": {"kp": 0.5, "ki": 7000.0, "kd": 3e-6,
+                         "tuning": {"rms_um": 0.0246, "cost_um": 0.0247}},
+             "ibw_mrac": {"mu": 7.0, "tuning": {"rms_um": 0.27, "cost_um": 0.28}}}
+    path = write_gains(tuned, tmp_path / "g.toml", note="(test)")
+    assert read_gains(path) == {"ibw_pid": {"kp": 0.5, "ki": 7000.0, "kd": 3e-6},
+                                "ibw_mrac": {"mu": 7.0}}
+    text = path.read_text()
+    assert "[ibw_pid.tuning]\nrms_um = 0.0246\ncost_um = 0.0247" in text and "(test)" in text
