@@ -153,7 +153,7 @@ def write_set(result, out_dir, formats=FORMATS, name=None, lock=True):
         if fmt not in formats:
             path.unlink(missing_ok=True)  # an older run's file would pass for this run's
             continue
-        with atomic_open(path) as f:
+        with atomic_open(path, fsync=False) as f:  # read_set checks every file's digest
             writer(result, f)
         paths[fmt], files[fmt] = path, {"name": path.name, **_digest(path)}
     meta = dict(result.metadata, files=files)

@@ -28,10 +28,11 @@ def umask():
 
 
 @contextlib.contextmanager
-def atomic_open(path, mode="wb", encoding=None, newline=None):
+def atomic_open(path, mode="wb", encoding=None, newline=None, fsync=True):
     """Open a temp file beside `path` for writing; on a clean exit it is fsync'ed and renamed over
     `path` (os.replace), on an exception it is removed. The file gets the mode open() would give
-    it (0o666 & ~umask), not mkstemp's 0600.
+    it (0o666 & ~umask), not mkstemp's 0600. fsync=False skips the fsync (a reader that checks a
+    digest, as cosim's result sets do, catches a file that a power loss left short).
 
         with atomic_open("params.toml", "w", encoding="utf-8") as fh:
             fh.write(text)
@@ -43,7 +44,8 @@ def atomic_open(path, mode="wb", encoding=None, newline=None):
             yield f
             f.flush()
             os.fchmod(f.fileno(), 0o666 & ~umask())
-            os.fsync(f.fileno())
+            if fsync:
+                os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
