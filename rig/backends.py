@@ -5,9 +5,10 @@
     apply(u)     hold u[k] over one sample; returns y[k+1]
     output()     y now [um]
     safe()       put 0 V on the output now (stop, deregister, watchdog)
-    wait_tick()  SRT only: None (the server's clock paces) or a callable that waits for the
-                 hardware's next sample clock and returns True if it was late
     close()
+
+In SRT the server's software clock paces sim and replay; a backend with `paced_by_hardware`
+(nidaqmx) waits for its own sample clock inside apply() instead.
 """
 from fmus.pmp_model import RBWPlant
 from fmus.pmp_model.recording import DEFAULT_COLUMNS, DT, load_recording
@@ -18,7 +19,6 @@ from .nidaqmx_backend import NidaqmxBackend, check_nidaqmx_config
 class SimBackend:
     """The model core's RBW plant with every rig effect; defaults are PmpPlant.fmu's."""
     name = "sim"
-    wait_tick = None
 
     def __init__(self, parameters):
         self.parameters = dict(parameters)
@@ -49,7 +49,6 @@ class ReplayBackend:
     """A recording (CSV or .mat, as PmpDaq.fmu reads it): y[k] is the recorded sample k, whatever
     u the master sends (u is logged). Past the end the last sample is held."""
     name = "replay"
-    wait_tick = None
     KEYS = ("file", "column_t", "column_u", "column_y")
 
     def __init__(self, options):

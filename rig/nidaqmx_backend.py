@@ -134,7 +134,6 @@ class NidaqmxBackend:
         self._write(0.0)
 
     # SRT: the hardware clock paces the rig (apply waits for the next sample clock itself)
-    wait_tick = None
     paced_by_hardware = True
 
     def close(self):

@@ -36,7 +36,8 @@ def test_rig_scenarios_are_their_twins_with_one_line_swapped():
         twin = (SCENARIOS / "tracking" / f.name).read_text().splitlines()
         mine = f.read_text().splitlines()
         changed = [l for l in mine if l not in twin and not l.startswith("#") and not l.startswith("name =")]
-        assert changed == ['path = "PmpBridge.fmu"  # the rig (pmp rig serve, docs/rig.md) in place of PmpPlant.fmu'], f
+        assert changed == ['path = "PmpBridge.fmu"  # the rig (pmp rig serve, docs/rig.md) in place of PmpPlant.fmu'], \
+            f"{f} differs from its twin by more than the swap: rerun `python -m scenarios.rig.generate`"
 
 
 def excitation(tmp_path, port, duration=2.0, extra=""):
@@ -70,7 +71,7 @@ def test_rig_killed_mid_run(fmu_dir, rig_server, tmp_path):
     elapsed = time.monotonic() - t0
     killer.join()
     text = str(info.value)
-    assert "PmpBridge 'rig'" in text and f"127.0.0.1:{rig.port}" in text
+    assert "rig (PmpBridge)" in text and f"rig at 127.0.0.1:{rig.port}" in text
     assert elapsed < 0.6 + 0.3 + 3.0   # the kill, one timeout, load and teardown
     files = sorted(p.name for p in (tmp_path / "out").iterdir())
     assert "excite.incomplete.csv" in files and "excite.csv" not in files
@@ -137,7 +138,7 @@ def test_nack_at_initialisation_is_named(fmu_dir, rig_server, tmp_path):
                        build_dir=fmu_dir)
     with pytest.raises(FMUError) as info:
         run(sc, progress=False)
-    assert "0x2011 INVALID_UUID" in str(info.value) and "PmpBridge 'rig'" in str(info.value)
+    assert "0x2011 INVALID_UUID" in str(info.value) and "rig (PmpBridge)" in str(info.value)
 
 
 def test_u_outside_the_limits_is_clamped_on_both_sides(fmu_dir, rig_server, tmp_path):

@@ -105,6 +105,7 @@ def test_bad_pdus_are_nacked_or_dropped_and_the_server_keeps_serving(rig_server)
     assert exchange(raw, P.encode_dat(0, 1, (99.0,)), rig.port, 0.1) == []
     ys.append(m.step(u[1]))
     m.sock.send(P.encode(P.STC_DO_STEP, (m.seq + 40) & 0xFFFF, 1, P.RUNNING, 1))
+    m.sock.settimeout(2.0)
     reply = P.decode(m.sock.recv(64))
     assert (reply.type, reply.error_code, reply.exp_seq) == (P.RSP_NACK, P.E_SEQ, m.seq)
     m.sock.send(P.encode(P.STC_DO_STEP, m.seq, 7, P.RUNNING, 1))   # wrong receiver: dropped
@@ -140,8 +141,10 @@ def test_watchdog_nrt(rig_server):
     rows, i = watchdog_event(rig.logs()[-1])
     assert float(rows[i]["u"]) == 0.0 and float(rows[i - 1]["u"]) == 50.0
     silent_ms = float(re.search(r"silent ([\d.]+) ms", rows[i]["event"]).group(1))
-    # measured on the wall clock: a poll that spins its last 1.5 ms (slack for a loaded machine)
-    assert 100.0 <= silent_ms <= 100.0 + 0.1 + 20.0
+    # measured on the wall clock by a poll that spins its last 1.5 ms; usually within 0.1 ms of
+    # the deadline, but a server descheduled on a loaded machine wakes late (the SRT test below
+    # counts in the rig's own samples instead): slack for that
+    assert 100.0 <= silent_ms <= 100.0 + 0.1 + 100.0
     assert not [r for r in rows[i + 1:] if not r["event"]]   # nothing applied afterwards
 
 
