@@ -301,3 +301,41 @@ def run(sc, record="all", progress=None, **_):
         e.result = res
         raise e
     return res
+
+
+# closed_loop's buffer columns: the reference, r[k+1], then the outputs simulate_closed_loop returns
+_CL = ("r", "r_next", "y", "u", "w", "e", "ym", "kc")
+
+
+def closed_loop(plant_params, controller_params, r, r_next=None):
+    """`simulate_closed_loop` of the core, compiled: a plant made by RBWPlant.from_parameters and
+    a controller made by Controller.from_parameters from these flat FMU-name parameters, in the
+    same sampled-data order (controller reads y[k], plant holds u[k]); returns the same dict of
+    arrays r, y, u, w, e, ym, kc (row k = sample k). For tuning without scenario files."""
+    r = np.ascontiguousarray(r, dtype=np.float64)
+    n = len(r)
+    rn = np.append(r[1:], r[-1]) if r_next is None else np.asarray(r_next, dtype=np.float64)
+    try:
+        pargs, pinit, seed = _model("PmpPlant", _key(plant_params or {}))
+        cargs, cinit, _ = _model("PmpController", _key(controller_params or {}))
+    except ValueError as e:
+        raise ValueError(f"closed loop: {e}") from None
+    args = [a.copy() if isinstance(a, np.ndarray) else a for a in cargs + pargs]
+    args.append(_noise(seed, n + 2) if seed is not None else np.zeros(n + 2))
+    col = {name: i for i, name in enumerate(_CL)}
+    buf = np.zeros((n + 2, len(_CL)))
+    buf[1:n + 1, col["r"]], buf[1:n + 1, col["r_next"]] = r, rn
+    buf[1, col["y"]] = pinit["y"]
+    c = [f"a{i}" for i in range(len(cargs))]
+    c[0] = str(int(cargs[0]))  # the mode as a literal (see _Fmu.lines)
+    p = [f"a{len(cargs) + i}" for i in range(len(pargs) + 1)]
+    lines = [f"u, e, ym, kc = controller_step({', '.join(c)}, buf[k + 1, 0], buf[k + 1, 2], "
+             "buf[k + 1, 1])",
+             *[f"buf[k + 1, {col[v]}] = {v}" for v in ("u", "e", "ym", "kc")],
+             f"buf[k + 1, {col['w']}] = plant_step({', '.join(p[:7])}, u)",
+             f"buf[k + 2, {col['y']}] = plant_measure({p[4]}, {p[5]}, {p[6]}, {p[7]}[k + 1])"]
+    loop = loopgen.compiled(loopgen.source([lines], len(args)))
+    loop(buf, 0, n, *args)
+    out = {name: buf[1:n + 1, col[name]].copy() for name in _CL[2:]}
+    out["r"] = r
+    return out

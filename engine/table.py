@@ -67,8 +67,8 @@ def _csv_text(rows, cols):
 
 
 def _parquet(path, rows, cols, meta):
-    import pyarrow as pa  # why: pyarrow is loaded only when a sweep writes its table
-    import pyarrow.parquet as pq
+    import pyarrow as pa  # why: pyarrow loads only when a sweep writes its table
+    import pyarrow.parquet as pq  # why: the same
     data = {}
     for c in cols:
         vals = [r.get(c) for r in rows]

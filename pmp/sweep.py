@@ -14,6 +14,7 @@ heatmap_<metric>.png. Ctrl-C or SIGTERM keeps the rows so far as runs.incomplete
 from __future__ import annotations
 
 import contextlib
+import logging
 import signal
 import sys
 import time
@@ -21,8 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim import Scenario
+from cosim.cli import default_build_dir
+from cosim.errors import ScenarioError
 from engine import sweep as sw
 from engine import table
+from fmus.pmp_model.files import atomic_open, check_output_dir
 
 
 def add_sweep_parser(subparsers):
@@ -84,7 +89,6 @@ def _client(workers=None, scheduler=None):
         with Client(scheduler, timeout="10s") as c:
             yield c
         return
-    import logging
     kw = {"n_workers": workers} if workers else {}
     with LocalCluster(threads_per_worker=1, processes=True, dashboard_address=None,
                       worker_dashboard_address=None, silence_logs=logging.ERROR, **kw) as lc, \
@@ -112,9 +116,6 @@ def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", met
           out_dir="sweep", workers=None, scheduler=None, build_dir=None, progress=None,
           stream=sys.stdout):
     """Plan, run and write a sweep; returns (rows, meta, paths)."""
-    from cosim import Scenario
-    from cosim.cli import default_build_dir
-    from fmus.pmp_model.files import check_output_dir
     sc = Scenario.load(scenario, build_dir=default_build_dir(build_dir))
     grids = [g if isinstance(g, sw.Grid) else sw.parse_grid(g) for g in grids]
     vary = [v if isinstance(v, sw.Vary) else sw.parse_vary(v) for v in vary]
@@ -123,7 +124,7 @@ def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", met
         raise ValueError(f"{scenario}: no [expect]: a sweep reports the metrics of its [expect]")
     if workers is not None and workers < 1:
         raise ValueError(f"--workers {workers}: must be >= 1")
-    check_output_dir(out_dir)
+    check_output_dir(out_dir, ("runs.csv", "runs.parquet", "summary.csv", "summary.json"))
     runs = sw.plan(sc, grids, monte_carlo, vary, seed)
     cols = sw.metric_columns(sc, metrics)
     meta = {"scenario": str(scenario), "seed": seed, "engine": engine, "runs_planned": len(runs),
@@ -134,8 +135,9 @@ def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", met
         try:
             with _client(workers, scheduler) as client:
                 meta["workers"] = len(client.scheduler_info().get("workers", {}))
-                rows, complete, reason = sw.execute(client, sc, runs, engine, metrics,
-                                                    Bar(progress))
+                rows, complete, reason = sw.execute(
+                    client, sc, runs, engine, metrics,
+                    progress if callable(progress) else Bar(progress))
         except KeyboardInterrupt:  # during cluster start-up or shutdown
             rows, complete, reason = locals().get("rows", []), False, "interrupted"
     meta.update(complete=complete, stopped=reason, runs=len(rows),
@@ -167,7 +169,7 @@ def figures(out_dir, rows, cols, grids):
     (the mean over the draws at each grid point)."""
     import matplotlib  # why: figures only (and a headless backend before pyplot loads)
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # why: after the backend is chosen
     out, written = Path(out_dir), {}
     ok = [r for r in rows if not r["error"]]
     labels = sorted({r["controller"] for r in ok}) or [""]
@@ -203,7 +205,6 @@ def _safe(name):
 
 
 def _save(fig, path, plt):
-    from fmus.pmp_model.files import atomic_open
     fig.tight_layout()
     with atomic_open(path, "wb") as fh:
         fig.savefig(fh, format="png", dpi=100)
@@ -212,12 +213,11 @@ def _save(fig, path, plt):
 
 
 def handle_sweep(args):
-    from cosim.errors import ScenarioError
     try:
         rows, meta, _ = sweep(args.scenario, args.grid, args.monte_carlo, args.vary, args.seed,
                               args.engine, args.metric, args.out, args.workers, args.scheduler,
                               args.build_dir, progress=False if args.quiet else None)
-    except ScenarioError as e:
+    except (ScenarioError, ValueError, FileNotFoundError) as e:
         print(f"pmp sweep: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # e.g. no scheduler at --scheduler

@@ -1,0 +1,156 @@
+"""`pmp sweep`: planning (grid, Monte Carlo, seeds), the run table, failures, interruption, and a
+sweep on a scheduler with two workers started as separate processes on 127.0.0.1."""
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from cosim import Scenario
+from engine import sweep as sw
+from pmp.paper import SCENARIOS
+from pmp.sweep import sweep
+
+SCENARIO = SCENARIOS / "tracking" / "sine_100hz_ibw_mrac.toml"
+DASK = Path(sys.executable).with_name("dask")
+
+
+@pytest.fixture(scope="module")
+def sc(fmu_dir):
+    return Scenario.load(SCENARIO, build_dir=fmu_dir)
+
+
+def test_grid_and_vary_parse_and_reject_with_the_option_named():
+    assert sw.parse_grid("plant.d=1:1.2:3").values == (1.0, 1.1, 1.2)
+    v = sw.parse_vary("plant.alpha=normal(-0.5,0.01)")
+    assert (v.dist, v.a, v.b) == ("normal", -0.5, 0.01)
+    assert sw.parse_vary("plant.d = uniform(1, 1.2)").dist == "uniform"
+    for bad, fn in (("plant.d=1:2", sw.parse_grid), ("plant.d=1:2:0", sw.parse_grid),
+                    ("plant.d=gauss(1,2)", sw.parse_vary), ("plant.d=uniform(2,1)", sw.parse_vary)):
+        with pytest.raises(ValueError, match="^--(grid|vary) "):
+            fn(bad)
+
+
+def test_plan_is_a_product_seeded_by_run_index(sc):
+    grids = [sw.parse_grid("controller.mode=0:5:6"), sw.parse_grid("plant.d=1:1.2:2")]
+    vary = [sw.parse_vary("plant.alpha=uniform(-0.55,-0.5)")]
+    runs = sw.plan(sc, grids, 3, vary, seed=11)
+    assert len(runs) == 36 and [r.index for r in runs] == list(range(36))
+    assert runs[0].values["controller.mode"] == 0 and isinstance(runs[0].values["controller.mode"], int)
+    assert [r.values["plant.d"] for r in runs[:6]] == [1.0] * 3 + [1.2] * 3  # first grid slowest
+    again = sw.plan(sc, grids, 3, vary, seed=11)
+    assert [r.values for r in again] == [r.values for r in runs]
+    assert len({r.values["plant.noise_seed"] for r in runs}) == 36
+    assert all(-0.55 <= r.values["plant.alpha"] <= -0.5 for r in runs)
+    other = sw.plan(sc, grids, 3, vary, seed=12)
+    assert other[0].values["plant.alpha"] != runs[0].values["plant.alpha"]
+    with pytest.raises(ValueError, match="--monte-carlo"):
+        sw.plan(sc, (), 0, vary)
+    with pytest.raises(Exception, match="unknown variable 'dd'"):
+        sw.plan(sc, [sw.parse_grid("plant.dd=1:2:2")])
+    with pytest.raises(Exception, match="whole numbers"):
+        sw.plan(sc, [sw.parse_grid("controller.mode=0:1:3")])
+
+
+def _table(path):
+    t = pq.read_table(path).to_pylist()
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in t]
+
+
+def test_sweep_writes_table_summary_figures_and_failed_rows(fmu_dir, tmp_path):
+    # plant.beta = 0.1 < |gamma|: the plant refuses it; that run is a row with its error
+    rows, meta, paths = sweep(SCENARIO, ["plant.beta=0.1:1.0185:2"], 2, ["plant.d=normal(1.0988,0.02)"],
+                              seed=5, engine="fmu", out_dir=tmp_path, workers=1,
+                              build_dir=fmu_dir, progress=False)
+    assert meta["complete"] and meta["runs"] == 4 and meta["failed"] == 2
+    bad, good = rows[:2], rows[2:]
+    assert all(r["error"] and not r["passed"] and r["rms_um"] != r["rms_um"] for r in bad)
+    assert all(not r["error"] and 1.0 < r["rms_um"] < 2.5 and r["controller"] == "ibw_mrac"
+               for r in good)
+    table = pq.read_table(paths["parquet"])
+    assert table.num_rows == 4 and json.loads(table.schema.metadata[b"pmp.sweep"])["seed"] == 5
+    csv_lines = Path(paths["csv"]).read_text().splitlines()
+    assert csv_lines[0].startswith("index,plant.beta,plant.d,plant.noise_seed,controller")
+    summ = json.loads(Path(paths["summary_json"]).read_text())["summary"]
+    rms = next(s for s in summ if s["metric"] == "rms_um")
+    assert rms["failed"] == 2 and rms["q05"] <= rms["q50"] <= rms["q95"]
+    assert Path(paths["hist_rms_um"]).stat().st_size > 1000
+
+
+def test_interrupted_sweep_keeps_the_rows_so_far_marked_incomplete(fmu_dir, tmp_path):
+    def stop_after_first(done, total, failed):
+        if done >= 1:
+            raise KeyboardInterrupt
+
+    rows, meta, paths = sweep(SCENARIO, ["controller.mu=1:8:8"], engine="fmu", out_dir=tmp_path,
+                              workers=1, build_dir=fmu_dir, progress=stop_after_first)
+    assert not meta["complete"] and "interrupted" in meta["stopped"]
+    assert 1 <= len(rows) < 8
+    assert paths["csv"].name == "runs.incomplete.csv" and not (tmp_path / "runs.csv").exists()
+    assert json.loads(paths["summary_json"].read_text())["complete"] is False
+
+
+def _start(args, log):
+    return subprocess.Popen([str(DASK), *args], stdout=log, stderr=subprocess.STDOUT,
+                            cwd=Path(__file__).resolve().parents[2], start_new_session=True)
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    """`dask scheduler` and two `dask worker` processes on 127.0.0.1; stopped afterwards."""
+    from dask.distributed import Client
+    sfile = tmp_path / "scheduler.json"
+    log = open(tmp_path / "dask.log", "wb")
+    procs = [_start(["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                     "--scheduler-file", str(sfile)], log)]
+    try:
+        deadline = time.monotonic() + 60
+        while not sfile.exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert sfile.exists(), (tmp_path / "dask.log").read_text()
+        address = json.loads(sfile.read_text())["address"]
+        for _ in range(2):
+            procs.append(_start(["worker", address, "--nthreads", "1", "--no-nanny",
+                                 "--no-dashboard", "--host", "127.0.0.1"], log))
+        with Client(address, timeout="20s") as c:
+            c.wait_for_workers(2, timeout=60)
+        yield address
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        log.close()
+
+
+def test_sweep_on_a_scheduler_with_two_worker_processes_gives_the_local_table(
+        fmu_dir, tmp_path, cluster):
+    args = (SCENARIO, ["controller.mu=1:20:3"], 2, ["plant.alpha=normal(-0.5257,0.02)"])
+    rows, meta, paths = sweep(*args, seed=9, engine="fmu", out_dir=tmp_path / "remote",
+                              scheduler=cluster, build_dir=fmu_dir, progress=False)
+    assert meta["complete"] and meta["workers"] == 2 and meta["failed"] == 0
+    local = sweep(*args, seed=9, engine="fmu", out_dir=tmp_path / "local", workers=1,
+                  build_dir=fmu_dir, progress=False)[2]
+    assert _table(paths["parquet"]) == _table(local["parquet"])
+    assert len(_table(paths["parquet"])) == 6
+
+
+def test_cli_errors_are_one_line_and_exit_2(tmp_path, capsys):
+    import argparse
+    from pmp.sweep import add_sweep_parser
+    parser = argparse.ArgumentParser(prog="pmp")
+    add_sweep_parser(parser.add_subparsers())
+    for argv, said in (([str(SCENARIO), "--grid", "plant.d=1:2"], "--grid 'plant.d=1:2'"),
+                       ([str(SCENARIO), "--vary", "plant.d=uniform(1,2)"], "--monte-carlo"),
+                       ([str(tmp_path / "none.toml")], "none.toml")):
+        args = parser.parse_args(["sweep", *argv, "-o", str(tmp_path / "out"), "-q"])
+        assert args.func(args) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("pmp sweep: ") and err.count("\n") == 1 and said in err, err
