@@ -76,9 +76,9 @@ def add_rig_parser(subparsers):
     s.add_argument("--duration", type=float, default=None, help="stop serving after S seconds")
     s.set_defaults(func=serve)
     d = sub.add_parser("describe", help="write the rig's DCP slave description")
-    d.add_argument("--host", default=None)
-    d.add_argument("--port", type=int, default=None)
-    d.add_argument("--config", default=None)
+    d.add_argument("--host", default=None, help="the rig's address in the description (default 127.0.0.1)")
+    d.add_argument("--port", type=int, default=None, help="its UDP control and DAT port (default 8080)")
+    d.add_argument("--config", default=None, help="rig.toml: host, port and u limits from its [rig] table")
     d.add_argument("-o", "--output", required=True, help="the .xml file to write")
     d.set_defaults(func=describe)
     return p
