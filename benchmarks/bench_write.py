@@ -5,7 +5,7 @@
 Runs the scenario once (default: the 100 Hz IBW+MRAC tracking scenario, 4 s simulated, every input
 and output recorded), then writes its result set into a temp folder with each format choice,
 best of --repeat, side by side with the writers used before (np.savetxt "%.12g" CSV, compressed
-savemat). Prints each cost and its ratio to the run's wall time (load, init, loop, teardown).
+savemat). Prints each cost and its ratio to the run's wall time (load, init, loop, teardown; best of 3).
 Target: csv + mat <= 10 % of the run.
 """
 from __future__ import annotations
@@ -62,11 +62,15 @@ def main(argv=None):
     args = ap.parse_args(argv)
     build = args.build_dir or ensure_fmus(("PmpPlant", "PmpController"))
     sc = Scenario.load(args.scenario, build_dir=build).with_duration(args.duration)
-    t0 = time.perf_counter()
-    res = run(sc, progress=False)
-    run_wall = time.perf_counter() - t0
+    walls = []
+    for _ in range(3):  # the run's wall time: best of 3, like the writes' best of --repeat
+        t0 = time.perf_counter()
+        res = run(sc, progress=False)
+        walls.append(time.perf_counter() - t0)
+    run_wall = min(walls)
     print(f"bench_write: {sc.name}, {res.n} samples x {len(res.names)} signals "
-          f"({args.duration:g} s simulated); run {run_wall:.3f} s wall; best of {args.repeat}")
+          f"({args.duration:g} s simulated); run {run_wall:.3f} s wall (best of 3); writes best of "
+          f"{args.repeat}")
     print(f"  {'formats':<10} {'now (s)':>9} {'% of run':>9}   {'before (s)':>10} {'% of run':>9}")
     for formats in ((), ("mat",), ("csv",), ("csv", "mat")):
         now = best(lambda d: write_set(res, d, formats), args.repeat)

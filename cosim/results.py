@@ -27,7 +27,8 @@ def package_version(name="pmp-cosim"):
 
 @dataclass(frozen=True)
 class Metrics:
-    """DESIGN.md "Metrics": MAX % = 100 max|e| / (max r - min r); RMS = sqrt(mean(e^2))."""
+    """The paper's error figures (docs/master.md, "Metrics and expectations"; docs/model.md):
+    MAX % = 100 max|e| / (max r - min r); RMS = sqrt(mean(e^2))."""
     max_percent: float
     rms_um: float
     max_abs_um: float

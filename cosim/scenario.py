@@ -9,8 +9,8 @@
     [[fmu]]                         # stepped in the order listed
     name = "plant"
     path = "PmpPlant.fmu"           # relative: the caller's build dir first, then this file's dir
-    parameter_file = "params.toml"  # optional: tables [bouc_wen] d = ... from identification
-    parameter_prefix = { bouc_wen = "" }    # optional: table -> prefix of the FMU's names
+    parameter_file = "params.toml"  # optional: the table [plant] (the FMU's name) applies
+    parameter_prefix = { bouc_wen = "" }    # optional: the tables that apply, -> name prefix
     output_timing = "auto"          # or "feedthrough" / "state", or { y = "state" }
     [fmu.parameters]                # applied after the parameter file
     tau = 1e-3
