@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import inspect
 import re
 import time
 from pathlib import Path
@@ -28,7 +29,8 @@ import numpy as np
 
 from cosim import Plan, Result
 from cosim.plan import Kind
-from fmus.pmp_model import DT, Controller, RBWPlant
+from fmus.pmp_model import (DT, MRAC, PI_DEFAULT_THRESHOLDS, PI_DEFAULT_WEIGHTS, PID, Controller,
+                            InverseBoucWen, LinearBlock, PrandtlIshlinskii, RBWPlant)
 from fmus.pmp_model.plant import noise_samples
 from fmus.pmp_model.recording import load_recording
 
@@ -122,9 +124,37 @@ def _model(kind, key):
         args = getattr(m, "kernel_arguments", lambda: m._args)()
         seed = m.extras.noise_seed if m.extras.noise_std > 0.0 else None
         return [_array(a) for a in args], {"y": m.output(), "w": 0.0}, seed
-    m = Controller.from_parameters(**params)
+    m = _controller(params)
     return [_array(a) for a in m.kernel_arguments()], \
         {"u": m.u, "e": m.e, "ym": m.ym, "kc": m.kc}, None
+
+
+@functools.lru_cache(maxsize=64)
+def _linear(fn, zeta, dt):
+    """LinearBlock.second_order, memoised: its scipy discretisation costs a millisecond (tens
+    under a busy BLAS thread pool) and a tuning run changes only the gains."""
+    return LinearBlock.second_order(fn, zeta, dt)
+
+
+_CONTROLLER_DEFAULTS = {k: v.default for k, v in
+                        inspect.signature(Controller.from_parameters).parameters.items()}
+
+
+def _controller(params):
+    """Controller.from_parameters(**params), its blocks made by the same constructors in the same
+    way, the linear block memoised (the tests check the samples against the FMU)."""
+    p = {**_CONTROLLER_DEFAULTS, **params}
+    unknown = set(params) - set(_CONTROLLER_DEFAULTS)
+    if unknown:
+        raise ValueError(f"unknown controller parameter(s) {sorted(unknown)}")
+    dt = p["dt"]
+    pi = PrandtlIshlinskii(p["pi_r"] if p["pi_r"] is not None else PI_DEFAULT_THRESHOLDS,
+                           p["pi_w"] if p["pi_w"] is not None else PI_DEFAULT_WEIGHTS)
+    return Controller(p["mode"], InverseBoucWen(p["d"], p["alpha"], p["beta"], p["gamma"]),
+                      _linear(p["fn"], p["zeta"], dt).copy(), pi,
+                      PID(p["kp"], p["ki"], p["kd"], p["tf"], p["pid_limit"], dt),
+                      MRAC(p["mu"], p["km"], p["kc0"], p["kc_min"], p["kc_max"], dt=dt),
+                      p["u_min"], p["u_max"], dt)
 
 
 @functools.lru_cache(maxsize=64)

@@ -13,7 +13,8 @@ Procedure (the same for each controller):
   gains doubled: every controller keeps a 6 dB gain margin (without it the search walks the
   MIT-rule rate up to where sensor noise alone sets off bursting);
 - search: Nelder-Mead over log10 of the gains (PID: kp, ki, kd; MRAC: mu) from one fixed start,
-  in the fast simulator (the same model code as the FMUs, without FMI);
+  in the fast engine (engine.fast.closed_loop: the model core's kernels compiled, the same
+  samples as the FMUs);
 - ICC has no gains. Every controller gets the same budget of cost evaluations.
 """
 import math
@@ -23,7 +24,8 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
-from fmus.pmp_model import DT, Controller, RBWPlant, error_figures, simulate_closed_loop
+from engine.fast import closed_loop
+from fmus.pmp_model import DT, error_figures
 from fmus.pmp_model.files import dumps_toml, write_text_atomic
 
 GAINS_FILE = Path(__file__).resolve().parents[1] / "scenarios" / "gains.toml"
@@ -51,10 +53,11 @@ def tuning_cost(mode, gains, plant_params=None, controller_params=None):
 def tracking_rms(mode, gains, plant_params=None, controller_params=None):
     """RMS tracking error of one controller on the tuning reference."""
     r = tuning_reference()
-    plant = RBWPlant.from_parameters(**{"noise_std": 0.01, "noise_seed": 1, **(plant_params or {})})
-    c = Controller.from_parameters(mode=mode, **{**(controller_params or {}), **gains})
+    plant = {"noise_std": 0.01, "noise_seed": 1, **(plant_params or {})}
+    ctrl = {"mode": mode, **(controller_params or {}), **gains}
     with np.errstate(all="ignore"):  # a diverging trial gain set just scores badly
-        out = simulate_closed_loop(plant, c, r[:-1], r[1:])
+        # the fast engine: simulate_closed_loop compiled, the same samples (tests/engine)
+        out = closed_loop(plant, ctrl, r[:-1], r[1:])
         rms = error_figures(r[:-1] - out["y"], r[:-1], skip=int(round(SKIP / DT)))[1]
     return rms if math.isfinite(rms) else 1e9
 
