@@ -18,6 +18,7 @@ an indexable state s = [H, v_prev] and a parameter tuple p = (d, alpha, beta, ga
 compiles the very same functions (engine/jit.py). The classes keep their state in those lists.
 """
 import math
+from math import expm1, log1p  # module globals: one lookup less per sample (numba reads them alike)
 
 import numpy as np
 
@@ -59,27 +60,29 @@ def bw_increment(H, dv, alpha, beta, gamma):
     on the other sign (whose H* has the same sign: no second crossing). Rate-independent: any split
     of an increment gives the same H to rounding, and stable for any |dv| (docs/model.md).
     """
-    if dv == 0.0:
-        return H
+    # x = |dv|, sa = s*alpha, g = gamma*s*sigma, with sigma the sign H has while it moves: its own,
+    # or at H = 0 the way it leaves zero (that of s*alpha)
     if dv > 0.0:
         x = dv
-        s = 1.0
-    else:
+        sa = alpha
+    elif dv < 0.0:
         x = -dv
-        s = -1.0
-    sa = s * alpha
-    # the sign H has while it moves: its own, or at H = 0 the way it leaves zero (that of s*alpha)
-    sigma = 1.0 if H > 0.0 or (H == 0.0 and sa > 0.0) else -1.0
-    c = beta + gamma * s * sigma
+        sa = -alpha
+    else:
+        return H
+    g = gamma if H > 0.0 or (H == 0.0 and sa > 0.0) else -gamma
+    if dv < 0.0:
+        g = -g
+    c = beta + g
     H_inf = sa / c
-    if sigma * H_inf < 0.0:
-        x0 = math.log1p(-H / H_inf) / c
+    if H < 0.0 < H_inf or H_inf < 0.0 < H:  # H* beyond zero: H crosses it once
+        x0 = log1p(-H / H_inf) / c
         if x0 < x:
             x -= x0
             H = 0.0
-            c = beta - gamma * s * sigma
+            c = beta - g
             H_inf = sa / c
-    return H - (H_inf - H) * math.expm1(-c * x)
+    return H - (H_inf - H) * expm1(-c * x)
 
 
 def bw_step(s, p, v):
@@ -87,14 +90,14 @@ def bw_step(s, p, v):
 
     p = (d, alpha, beta, gamma, n, sign): sign is +1 for the forward block, -1 for the inverse.
     """
-    dv = v - s[1]
-    if p[4] == 1.0:
-        H = bw_increment(s[0], dv, p[1], p[2], p[3])
+    d, alpha, beta, gamma, n, sign = p
+    if n == 1.0:
+        H = bw_increment(s[0], v - s[1], alpha, beta, gamma)
     else:
-        H = bw_increment_n(s[0], dv, p[1], p[2], p[3], p[4])
+        H = bw_increment_n(s[0], v - s[1], alpha, beta, gamma, n)
     s[0] = H
     s[1] = v
-    return p[0] * v + p[5] * H
+    return d * v + sign * H
 
 
 def check_bw_parameters(d, alpha, beta, gamma, n=1.0, prefix=""):

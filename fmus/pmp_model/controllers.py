@@ -15,6 +15,8 @@ Kernel form (docs/model.md): `pid_step`, `mrac_step`, `rdi_step` and `controller
 per-sample equations as plain functions of floats, indexable states (the blocks' own lists here,
 float64 arrays under numba) and parameter tuples; the classes hold the state and delegate.
 """
+from functools import partial
+
 import numpy as np
 
 from ._check import finite, non_negative, positive
@@ -323,7 +325,7 @@ class Controller:
         self.mrac.reset()
         if self.lin_inv is not None:
             self.lin_inv.reset()
-        self._args = self.kernel_arguments()
+        self._step = partial(controller_step, *self.kernel_arguments())  # arguments bound, in C
         self.u = 0.0
         self.e = 0.0
         self.ym = 0.0
@@ -331,8 +333,7 @@ class Controller:
 
     def step(self, r, y, r_next=None):
         """u[k] from r[k], y[k] and the preview r[k+1] (used by the rate-dependent inverse)."""
-        self.u, self.e, self.ym, self.kc = out = controller_step(
-            *self._args, r, y, r if r_next is None else r_next)
+        self.u, self.e, self.ym, self.kc = out = self._step(r, y, r if r_next is None else r_next)
         return out[0]
 
     def get_state(self):

@@ -17,6 +17,7 @@ sample is an argument: the seeded generator stays in the class (`noise_samples` 
 stream in bulk).
 """
 import math
+from functools import partial
 from dataclasses import dataclass, asdict, fields
 
 import numpy as np
@@ -168,6 +169,7 @@ class RBWPlant:
         self.p = tuple(float(getattr(x, n)) for n in PLANT_PARAMETERS[:-1]) + (float(self.dt),)
         self._args = (self.bw.s, self.bw.p, self.linear._b, self.linear._a, self.linear.z, self.s,
                       self.p)
+        self._step = partial(plant_step, *self._args)  # a C-level call with the arguments bound
         self._noisy = x.noise_std > 0.0
         self._noise_block = -1
         self._noise = None
@@ -212,7 +214,7 @@ class RBWPlant:
 
     def step(self, u):
         """Hold u[k] over one sample; returns w[k]. Afterwards output() is y[k+1]."""
-        w = plant_step(*self._args, u)
+        w = self._step(u)
         self._y = plant_measure(self.linear.z, self.s, self.p,
                                 self._noise_at(int(self.s[1])) if self._noisy else 0.0)
         return w
