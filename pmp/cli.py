@@ -106,7 +106,7 @@ def make_parser():
     parser.add_argument("--version", action="version", version=f"pmp-cosim {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("build", help="build PmpPlant.fmu, PmpController.fmu, PmpDaq.fmu",
+    p = sub.add_parser("build", help="build the FMUs (" + ", ".join(FMUS) + ")",
                        description="Build the project's FMUs (pythonfmu) with complete model "
                                    "descriptions.")
     p.add_argument("-o", "--out", metavar="DIR", help=f"output folder (default: {BUILD_DIR_HELP})")
