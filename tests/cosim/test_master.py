@@ -378,3 +378,36 @@ def test_result_files_get_the_usual_mode(scenario, tmp_path, mask):
     for p in paths.values():
         assert p.stat().st_mode & 0o777 == 0o666 & ~mask, p
     assert len(paths) == 3 and res.paths == paths
+
+
+def test_the_plan_gives_the_calls_of_a_step_without_an_fmu_instance(scenario):
+    """Plan(sc).calls: what Master renders, worked out from the model descriptions alone."""
+    from cosim import Plan
+    sc = scenario(loop_text(duration=0.01))
+    calls = Plan(sc).calls
+    ctrl, plant = sc.fmu("controller").model.variables, sc.fmu("plant").model.variables
+    assert [(c.fmu, c.function) for c in calls] == [
+        (0, "fmi2SetReal"), (0, "fmi2DoStep"), (0, "fmi2GetReal"),
+        (1, "fmi2SetReal"), (1, "fmi2DoStep"), (1, "fmi2GetReal")]
+    assert sorted(calls[0].vrs) == sorted(ctrl[n].vr for n in ("r", "y", "r_next"))
+    assert calls[5].vrs == (plant["y"].vr,)
+    assert all(c.direct is not None and not c.staged for c in calls if c.function != "fmi2DoStep")
+    # the controller reads sample k (offset 0); the plant's y, a state, lands in row k+1
+    assert calls[0].direct[0] == 0 and calls[5].direct[0] == 1
+
+
+def test_a_signal_while_loading_writes_nothing(scenario, tmp_path, monkeypatch):
+    """SIGTERM before the first step: the run never started, so no set and no folder."""
+    from cosim.fmu import FmuInstance
+    real, sent = FmuInstance.setup, []
+
+    def setup(self, *a):
+        if not sent:  # once: a second SIGTERM acts at once (the default: the process ends)
+            sent.append(self.name)
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real(self, *a)
+    monkeypatch.setattr(FmuInstance, "setup", setup)
+    with pytest.raises(KeyboardInterrupt) as e:
+        run(scenario(loop_text(duration=0.01)), tmp_path / "out")
+    assert e.value.result is None and e.value.exit_code == 143
+    assert not (tmp_path / "out").exists()
