@@ -3,7 +3,7 @@
 No equation is written here. Each kernel is the core's own function object rebuilt with
 `types.FunctionType(f.__code__, globals, ...)`, where `globals` is the function's module namespace
 with every other kernel it calls replaced by that kernel's compiled dispatcher, and then given to
-`numba.njit` (numba resolves a function's globals from `func.__globals__`). The kernels are
+`numba.njit(inline="always")` (numba resolves a function's globals from `func.__globals__`). The kernels are
 rebuilt in dependency order (a callee before its callers), found from the names each function's
 code reads.
 
@@ -76,7 +76,9 @@ def compiled():
     functions = originals()
     done = {}
     for name in dependency_order(functions):
-        done[name] = numba.njit(rebuild(functions[name], done))
+        # inline="always": numba inlines each kernel into its callers at the IR level, so a
+        # compiled loop pays no call (and no array reference counting) per kernel and sample
+        done[name] = numba.njit(inline="always")(rebuild(functions[name], done))
     return types.SimpleNamespace(names=tuple(done), **done)
 
 

@@ -18,6 +18,7 @@ The difference equation, direct form II transposed (the one place it is written,
 
 costs a handful of float operations per sample (the FMU calls it 10,000 times a second).
 """
+import functools
 import math
 
 import numpy as np
@@ -75,12 +76,17 @@ def zoh(num, den, dt=DT):
 
 def second_order_coefficients(fn=FN_DEFAULT, zeta=ZETA_DEFAULT, dt=DT):
     """(b, a) of G(s) = wn^2/(s^2 + 2 zeta wn s + wn^2), wn = 2 pi fn, by ZOH: exactly the
-    coefficients LinearBlock.second_order(fn, zeta, dt) holds (a[0] = 1)."""
-    fn = positive("fn", fn)
-    zeta = positive("zeta", zeta)
+    coefficients LinearBlock.second_order(fn, zeta, dt) holds (a[0] = 1); fresh arrays each call."""
+    b, a = _second_order_coefficients(positive("fn", fn), positive("zeta", zeta), positive("dt", dt))
+    return np.array(b), np.array(a)
+
+
+@functools.lru_cache(maxsize=1024)
+def _second_order_coefficients(fn, zeta, dt):
+    # cached: scipy's expm costs ~1-20 ms a call, and tuning and sweeps build the same G often
     wn = 2.0 * math.pi * fn
     b, a = zoh([wn * wn], [1.0, 2.0 * zeta * wn, wn * wn], dt)
-    return b / a[0], a / a[0]
+    return tuple(b / a[0]), tuple(a / a[0])
 
 
 class LinearBlock:
