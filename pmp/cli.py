@@ -15,23 +15,32 @@ FMUs are built, when missing or older than their sources, into $PMP_BUILD_DIR, e
 ~/.cache/pmp-cosim/fmus-<version>-<digest> (never the current folder); a command builds only
 the FMUs it runs.
 """
-import argparse
-import functools
-import sys
-import tomllib
-from pathlib import Path
+import os
 
-from cosim.cli import add_check_parser, add_run_parser
-from cosim.errors import FMUError
-from engine.engines import RUN_ENGINES
-from fmus.build import FMUS, build_all, default_build_dir, ensure_fmus, package_version
-from fmus.pmp_model.files import check_output_dir, check_output_file
-from identification.cli import add_identify_parser
-from pmp.paper import add_compare_parser
-from pmp.pipeline import add_pipeline_parser
-from pmp.sweep import add_sweep_parser
-from pmp.tuning import GAINS_FILE, gains_only, tune_all, write_gains
-from rig.cli import add_rig_parser
+# Before numpy loads OpenBLAS, which reads it then: on the model's tiny matrices (the expm of G in
+# every plant or controller construction) its thread pool only costs, 22 ms a call against 1 ms on
+# a busy 2-core machine; `pmp compare` took 56 s instead of minutes, figures equal to the bit.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+# the imports below come after the line above on purpose
+import argparse  # noqa: E402
+import functools  # noqa: E402
+import sys  # noqa: E402
+import tomllib  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from cosim.cli import add_check_parser, add_run_parser  # noqa: E402
+from cosim.errors import FMUError  # noqa: E402
+from engine.engines import RUN_ENGINES  # noqa: E402
+from fmus.build import (FMUS, build_all, default_build_dir, ensure_fmus,  # noqa: E402
+                        package_version)
+from fmus.pmp_model.files import check_output_dir, check_output_file  # noqa: E402
+from identification.cli import add_identify_parser  # noqa: E402
+from pmp.paper import add_compare_parser  # noqa: E402
+from pmp.pipeline import add_pipeline_parser  # noqa: E402
+from pmp.sweep import add_sweep_parser  # noqa: E402
+from pmp.tuning import GAINS_FILE, gains_only, tune_all, write_gains  # noqa: E402
+from rig.cli import add_rig_parser  # noqa: E402
 
 BUILD_DIR_HELP = "$PMP_BUILD_DIR, else ~/.cache/pmp-cosim/fmus-<version>-<digest>"
 
