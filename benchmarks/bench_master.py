@@ -6,8 +6,8 @@
 
 Default: the scenario issue 3 names, "the 100 Hz IBW+MRAC scenario through both FMUs with full
 recording": the repo's scenarios/tracking/sine_100hz_ibw_mrac.toml (controller mode 3 with its
-frozen mu, the plant with its noise), FMUs from build/fmus (built with fmus.build.build_all when
-missing), every input and output recorded (the file names no `record`), its duration replaced by
+frozen mu, the plant with its noise), FMUs from --build-dir, else
+fmus.build.default_build_dir() (built there by ensure_fmus when missing), every input and output recorded (the file names no `record`), its duration replaced by
 --duration (default 2 s, so the timing is stable; --duration 0 keeps the file's).
 
 Master: `cosim.Master(sc).run()`, Gauss-Seidel at 10 kHz. Floor: the same fmi2 calls in the same
@@ -31,28 +31,18 @@ from ctypes import addressof, c_double, c_int, c_uint
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT))  # --fixtures imports the test tree, which is not installed
 
 from cosim import Master, Scenario  # noqa: E402
 from cosim.fmu import FmuInstance, read_model_info  # noqa: E402
+from fmus.build import ensure_fmus  # noqa: E402
 
 
 DEFAULT_SCENARIO = ROOT / "scenarios/tracking/sine_100hz_ibw_mrac.toml"
-BUILD_DIR = ROOT / "build/fmus"
-
-
-def pmp_fmus(build_dir=BUILD_DIR, names=("PmpPlant", "PmpController")):
-    """The Pmp FMUs in build_dir, built there (fmus.build.build_all) if any is missing."""
-    missing = [n for n in names if not (build_dir / f"{n}.fmu").is_file()]
-    if missing:
-        from fmus.build import build_all
-        print(f"bench_master: building {', '.join(missing)} into {build_dir}", file=sys.stderr)
-        build_all(build_dir, names=missing)
-    return build_dir
 
 
 def fixture_fmus():
-    # the fixtures live in the test tree (a package): only --fixtures needs them
+    # why here: the fixtures live in the test tree (a package); only --fixtures needs them
     from tests.cosim.fixtures.cosim_fixtures import build_fixture_fmus
     fx = build_fixture_fmus(ROOT / "build/fixtures", ["cosim_fx_plant", "cosim_fx_pcontrol"])
     return fx["cosim_fx_plant"], fx["cosim_fx_pcontrol"], "test fixtures"
@@ -154,9 +144,9 @@ def main(argv=None):
     ap.add_argument("--scenario", type=Path, default=None,
                     help="scenario file (default: scenarios/tracking/sine_100hz_ibw_mrac.toml); "
                          "relative FMU paths resolve in --build-dir first")
-    ap.add_argument("--build-dir", type=Path, default=BUILD_DIR,
-                    help="where the scenario's FMUs are (and the Pmp FMUs are built if missing; "
-                         "default: build/fmus)")
+    ap.add_argument("--build-dir", type=Path, default=None,
+                    help="where the scenario's FMUs are (default: fmus.build.default_build_dir(), "
+                         "the Pmp FMUs built there if missing)")
     ap.add_argument("--fixtures", action="store_true",
                     help="a generated loop on the test fixture FMUs instead of the scenario")
     ap.add_argument("--plant", type=Path, help="with --controller: a generated loop on these")
@@ -176,9 +166,8 @@ def main(argv=None):
                                               args.reference_input), source="<bench>")
     else:
         path = args.scenario or DEFAULT_SCENARIO
-        if args.scenario is None:
-            pmp_fmus(args.build_dir)
-        sc = Scenario.load(path, build_dir=args.build_dir)
+        build = args.build_dir or ensure_fmus(("PmpPlant", "PmpController"))
+        sc = Scenario.load(path, build_dir=build)
         what = f"{path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}"
         if args.duration:
             sc = sc.with_duration(args.duration)

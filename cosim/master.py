@@ -30,7 +30,7 @@ import numpy as np
 
 from .errors import FMUError, fmi2Fatal, fmi2Warning
 from .fmu import FmuInstance
-from .plan import GET, Kind, Plan
+from .plan import GET, Plan
 from .progress import Progress
 from .ranges import warn
 from .results import Result
@@ -130,14 +130,8 @@ class Master:
             inst.setup(0.0, sc.duration)
         for inst in self.instances:
             inst.enter_initialization()
-        r = None
-        if sc.reference is not None:
-            # r[k] for k = 0..N (N+1 values: the last feeds r[k+1] at k = N-1)
-            r = sc.reference.signal.sample(sc.n_steps + 1, sc.step_size, sc.duration)
-            if not np.all(np.isfinite(r)):
-                bad = int(np.argmax(~np.isfinite(r)))
-                raise ValueError(f"{sc.source}: reference: not finite at t = {bad * sc.step_size:g}"
-                                 " s")
+        r = plan.reference_samples()
+        if r is not None:
             for inst, f in zip(self.instances, sc.fmus):
                 vals = {t.split(".", 1)[1]: float(r[0]) for t in sc.reference.targets
                         if t.split(".", 1)[0] == f.name}
@@ -147,17 +141,7 @@ class Master:
                     inst.set_values(vals)
         for inst in self.instances:
             inst.exit_initialization()
-        N = sc.n_steps
-        for n in plan.nodes:
-            if n.kind == Kind.REF:
-                buf[1:, n.col] = r
-                buf[0, n.col] = r[0]
-            elif n.kind == Kind.AHEAD:
-                buf[1:N + 1, n.col] = r[1:]
-                buf[N + 1, n.col] = r[N]
-                buf[0, n.col] = r[0]
-            elif n.kind == Kind.CONST:
-                buf[:, n.col] = n.value
+        plan.fill(buf, r)
         for j, inst in enumerate(self.instances):
             names = plan.outputs_of(j)
             if names:

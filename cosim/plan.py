@@ -227,6 +227,38 @@ class Plan:
             self.nodes[i].col = col
         self.ncols = len(self.nodes)
 
+    # --- the columns nothing steps ------------------------------------------------------------
+    def reference_samples(self):
+        """r[k] for k = 0..N (N + 1 values: the last feeds r[k+1] at k = N-1), or None; a
+        ValueError naming the time of the first value that is not finite."""
+        sc = self.sc
+        if sc.reference is None:
+            return None
+        r = sc.reference.signal.sample(sc.n_steps + 1, sc.step_size, sc.duration)
+        if not np.all(np.isfinite(r)):
+            bad = int(np.argmax(~np.isfinite(r)))
+            raise ValueError(f"{sc.source}: reference: not finite at t = {bad * sc.step_size:g} s")
+        return r
+
+    def fill(self, buf, r):
+        """Write into the buffer what no FMU produces: the reference r[k] (row 0 = r[0]), r[k+1]
+        and the held inputs (every row)."""
+        N = self.sc.n_steps
+        for n in self.nodes:
+            if n.kind == Kind.REF:
+                buf[1:, n.col] = r
+                buf[0, n.col] = r[0]
+            elif n.kind == Kind.AHEAD:
+                buf[1:N + 1, n.col] = r[1:]
+                buf[N + 1, n.col] = r[N]
+                buf[0, n.col] = r[0]
+            elif n.kind == Kind.CONST:
+                buf[:, n.col] = n.value
+
+    def node(self, name) -> Node:
+        """The node (column) that holds signal `name`."""
+        return self.nodes[self._alias[name]]
+
     # --- what the recording asks ------------------------------------------------------------------
     def column(self, name):
         """(column, offset): sample k of signal `name` is buffer row 1 + k + offset."""
