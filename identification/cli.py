@@ -12,6 +12,8 @@ import math
 import os
 import sys
 
+from fmus.pmp_model.files import check_output_file
+
 
 def add_identify_parser(subparsers):
     """Register `identify` on an argparse subparsers object; returns its parser."""
@@ -24,15 +26,22 @@ def add_identify_parser(subparsers):
     p.add_argument("data", nargs="+", metavar="DATA",
                    help="the two recordings: the 1 Hz sine and the swept sine (any order); a "
                         "scenario (.toml) is run through the master and its u, y recorded")
-    p.add_argument("-o", "--output", default="params.toml",
-                   help="parameter file to write (default: %(default)s)")
+    p.add_argument("-o", "--out", "--output", dest="output", default="params.toml",
+                   metavar="FILE", help="parameter FILE to write, checked before the fit "
+                                        "(default: %(default)s)")
     p.add_argument("--validate", nargs="+", default=[], metavar="FILE",
                    help="validation recordings: BW-only and RBW errors (Table 1) and a PNG")
     p.add_argument("--plot", metavar="PNG",
                    help="validation figure (default: OUTPUT stem + '-validation.png')")
     p.add_argument("--json", action="store_true", help="print JSON instead of tables")
-    p.add_argument("--column", action="append", default=[], metavar="SIGNAL=NAME",
-                   help="column or variable name of t, u or y, e.g. --column y=disp_um")
+    p.add_argument("--column", action="append", default=[], metavar="[FILE:]SIGNAL=NAME",
+                   help="column or variable name of t, u or y, e.g. --column y=disp_um; with "
+                        "FILE: (a DATA or --validate path, or its file name) for that file only, "
+                        "e.g. --column sweep.csv:y=disp. A file of `pmp run` (.mat or .csv) is "
+                        "read as it is: u, y of the one FMU that has both, else name them "
+                        "(--column u=plant.u --column y=plant.y)")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress lines on stderr")
     p.add_argument("--signals", metavar="u=FMU.VAR,y=FMU.VAR",
                    help="for a scenario (.toml) given as DATA: which recorded signals are u and y "
                         "(default: the FMU with outputs u and y, else the one with input u and "
@@ -62,13 +71,33 @@ def _signals(text):
 
 
 def _columns(items):
+    """--column values -> {file or None: {signal: name}}; None holds the ones for every file."""
     cols = {}
     for item in items:
-        sig, sep, name = item.partition("=")
+        left, sep, name = item.partition("=")
+        where, colon, sig = left.rpartition(":")
         if not sep or sig.strip() not in ("t", "u", "y") or not name.strip():
-            raise ValueError(f"--column {item!r}: expected SIGNAL=NAME with SIGNAL t, u or y")
-        cols[sig.strip()] = name.strip()
+            raise ValueError(f"--column {item!r}: expected [FILE:]SIGNAL=NAME with SIGNAL t, u "
+                             "or y")
+        cols.setdefault(where.strip() if colon else None, {})[sig.strip()] = name.strip()
     return cols
+
+
+def _columns_for(cols, path):
+    """The --column mapping for one file: the common one, then the file's own."""
+    own = {}
+    for where, mapping in cols.items():
+        if where is not None and where in (str(path), os.path.basename(str(path))):
+            own.update(mapping)
+    return {**cols.get(None, {}), **own}
+
+
+def _check_columns(cols, paths):
+    for where in cols:
+        if where is not None and not any(where in (str(p), os.path.basename(str(p)))
+                                         for p in paths):
+            raise ValueError(f"--column {where}:...: {where!r} is none of the files given "
+                             f"({', '.join(map(str, paths))})")
 
 
 def _strict(x):
@@ -82,45 +111,59 @@ def _strict(x):
     return x
 
 
+def _load_all(args):
+    """(recordings, validation recordings): every file loaded and checked before any fit."""
+    # numba, scipy and the master load only when the command runs (`pmp --help` stays fast)
+    from .data import load_recording
+    cols = _columns(args.column)
+    _check_columns(cols, [*args.data, *args.validate])
+    signals = _signals(getattr(args, "signals", None))
+
+    def load(path):
+        # a scenario is run through the master (a DAQ FMU, the virtual platform or a rig
+        # bridge); anything else is a recording file
+        if str(path).endswith(".toml"):
+            from cosim.cli import default_build_dir  # the master only for scenarios
+            from .record import record_scenario  # (as above)
+            return record_scenario(
+                path, build_dir=default_build_dir(getattr(args, "build_dir", None)),
+                signals=signals)
+        return load_recording(path, columns=_columns_for(cols, path))
+
+    return [load(p) for p in args.data], [load(p) for p in args.validate]
+
+
+def _fit(args, recs):
+    from .data import classify  # (numba and scipy, as in _load_all)
+    from .fit import RBWIdentification  # (as above)
+    kinds = {}
+    for rec in recs:
+        kinds.setdefault(classify(rec), []).append(rec)
+    if len(recs) != 2 or len(kinds.get("sine", [])) != 1 or len(kinds.get("sweep", [])) != 1:
+        found = ", ".join(f"{r.source} ({classify(r)})" for r in recs)
+        raise ValueError(f"identify needs one 1 Hz sine and one swept-sine recording; got {found}")
+    progress = None if args.quiet else (lambda text: print(f"identify: {text} ...",
+                                                           file=sys.stderr, flush=True))
+    model = RBWIdentification(rng=args.seed, popsize=args.popsize, maxiter=args.maxiter,
+                              progress=progress)
+    return model.fit(kinds["sine"][0], kinds["sweep"][0])
+
+
 def run_identify(args, out=None):
     """Handler of `identify`; returns the exit code (0 ok, 2 bad input)."""
     out = out or sys.stdout
     try:
-        # numba, scipy and the master load only when the command runs (`pmp --help` stays fast)
-        from .data import classify, load_recording
-        from .fit import RBWIdentification
-        from .report import format_validation
-
-        cols = _columns(args.column)
-        signals = _signals(getattr(args, "signals", None))
-
-        def load(path):
-            # a scenario is run through the master (a DAQ FMU, the virtual platform or a rig
-            # bridge); anything else is a recording file
-            if str(path).endswith(".toml"):
-                from cosim.cli import default_build_dir  # --build-dir, $PMP_BUILD_DIR, build/fmus
-                from .record import record_scenario
-                return record_scenario(
-                    path, build_dir=default_build_dir(getattr(args, "build_dir", None)),
-                    signals=signals)
-            return load_recording(path, columns=cols)
-
-        recs = [load(path) for path in args.data]
-        # the validation recordings too, before the fit: a wrong path fails at once, writes nothing
-        vrecs = [load(path) for path in args.validate]
-        kinds = {}
-        for rec in recs:
-            kinds.setdefault(classify(rec), []).append(rec)
-        if len(recs) != 2 or len(kinds.get("sine", [])) != 1 or len(kinds.get("sweep", [])) != 1:
-            found = ", ".join(f"{r.source} ({classify(r)})" for r in recs)
-            raise ValueError(f"identify needs one 1 Hz sine and one swept-sine recording; got {found}")
-        model = RBWIdentification(rng=args.seed, popsize=args.popsize, maxiter=args.maxiter)
-        model.fit(kinds["sine"][0], kinds["sweep"][0])
-        model.write(args.output)
-        rows, plot = [], None
-        if vrecs:
-            rows = model.validate(vrecs)
+        from .report import format_validation  # (as in _load_all)
+        check_output_file(args.output)
+        plot = None
+        if args.validate:
             plot = args.plot or os.path.splitext(args.output)[0] + "-validation.png"
+            check_output_file(plot)
+        recs, vrecs = _load_all(args)
+        model = _fit(args, recs)
+        model.write(args.output)
+        rows = model.validate(vrecs) if vrecs else []
+        if vrecs:
             model.plot_validation(vrecs, plot)
     except (ValueError, OSError) as exc:
         print(f"identify: error: {exc}", file=sys.stderr)
@@ -128,18 +171,20 @@ def run_identify(args, out=None):
     except RuntimeError as exc:  # an FMU failed while recording through the master (FMUError)
         print(f"identify: error: {exc}", file=sys.stderr)
         return 1
-    if args.json:
+    if args.json:  # (the text summary lists the warnings itself)
+        for note in model.warnings_:
+            print(f"identify: warning: {note}", file=sys.stderr)
         doc = {"parameters": model.to_dict(), "validation": rows, "output": args.output,
-               "plot": plot, "timings_s": model.timings_}
+               "plot": plot, "timings_s": model.timings_, "warnings": model.warnings_}
         json.dump(_strict(doc), out, indent=2)
         out.write("\n")
-    else:
-        out.write(model.summary() + "\n")
-        out.write(f"\nwritten: {args.output}\n")
-        if rows:
-            out.write("\nvalidation (model output vs measured y, first period skipped)\n")
-            out.write(format_validation(rows) + "\n")
-            out.write(f"figure: {plot}\n")
+        return 0
+    out.write(model.summary() + "\n")
+    out.write(f"\nwritten: {args.output}\n")
+    if rows:
+        out.write("\nvalidation (model output vs measured y, first period skipped)\n")
+        out.write(format_validation(rows) + "\n")
+        out.write(f"figure: {plot}\n")
     return 0
 
 

@@ -6,9 +6,11 @@ telling a 1 Hz identification sine from a swept sine. The excitation signals the
 master's reference generators (`cosim.references.Sine`, `Chirp`); which ones the experiments use
 is `pmp/experiments.py`'s (docs/identification.md).
 """
+import csv
 import os
 
 import numpy as np
+from scipy.io import loadmat
 
 from fmus.pmp_model.recording import (DEFAULT_COLUMNS, DT, Recording, load_recording as _load,
                                       read_csv, read_mat, validate, write_csv)
@@ -22,9 +24,71 @@ MIN_SAMPLES = 1000  # 0.1 s: less cannot hold a period of the slowest excitation
 
 def load_recording(path, columns=None, dt=DT, dt_rtol=1e-3, min_samples=MIN_SAMPLES,
                    check_input=True):
-    """Load a recording (CSV or .mat) for identification; see fmus.pmp_model.recording."""
+    """Load a recording (CSV or .mat) for identification; see fmus.pmp_model.recording.
+
+    Also the files `pmp run` writes: a .mat whose u and y are signals.<fmu>.u, signals.<fmu>.y,
+    and a CSV with columns <fmu>.u, <fmu>.y. The FMU is the one that has both (columns=
+    {"u": "plant.u", "y": "plant.y"} names them when several do).
+    """
+    path = os.fspath(path)
+    ext = os.path.splitext(path)[1].lower()
+    columns = dict(columns or {})
+    if os.path.isfile(path) and ext == ".mat":
+        try:
+            mat = loadmat(path, simplify_cells=True)
+        except Exception:  # noqa: BLE001 - the core's loader below says what is wrong with it
+            mat = {}
+        if "signals" in mat and "u" not in mat:
+            return _run_mat(path, mat, columns, dt, dt_rtol, min_samples, check_input)
+    elif os.path.isfile(path) and ext in (".csv", ".txt", ".tsv"):
+        columns = _run_columns(_csv_header(path), columns, path)
     return _load(path, columns=columns, dt=dt, dt_rtol=dt_rtol, min_samples=min_samples,
                  check_input=check_input)
+
+
+def _csv_header(path):
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        line = fh.readline()
+    try:
+        dialect = csv.Sniffer().sniff(line, delimiters=",;\t")
+    except csv.Error:
+        dialect = csv.excel
+    return [h.strip() for h in next(csv.reader([line], dialect), [])]
+
+
+def _run_columns(names, columns, path):
+    """The u and y columns: as given, plain u and y, or the one FMU's <fmu>.u and <fmu>.y."""
+    if {"u", "y"} <= set(columns) or {"u", "y"} <= {n.lower() for n in names}:
+        return columns
+    fmus = sorted({n[:-2] for n in names if n.endswith(".u")} &
+                  {n[:-2] for n in names if n.endswith(".y")})
+    if len(fmus) != 1:
+        if not fmus:
+            return columns  # the core's loader names the missing column
+        raise ValueError(f"{path}: several FMUs have u and y ({', '.join(fmus)}); choose one with "
+                         f"--column u={fmus[0]}.u --column y={fmus[0]}.y")
+    return {"u": f"{fmus[0]}.u", "y": f"{fmus[0]}.y", **columns}
+
+
+def _run_mat(path, mat, columns, dt, dt_rtol, min_samples, check_input):
+    """A .mat of `pmp run` (cosim/resultset.py): t, and signals.<fmu>.<var>."""
+    flat = {}
+    for fmu, table in mat["signals"].items():
+        if isinstance(table, dict):
+            flat.update({f"{fmu}.{var}": v for var, v in table.items()})
+        else:
+            flat[fmu] = table
+    names = _run_columns(list(flat), columns, path)
+    names = {"t": names.get("t", "t"), "u": names.get("u", "u"), "y": names.get("y", "y")}
+    data = {}
+    for sig, name in names.items():
+        x = mat.get(name) if sig == "t" else flat.get(name)
+        if x is None:
+            raise ValueError(f"{path}: no signal {name!r} for {sig} (signals: "
+                             f"{', '.join(sorted(flat)) or 'none'})")
+        data[sig] = np.atleast_1d(np.asarray(x, dtype=float).ravel())
+    validate(data, names, path, None, dt, dt_rtol, min_samples, check_input)
+    return Recording(data["t"], data["u"], data["y"], source=path, dt=dt)
 
 
 def as_recording(data, name):

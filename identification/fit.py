@@ -31,7 +31,7 @@ from fmus.pmp_model.prandtl_ishlinskii import PI_DEFAULT_THRESHOLDS, fit_weights
 
 from . import params, report
 from .cmtpde import cmtpde
-from .data import as_recording, dominant_frequency, first_period_samples
+from .data import Recording, as_recording, dominant_frequency, first_period_samples
 from .fitness import PARAMETER_NAMES, BoucWenFitness, InverseBoucWenFitness
 from .guards import bound_warnings, check_stable, checked_records
 from .refine import refine_output_error, response_figures
@@ -41,6 +41,10 @@ from .rls import ARXRLS
 # 0..36 V excitation of a platform of about 1 um/V; pass bw_bounds / ibw_bounds for others.
 BW_BOUNDS = ((0.5, 2.0), (-2.0, 1.0), (0.0, 3.0), (-3.0, 3.0))
 IBW_BOUNDS = ((0.3, 2.0), (-2.0, 1.0), (0.0, 10.0), (-10.0, 10.0))
+# The population searches (CMTPDE) use at most this much of the sine [s]: ten periods pin the
+# static loop, and a 60 s recording would cost 20 times the evaluations for little gain; the
+# output-error refinement then fits the whole of both records.
+MAX_CMTPDE_SECONDS = 10.0
 
 
 # ---- metrics (docs/model.md; the core's figures) ----------------------------------------------------
@@ -146,6 +150,14 @@ def rbw_output(bw, linear, u):
     return w, block.simulate(w)
 
 
+def _head(rec, seconds):
+    """The first `seconds` of a recording (the recording itself when it is no longer)."""
+    n = int(round(seconds / rec.dt))
+    if len(rec.u) <= n:
+        return rec
+    return Recording(rec.t[:n], rec.u[:n], rec.y[:n], source=rec.source, dt=rec.dt)
+
+
 # ---- the estimator --------------------------------------------------------------------------
 class RBWIdentification:
     """Identification of the RBW model, IBW and PI from a 1 Hz sine and a 1..100 Hz sweep.
@@ -161,7 +173,8 @@ class RBWIdentification:
     def __init__(self, popsize=20, maxiter=200, K=10, F1=0.5, F2=0.8, CR=0.9, Pcm=0.5, rng=0,
                  bw_bounds=BW_BOUNDS, ibw_bounds=IBW_BOUNDS, alternations=2, bw_records="sine",
                  na=2, nb=2, nk=1, lam=1.0, p0=1e8, reset_every=0, iv_iterations=2,
-                 ibw_smooth_hz=50.0, pi_thresholds=PI_DEFAULT_THRESHOLDS, refine=True):
+                 ibw_smooth_hz=50.0, pi_thresholds=PI_DEFAULT_THRESHOLDS, refine=True,
+                 max_cmtpde_seconds=MAX_CMTPDE_SECONDS, progress=None):
         self.popsize, self.maxiter, self.K = popsize, maxiter, K
         self.F1, self.F2, self.CR, self.Pcm, self.rng = F1, F2, CR, Pcm, rng
         self.bw_bounds, self.ibw_bounds = bw_bounds, ibw_bounds
@@ -169,12 +182,13 @@ class RBWIdentification:
         self.na, self.nb, self.nk, self.lam, self.p0 = na, nb, nk, lam, p0
         self.reset_every, self.iv_iterations = reset_every, iv_iterations
         self.ibw_smooth_hz, self.pi_thresholds = ibw_smooth_hz, pi_thresholds
-        self.refine = refine
+        self.refine, self.max_cmtpde_seconds, self.progress = refine, max_cmtpde_seconds, progress
 
     def get_params(self):
         keys = ("popsize", "maxiter", "K", "F1", "F2", "CR", "Pcm", "rng", "bw_bounds",
                 "ibw_bounds", "alternations", "bw_records", "na", "nb", "nk", "lam", "p0",
-                "reset_every", "iv_iterations", "ibw_smooth_hz", "pi_thresholds", "refine")
+                "reset_every", "iv_iterations", "ibw_smooth_hz", "pi_thresholds", "refine",
+                "max_cmtpde_seconds", "progress")
         return {k: getattr(self, k) for k in keys}
 
     def _de(self):
@@ -191,41 +205,50 @@ class RBWIdentification:
             raise ValueError(f"bw_records = {self.bw_records!r}: accepted are 'sine' and "
                              "'sine+sweep'")
         sine, sweep = checked_records(sine, sweep)
+        # the population searches see at most max_cmtpde_seconds of the sine (their cost grows
+        # with the samples times 8,040 evaluations); the refinement and the figures see it all
+        head = _head(sine, self.max_cmtpde_seconds)
         seeds = np.random.SeedSequence(self.rng).spawn(self.alternations + 2)
         self.sources_ = {"sine": sine.source, "sweep": sweep.source}
-        self.timings_ = {}
-        self.rounds_ = []
-        self.warnings_ = []
+        self.timings_, self.rounds_, self.warnings_, self.fit_ = {}, [], [], {}
         t0 = time.perf_counter()
-        self._alternate(sine, sweep, seeds)
+        self._alternate(head, sweep, seeds)
         self.timings_["bouc_wen_and_linear"] = time.perf_counter() - t0
         self.warnings_ += bound_warnings("Bouc-Wen fit (CMTPDE)", self.bw_result_.x,
                                          self.bw_bounds)
-        self.fit_ = {}
         if self.refine:
             ts = time.perf_counter()
+            self._say(f"output-error refinement of all six parameters on {len(sine.u)} + "
+                      f"{len(sweep.u)} samples (least squares)")
             self._refine(sine, sweep)
             self.timings_["output_error"] = time.perf_counter() - ts
-
-        ts = time.perf_counter()
-        ires = fit_inverse_bouc_wen(sine.u, sine.y, bounds=self.ibw_bounds,
-                                    smooth_hz=self.ibw_smooth_hz, rng=seeds[-1], **self._de())
-        self.ibw_result_ = ires
-        self.ibw_ = dict(ires.params)
-        self.timings_["inverse_bouc_wen"] = time.perf_counter() - ts
-        self.warnings_ += bound_warnings("inverse Bouc-Wen fit (CMTPDE)", ires.x, self.ibw_bounds)
-
-        skip = first_period_samples(sine.u)
-        ts = time.perf_counter()
-        self.pi_thresholds_, self.pi_weights_ = fit_prandtl_ishlinskii(
-            sine.u, sine.y, self.pi_thresholds, skip)
-        self.timings_["prandtl_ishlinskii"] = time.perf_counter() - ts
-
-        self.quality_ = self._quality(sine, sweep, skip)
+        self._fit_inverse_and_pi(head, seeds[-1])
+        self._say("fit figures")
+        self.quality_ = self._quality(sine, sweep, first_period_samples(sine.u))
         self.fit_.update(response_figures(self.fn_, self.zeta_))
         if self.warnings_:
             self.fit_["warnings"] = list(self.warnings_)
         return self
+
+    def _say(self, text):
+        if self.progress is not None:
+            self.progress(text)
+
+    def _fit_inverse_and_pi(self, sine, seed):
+        """IBW by CMTPDE (u from the measured y) and PI by NNLS, both on the 1 Hz sine."""
+        self._say(f"inverse Bouc-Wen fit (CMTPDE, {len(sine.u)} samples)")
+        ts = time.perf_counter()
+        ires = fit_inverse_bouc_wen(sine.u, sine.y, bounds=self.ibw_bounds,
+                                    smooth_hz=self.ibw_smooth_hz, rng=seed, **self._de())
+        self.ibw_result_ = ires
+        self.ibw_ = dict(ires.params)
+        self.timings_["inverse_bouc_wen"] = time.perf_counter() - ts
+        self.warnings_ += bound_warnings("inverse Bouc-Wen fit (CMTPDE)", ires.x, self.ibw_bounds)
+        self._say("Prandtl-Ishlinskii fit (NNLS)")
+        ts = time.perf_counter()
+        self.pi_thresholds_, self.pi_weights_ = fit_prandtl_ishlinskii(
+            sine.u, sine.y, self.pi_thresholds, first_period_samples(sine.u))
+        self.timings_["prandtl_ishlinskii"] = time.perf_counter() - ts
 
     def _refine(self, sine, sweep):
         """Output-error least squares of all six RBW parameters over both records (refine.py)."""
@@ -249,6 +272,8 @@ class RBWIdentification:
         linear, x0 = None, None
         extra = ()
         for r in range(self.alternations + 1):
+            self._say(f"Bouc-Wen fit, round {r + 1}/{self.alternations + 1} (CMTPDE, "
+                      f"{len(sine.u)} samples), then the linear block (RLS)")
             ts = time.perf_counter()
             if linear is not None and self.bw_records == "sine+sweep":
                 extra = ((sweep.u, sweep.y),)

@@ -7,14 +7,34 @@ import numpy as np
 from .data import as_recording, classify
 from .fitness import PARAMETER_NAMES
 
+# Smallest input span identification accepts [V]. The Bouc-Wen loop turns over a few volts after
+# each reversal (1/beta, about 1 V on the default platform) and its parameters show only in
+# that turn: an input that moves less (say 1 mV around 5 V) holds the hysteresis on one branch,
+# where d, alpha, beta and gamma trade off freely, and a "fit" would be noise. The standard
+# excitations span 0..36 V.
+MIN_INPUT_SPAN_V = 1.0
+
+
+def check_excitation(rec, want):
+    """ValueError unless the recording's input spans at least MIN_INPUT_SPAN_V."""
+    lo, hi = float(rec.u.min()), float(rec.u.max())
+    if hi - lo < MIN_INPUT_SPAN_V:
+        raise ValueError(
+            f"{rec.source}: the {want} recording's input u spans only {hi - lo:.3g} V "
+            f"({lo:.6g}..{hi:.6g} V): too small an excitation to identify from (the hysteresis "
+            f"shows only over volts; at least {MIN_INPUT_SPAN_V:g} V is needed, the standard "
+            "excitations span 0..36 V)")
+
 
 def checked_records(sine, sweep):
-    """The two recordings as Recordings, each with y and of the kind it is given as."""
+    """The two recordings as Recordings, each with y, excited enough, and of the kind it is
+    given as."""
     sine = as_recording(sine, "sine")
     sweep = as_recording(sweep, "sweep")
     for rec, want in ((sine, "sine"), (sweep, "sweep")):
         if rec.y is None:
             raise ValueError(f"{rec.source}: the {want} recording has no measured output y")
+        check_excitation(rec, want)
         got = classify(rec)
         if got != want:
             raise ValueError(f"{rec.source}: given as the {want} recording but its input looks "
@@ -34,8 +54,10 @@ def check_stable(linear, r, res):
             "(popsize, maxiter)")
 
 
-def bound_warnings(what, x, bounds, names=PARAMETER_NAMES, rtol=1e-6):
-    """One line per parameter of x on (within rtol of the span of) a bound of its search."""
+def bound_warnings(what, x, bounds, names=PARAMETER_NAMES, rtol=1e-3):
+    """One line per parameter of x on a bound of its search: within rtol of the search span
+    (CMTPDE redraws a component that leaves the bounds, so it presses against a bound without
+    reaching it exactly)."""
     out = []
     for name, v, (lo, hi) in zip(names, x, bounds):
         tol = rtol * (hi - lo)

@@ -308,9 +308,11 @@ def test_cli_loads_validation_files_before_fitting(csv_files, capsys, monkeypatc
 
 
 def test_cli_scenarios_use_the_default_build_dir(tmp_path, monkeypatch, capsys):
-    """--build-dir, else $PMP_BUILD_DIR, else build/fmus (cosim.cli.default_build_dir)."""
+    """--build-dir, else $PMP_BUILD_DIR, else the FMU cache folder (fmus.build.default_build_dir,
+    through cosim.cli.default_build_dir)."""
     from pathlib import Path
 
+    from fmus.build import default_build_dir
     from identification import record
     seen = []
 
@@ -320,14 +322,14 @@ def test_cli_scenarios_use_the_default_build_dir(tmp_path, monkeypatch, capsys):
 
     monkeypatch.setattr(record, "record_scenario", fake)
     monkeypatch.chdir(tmp_path)
-    (tmp_path / "build" / "fmus").mkdir(parents=True)
     monkeypatch.delenv("PMP_BUILD_DIR", raising=False)
+    cache = default_build_dir()
     argv = ["identify", "a.toml", "b.toml", "-o", str(tmp_path / "p.toml")]
     assert cli.main(argv) == 2
     monkeypatch.setenv("PMP_BUILD_DIR", str(tmp_path / "env"))
     assert cli.main(argv) == 2
     assert cli.main(argv + ["--build-dir", "given"]) == 2
-    assert seen == [Path("build") / "fmus", tmp_path / "env", Path("given")]
+    assert seen == [cache, tmp_path / "env", Path("given")]
     assert "stop here" in capsys.readouterr().err
 
 
