@@ -1,16 +1,43 @@
-"""Identification timing (moved here from the tests: no timed tests in the suite).
+"""Identification on hidden platforms, before and after the output-error refinement, and its time.
 
-    .venv/bin/python benchmarks/bench_identify.py
+    .venv/bin/python benchmarks/bench_identify.py [--platforms 10] [--seed0 1] [--popsize 20]
+        [--maxiter 200] [--skip-cli] [--skip-60s] [--skip-fmu]
 
-Prints the time of the default Bouc-Wen fit (D = 20, Gmax = 200: 8,040 evaluations of 30,000
-samples) on 3 s of the 1 Hz identification sine of the default platform. Prints, does not assert.
+1. `--platforms` platforms drawn by tests/identification/platform.py (fn 500-1500 Hz, zeta
+   0.3-0.8, Bouc-Wen inside the search bounds), simulated independently of the model core (the
+   continuous model, finely sub-stepped, 5 nm noise, 16-bit ADC); identified from the two
+   standard excitations without (`refine=False`) and with the refinement. Prints per-parameter
+   relative errors, G's phase error at 100 Hz, and the validation table: RMS of the model's
+   prediction against unseen 1, 10, 50, 100 Hz sine and triangle runs, in units of the noise
+   RMS (the acceptance asks <= 2). The predictions are PmpPlant.fmu's with the identified
+   [plant] table through the master, unless --skip-fmu (then the model core's RBWPlant, which
+   the FMU runs).
+2. `pmp identify` on the two standard files (CSV), wall clock, as a user runs it.
+3. A 60 s recording of the sine (and the 5 s sweep) through `pmp identify`, wall clock.
+
+Prints, does not assert. The default BW fit's time (moved here from the tests) is printed first.
 """
+import argparse
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
+import numpy as np
+
+from cosim.references import Sine, Triangle
+from fmus.pmp_model import RBWPlant
 from fmus.pmp_model.bouc_wen import BoucWen
 from fmus.pmp_model.linear import DT, LinearBlock
-from identification.fit import fit_bouc_wen
-from pmp.experiments import IDENT_SINE
+from fmus.pmp_model.recording import Recording, write_csv
+from identification.fit import fit_bouc_wen, identify
+from pmp.experiments import IDENT_SINE, IDENT_SWEEP
+from tests.identification.platform import NOISE_UM, draw, measure, simulate
+
+NAMES = ("d", "alpha", "beta", "gamma", "fn", "zeta")
+VALIDATION = {1: 2.0, 10: 0.3, 50: 0.1, 100: 0.05}
+BUILD = {"dir": None}  # the FMU folder, once built
 
 
 def bw_fit_time():
@@ -22,8 +49,140 @@ def bw_fit_time():
     seconds = time.perf_counter() - t0
     print(f"default BW fit: {res.nfev} evaluations of {res.samples} samples in {seconds:.2f} s "
           f"({res.nfev * res.samples / seconds:.3g} model steps/s)")
-    return seconds
+
+
+def recordings(platform, sine_seconds=3.0):
+    out = []
+    for i, (ref, seconds) in enumerate(((IDENT_SINE, sine_seconds), (IDENT_SWEEP, 5.0))):
+        n = int(round(seconds / DT))
+        u = ref.sample(n, DT)
+        out.append(Recording(np.arange(n) * DT, u, measure(simulate(platform, u), 100 + i),
+                             source=("sine", "sweep")[i]))
+    return out
+
+
+def predict_core(values, u):
+    return RBWPlant.from_parameters(**values).simulate(u)[0]
+
+
+def predict_fmu(model, u, work):
+    """PmpPlant.fmu with the identified [plant] table, driven by u as a CSV reference."""
+    from cosim import Scenario, run  # the master only when the FMU path is measured
+    params = model.write(Path(work) / "params.toml")
+    traj = Path(work) / "u.csv"
+    np.savetxt(traj, np.column_stack([np.arange(len(u)) * DT, u]), delimiter=",",
+               header="t,r", comments="")
+    sc = Path(work) / "v.toml"
+    sc.write_text(f'''duration = {len(u) * DT}
+record = ["plant.u", "plant.y"]
+[[fmu]]
+name = "plant"
+path = "PmpPlant.fmu"
+parameter_file = "{params}"
+parameter_prefix = {{ plant = "" }}
+[reference]
+kind = "csv"
+file = "{traj}"
+extrapolate = "hold"
+to = "plant.u"
+''')
+    res = run(Scenario.load(sc, build_dir=BUILD["dir"]), progress=False)
+    return np.asarray(res.signals["plant.y"])[:len(u)]
+
+
+def validation(platform, model, use_fmu, work):
+    """{(wave, f): RMS of prediction - measured over the noise RMS}, first period skipped."""
+    values = {**model.bw_, "fn": model.fn_, "zeta": model.zeta_}
+    out = {}
+    for wave, cls in (("sine", Sine), ("triangle", Triangle)):
+        for f, seconds in VALIDATION.items():
+            u = cls(amplitude=18.0, frequency=f).sample(int(round(seconds / DT)), DT)
+            truth = simulate(platform, u)
+            measured = measure(truth, 1000 + f)
+            pred = predict_fmu(model, u, work) if use_fmu else predict_core(values, u)
+            k = int(round(1.0 / f / DT))
+            noise = np.sqrt(np.mean((measured - truth)[k:] ** 2))
+            out[(wave, f)] = np.sqrt(np.mean((pred - measured)[k:] ** 2)) / noise
+    return out
+
+
+def platforms(args):
+    if not args.skip_fmu:
+        from fmus.build import ensure_fmus  # (as in predict_fmu)
+        BUILD["dir"] = ensure_fmus(["PmpPlant"])
+    rows = {False: [], True: []}
+    for seed in range(args.seed0, args.seed0 + args.platforms):
+        p = draw(seed)
+        recs = recordings(p)
+        for refine in (False, True):
+            t0 = time.perf_counter()
+            m = identify(*recs, rng=0, popsize=args.popsize, maxiter=args.maxiter, refine=refine)
+            seconds = time.perf_counter() - t0
+            got = {**m.bw_, "fn": m.fn_, "zeta": m.zeta_}
+            err = {k: 100.0 * (got[k] / getattr(p, k) - 1.0) for k in NAMES}
+            err["phase100"] = m.fit_["phase_deg_100hz"] - p.phase_deg(100.0)
+            with tempfile.TemporaryDirectory() as work:
+                val = validation(p, m, not args.skip_fmu, work)
+            rows[refine].append((seed, p, err, val, seconds))
+            print(f"platform {seed} ({'after' if refine else 'before'}): fn {p.fn:.0f} Hz "
+                  f"zeta {p.zeta:.3f}; worst parameter {max(abs(err[k]) for k in NAMES):.3f} %, "
+                  f"phase@100 {err['phase100']:+.4f} deg, worst validation "
+                  f"{max(val.values()):.2f} x noise, {seconds:.1f} s", flush=True)
+    for refine in (False, True):
+        report(rows[refine], "after (output-error refinement)" if refine else
+               "before (CMTPDE/RLS only)")
+
+
+def report(rows, title):
+    print(f"\n== {title}: relative errors [%], phase error at 100 Hz [deg]")
+    print("seed " + "".join(f"{k:>9}" for k in NAMES) + f"{'phase100':>10}{'time s':>8}")
+    for seed, _, err, _, seconds in rows:
+        print(f"{seed:4d} " + "".join(f"{err[k]:+9.3f}" for k in NAMES)
+              + f"{err['phase100']:+10.4f}{seconds:8.1f}")
+    worst = {k: max(abs(r[2][k]) for r in rows) for k in (*NAMES, "phase100")}
+    print("max  " + "".join(f"{worst[k]:9.3f}" for k in NAMES) + f"{worst['phase100']:10.4f}")
+    keys = list(rows[0][3])
+    print(f"-- validation: RMS(prediction - measured) / noise RMS ({NOISE_UM * 1e3:g} nm + ADC)")
+    print("seed " + "".join(f"{w[:3]}{f:>4}Hz" for w, f in keys))
+    for seed, _, _, val, _ in rows:
+        print(f"{seed:4d} " + "".join(f"{val[k]:9.2f}" for k in keys))
+    print("max  " + "".join(f"{max(r[3][k] for r in rows):9.2f}" for k in keys))
+
+
+def cli_time(sine_seconds, label):
+    p = draw(0)
+    with tempfile.TemporaryDirectory() as d:
+        paths = []
+        for rec in recordings(p, sine_seconds):
+            path = Path(d) / f"{rec.source}.csv"
+            write_csv(path, rec.t, rec.u, rec.y)
+            paths.append(str(path))
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "pmp.cli", "identify", *paths, "-o",
+                               str(Path(d) / "p.toml"), "-q"], capture_output=True, text=True)
+        seconds = time.perf_counter() - t0
+    status = "ok" if proc.returncode == 0 else f"FAILED: {proc.stderr.strip()[-300:]}"
+    print(f"pmp identify, {label}: {seconds:.1f} s wall clock ({status})", flush=True)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--platforms", type=int, default=10)
+    ap.add_argument("--seed0", type=int, default=1)
+    ap.add_argument("--popsize", type=int, default=20)
+    ap.add_argument("--maxiter", type=int, default=200)
+    ap.add_argument("--skip-cli", action="store_true")
+    ap.add_argument("--skip-60s", action="store_true")
+    ap.add_argument("--skip-fmu", action="store_true")
+    args = ap.parse_args(argv)
+    bw_fit_time()
+    if not args.skip_cli:
+        cli_time(3.0, "the two standard files (3 s sine, 5 s sweep)")
+    if not args.skip_60s:
+        cli_time(60.0, "a 60 s sine and the 5 s sweep")
+    if args.platforms:
+        platforms(args)
 
 
 if __name__ == "__main__":
-    bw_fit_time()
+    main()
