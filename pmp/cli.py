@@ -31,6 +31,7 @@ from pathlib import Path  # noqa: E402
 
 from cosim.cli import add_check_parser, add_run_parser  # noqa: E402
 from cosim.errors import FMUError  # noqa: E402
+from cosim.ranges import HOOKS  # noqa: E402
 from engine.engines import RUN_ENGINES  # noqa: E402
 from fmus.build import (FMUS, build_all, default_build_dir, ensure_fmus,  # noqa: E402
                         package_version)
@@ -38,9 +39,12 @@ from fmus.pmp_model.files import check_output_dir, check_output_file  # noqa: E4
 from identification.cli import add_identify_parser  # noqa: E402
 from pmp.paper import add_compare_parser  # noqa: E402
 from pmp.pipeline import add_pipeline_parser  # noqa: E402
+from pmp.stability import register as register_loop_check  # noqa: E402
 from pmp.sweep import add_sweep_parser  # noqa: E402
 from pmp.tuning import GAINS_FILE, gains_only, tune_all, write_gains  # noqa: E402
 from rig.cli import add_rig_parser  # noqa: E402
+
+register_loop_check(HOOKS)  # run/check warn before a run whose loop is unstable (issue 12.7)
 
 BUILD_DIR_HELP = "$PMP_BUILD_DIR, else ~/.cache/pmp-cosim/fmus-<version>-<digest>"
 

@@ -1,0 +1,81 @@
+"""A warning before a run whose feedback gains make the loop unstable on the nominal model
+(issue 12.7), as a hook of the master's range warnings (`cosim.ranges.HOOKS`).
+
+The check runs the scenario's own controller (PmpController's parameters, any mode) on the
+nominal platform (the scenario's PmpPlant model parameters, without noise, drift, disturbance or
+creep) in the model core's fast simulator (`simulate_closed_loop`, the FMUs' step code) for
+TEST_SECONDS on a test tone r = 18 - 9 cos(2 pi 23 t) um, and compares the RMS error of its
+second half with that of the same inverse without feedback (ICC). A stable loop does no worse than
+ICC (the tuned gains: 0.006 um against 0.26 um); an unstable one, limited by the PID's output
+limit and the amplifier, cycles at several um (kp = 5 on IBW+PID: 3.0 um).
+"""
+import inspect
+import math
+
+import numpy as np
+
+from fmus.pmp_model import BW_DEFAULTS, DT, Controller, RBWPlant, simulate_closed_loop
+
+TEST_SECONDS = 0.1
+UNSTABLE_UM = 1.0  # and at least twice ICC's error: a limit cycle, not the inverse's lag
+CONTROLLER_MODELS = ("PmpController",)
+PLANT_MODELS = ("PmpPlant",)
+NOMINAL = (*BW_DEFAULTS, "fn", "zeta")  # the plant's model parameters; the rig effects stay off
+_ACCEPTED = set(inspect.signature(Controller.from_parameters).parameters)
+FEEDBACK = {"kp", "ki", "kd", "mu"}
+
+
+def _controller_parameters(values):
+    """The core's keyword arguments from the FMU's parameter values (pi_r[i] -> pi_r list)."""
+    out = {k: v for k, v in values.items() if k in _ACCEPTED}
+    for name in ("pi_r", "pi_w"):
+        items = sorted((int(k[len(name) + 1:-1]), v) for k, v in values.items()
+                       if k.startswith(f"{name}[") and k.endswith("]"))
+        if items:
+            out[name] = [v for _, v in items]
+    return out
+
+
+def _error_rms(controller, plant, r):
+    with np.errstate(all="ignore"):  # an unstable trial only scores badly
+        e = r - simulate_closed_loop(plant, controller, r)["y"]
+    rms = float(np.sqrt(np.mean(e[len(e) // 2:] ** 2)))
+    return rms if math.isfinite(rms) else math.inf
+
+
+def loop_warnings(sc):
+    """[message] for each PmpController of the scenario whose loop is unstable on the nominal
+    model; [] when it is stable, has no feedback, or its parameters are refused (the FMU says
+    why at initialisation)."""
+    plants = [f for f in sc.fmus if f.model.model_name in PLANT_MODELS]
+    nominal = {k: v for k, v in (plants[0].parameters if plants else {}).items() if k in NOMINAL}
+    n = int(round(TEST_SECONDS / DT))
+    r = 18.0 - 9.0 * np.cos(2 * np.pi * 23.0 * np.arange(n) * DT)
+    out = []
+    for f in sc.fmus:
+        if f.model.model_name not in CONTROLLER_MODELS:
+            continue
+        params = _controller_parameters(f.parameters)
+        try:
+            own = Controller.from_parameters(**params)
+            icc = Controller.from_parameters(**{**params, "mode": 0})
+            plant = RBWPlant.from_parameters(**nominal)
+        except (ValueError, TypeError):
+            continue
+        if own.mode == 0:
+            continue
+        rms = _error_rms(own, plant, r)
+        plant.reset()
+        base = _error_rms(icc, plant, r)
+        if rms > UNSTABLE_UM and rms > 2 * base:
+            gains = ", ".join(f"{k} = {v:g}" for k, v in f.parameters.items() if k in FEEDBACK)
+            out.append(f"{sc.source}: {f.name} ({f.model.model_name}) {gains or 'its gains'}: "
+                       f"the loop is unstable on the nominal model (r - y RMS {rms:.2f} um on "
+                       f"a 23 Hz test tone, {base:.2f} um without feedback)")
+    return out
+
+
+def register(hooks):
+    """Add loop_warnings to a hook list (cosim.ranges.HOOKS) once."""
+    if loop_warnings not in hooks:
+        hooks.append(loop_warnings)
