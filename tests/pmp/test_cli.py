@@ -79,10 +79,14 @@ def test_run_and_identify_check_their_output_first(fmu_dir, bad_outputs, tmp_pat
     assert not list(tmp_path.glob("**/plant_only*.csv"))  # nothing ran
 
 
-def test_tune_checks_its_output_file_first(tmp_path, capsys, monkeypatch):
+def test_tune_and_build_check_their_output_first(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(cli, "tune_all", lambda: pytest.fail("tuned before the check"))
     assert main(["tune", "-o", str(tmp_path)]) == 2
     assert "is a folder; an output file is expected" in _one_error_line(capsys, "tune")
+    monkeypatch.setattr(fmus.build, "build_fmu", lambda *a: pytest.fail("built before the check"))
+    (tmp_path / "a_file").write_text("x")
+    assert main(["build", "-o", str(tmp_path / "a_file")]) == 2
+    assert "is a file; an output folder is expected" in _one_error_line(capsys, "build")
 
 
 # ---- compare --json: JSON only on stdout ---------------------------------------------------------
