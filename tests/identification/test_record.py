@@ -127,3 +127,32 @@ parameter_prefix = {{ controller = "" }}
     assert ctrl["fn"] == model.fn_ and abs(model.fn_ - 1513.46) < 0.01
     assert [ctrl[f"pi_w[{i}]"] for i in range(1, 11)] == list(PI_DEFAULT_WEIGHTS)
     assert [ctrl[f"pi_r[{i}]"] for i in range(1, 11)] == list(PI_DEFAULT_THRESHOLDS)
+
+
+def test_a_recorded_file_and_the_same_data_through_the_master_give_the_same_fit(
+        fmu_dir, tmp_path, monkeypatch):
+    """scenarios/identify/ streams the two excitations' recordings through PmpDaq.fmu, the
+    master path the live rig takes (scenarios/rig/): the fit equals the one from the files."""
+    import tomllib
+    from pathlib import Path
+
+    from pmp.experiments import EXCITATIONS
+    shipped = Path(__file__).resolve().parents[2] / "scenarios" / "identify"
+    monkeypatch.chdir(tmp_path)  # the DAQ reads its file relative to the working directory
+    files = []
+    for name, (ref, seconds) in EXCITATIONS.items():
+        n = int(round(seconds / 1e-4))
+        u = ref.sample(n, 1e-4)
+        y, _ = RBWPlant.from_parameters(d=1.05, fn=1100.0, noise_std=0.01, noise_seed=3).simulate(u)
+        write_csv(tmp_path / f"{name}.csv", np.arange(n) * 1e-4, u, y)
+        files.append(str(tmp_path / f"{name}.csv"))
+    fast = ["--popsize", "8", "--maxiter", "30", "-q", "--build-dir", str(fmu_dir)]
+    assert main(["identify", *files, "-o", "from_files.toml", *fast]) == 0
+    scenarios = [str(shipped / "excite_sine_1hz.toml"), str(shipped / "excite_sweep.toml")]
+    assert main(["identify", *scenarios, "-o", "through_master.toml", *fast]) == 0
+    a, b = (tomllib.loads(Path(p).read_text()) for p in ("from_files.toml", "through_master.toml"))
+    assert "through the master" in b["identification"]["sine_recording"]
+    for table in ("bouc_wen", "linear", "inverse_bouc_wen", "prandtl_ishlinskii", "plant",
+                  "controller"):
+        assert a[table] == b[table], table
+    assert abs(a["plant"]["d"] / 1.05 - 1) < 0.02
