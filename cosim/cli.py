@@ -19,6 +19,7 @@ import tomllib
 
 from fmus.pmp_model.files import check_output_file
 
+from . import ssp
 from .check import check
 from .errors import FMUError, ScenarioError
 from .master import run as run_master
@@ -63,7 +64,10 @@ def apply_overrides(sc: Scenario, overrides) -> Scenario:
 
 
 def load_scenario(path, duration=None, overrides=(), build_dir=None) -> Scenario:
-    sc = Scenario.load(path, build_dir=default_build_dir(build_dir))
+    if str(path).lower().endswith(".ssp"):  # an SSP 1.0 package: its own FMUs (cosim/ssp.py)
+        sc = ssp.load(path)
+    else:
+        sc = Scenario.load(path, build_dir=default_build_dir(build_dir))
     if duration is not None:
         sc = sc.with_duration(duration)
     return apply_overrides(sc, overrides)
