@@ -14,7 +14,7 @@ made by the same constructors the FMU scripts call (`RBWPlant.from_parameters`,
 scheme (`noise_samples`) and passed as an array. So the samples equal the FMU path's (the suite
 checks every scenario in scenarios/ to 1e-12).
 
-`record="metrics"` records only what the [expect] bounds need and skips the other writes.
+`record="metrics"` records only what the [expect] bounds need (the same compiled loop).
 """
 from __future__ import annotations
 
@@ -185,19 +185,7 @@ class _Fmu:
             self.args.append(_noise(seed, n) if seed is not None else np.zeros(n))
 
     def lines(self, o, read, write):
-        """The loop lines of this FMU; its arguments are a{o} ... ; read(var) / write(var, expr)."""
-        a = [f"a{o + i}" for i in range(len(self.args))]
-        if self.kind == "PmpPlant":
-            u = read("u")
-            return [f"w = plant_step({', '.join(a[:7])}, {u})", *write("w", "w"),
-                    *write("y", f"plant_measure({a[4]}, {a[5]}, {a[6]}, {a[7]}[k + 1])")]
-        if self.kind == "PmpController":
-            ins = ", ".join(read(v) for v in INPUTS[self.kind])
-            # the mode as a literal: the compiled loop keeps only that controller's branch
-            a[0] = str(int(self.args[0]))
-            return [f"u, e, ym, kc = controller_step({', '.join(a)}, {ins})",
-                    *[line for v in ("u", "e", "ym", "kc") for line in write(v, v)]]
-        return []
+        return _lines(self.kind, o, len(self.args), read, write)
 
     def prefill(self, buf, plan, n):
         """The DAQ's outputs: after step k it shows sample min(k + 1, last) of its recording."""
@@ -211,6 +199,20 @@ class _Fmu:
             off = plan.nodes[col_node(plan, name)].offset
             buf[1 + off:1 + off + n, col] = data[var][idx]
             buf[1 if off else 0, col] = data[var][0]
+
+
+def _lines(kind, o, nargs, read, write):
+    """The loop lines of one FMU whose kernel arguments are a{o} .. a{o+nargs-1}; read(var) is
+    the expression of an input, write(var, expr) the lines that store an output."""
+    a = [f"a{o + i}" for i in range(nargs)]
+    if kind == "PmpPlant":
+        return [f"w = plant_step({', '.join(a[:7])}, {read('u')})", *write("w", "w"),
+                *write("y", f"plant_measure({a[4]}, {a[5]}, {a[6]}, {a[7]}[k + 1])")]
+    if kind == "PmpController":
+        ins = ", ".join(read(v) for v in INPUTS[kind])
+        return [f"u, e, ym, kc = controller_step({', '.join(a)}, {ins})",
+                *[line for v in ("u", "e", "ym", "kc") for line in write(v, v)]]
+    return []
 
 
 def col_node(plan, name):
@@ -240,12 +242,6 @@ def _fill(buf, sc, plan):
             buf[:, n.col] = n.value
 
 
-def _needed(sc, plan, recorded):
-    """Columns something reads: an FMU input, or a recorded signal."""
-    cols = {plan.nodes[x.node].col for ins in plan.inputs for x in ins}
-    return cols | {plan.column(name)[0] for name in recorded}
-
-
 def build(sc, record="all"):
     """(loop, args, buf, plan, scenario as recorded): everything of a run but the stepping."""
     if record not in ("all", "metrics"):
@@ -258,7 +254,6 @@ def build(sc, record="all"):
     N = sc.n_steps
     buf = np.zeros((N + 2, plan.ncols))
     _fill(buf, sc, plan)
-    needed = _needed(rec_sc, plan, rec_sc.recorded_names())
     fmus = [_Fmu(j, f, sc) for j, f in enumerate(sc.fmus)]
     steps, args = [], []
     for fm in fmus:
@@ -276,8 +271,6 @@ def build(sc, record="all"):
             try:
                 col, _ = plan.column(full)
             except KeyError:
-                return []
-            if col not in needed:
                 return []
             off = plan.nodes[col_node(plan, full)].offset
             return [f"buf[k + {1 + off}, {col}] = {expr}"]
@@ -333,8 +326,9 @@ def run(sc, record="all", progress=None, **_):
     return res
 
 
-# closed_loop's buffer columns: the reference, r[k+1], then the outputs simulate_closed_loop returns
-_CL = ("r", "r_next", "y", "u", "w", "e", "ym", "kc")
+# closed_loop's buffer columns: those cosim.Plan gives the tracking scenarios, so that both run
+# one compiled loop (the generated text is the same)
+_CL = ("r", "r_next", "y", "u", "ym", "kc", "e", "w")
 
 
 def closed_loop(plant_params, controller_params, r, r_next=None):
@@ -356,14 +350,19 @@ def closed_loop(plant_params, controller_params, r, r_next=None):
     buf = np.zeros((n + 2, len(_CL)))
     buf[1:n + 1, col["r"]], buf[1:n + 1, col["r_next"]] = r, rn
     buf[1, col["y"]] = pinit["y"]
-    c = [f"a{i}" for i in range(len(cargs))]
-    c[0] = str(int(cargs[0]))  # the mode as a literal (see _Fmu.lines)
-    p = [f"a{len(cargs) + i}" for i in range(len(pargs) + 1)]
-    lines = [f"u, e, ym, kc = controller_step({', '.join(c)}, buf[k + 1, 0], buf[k + 1, 2], "
-             "buf[k + 1, 1])",
-             *[f"buf[k + 1, {col[v]}] = {v}" for v in ("u", "e", "ym", "kc")],
-             f"buf[k + 1, {col['w']}] = plant_step({', '.join(p[:7])}, u)",
-             f"buf[k + 2, {col['y']}] = plant_measure({p[4]}, {p[5]}, {p[6]}, {p[7]}[k + 1])"]
+    # the controller reads y[k] (row k + 1 after the plant's state offset) and r, r[k+1]; the
+    # plant reads u[k] written this step: Gauss-Seidel, controller first (simulate_closed_loop)
+    reads = {"r": "r", "y": "y", "r_next": "r_next", "u": "u"}
+    offs = {"y": 1}
+
+    def read(var):
+        return f"buf[k + 1, {col[reads[var]]}]"
+
+    def write(var, expr):
+        return [f"buf[k + {1 + offs.get(var, 0)}, {col[var]}] = {expr}"]
+
+    lines = _lines("PmpController", 0, len(cargs), read, write) + \
+        _lines("PmpPlant", len(cargs), len(pargs) + 1, read, write)
     loop = loopgen.compiled(loopgen.source([lines], len(args)))
     loop(buf, 0, n, *args)
     out = {name: buf[1:n + 1, col[name]].copy() for name in _CL[2:]}

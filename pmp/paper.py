@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from cosim import Scenario, run
+from engine.engines import run_with
 from fmus.build import default_build_dir, ensure_fmus
 from fmus.pmp_model.files import atomic_open, check_output_dir
 from pmp.experiments import (CONTROLLERS, FIG15, FMUS, FREQUENCIES, ROBUSTNESS, WAVES,
@@ -39,7 +40,8 @@ class Comparison:
     """Runs the experiments and holds their figures: rows of dicts, and the recordings."""
 
     def __init__(self, build_dir=None, scenarios=SCENARIOS, parameters=None, gains=None,
-                 progress=False):
+                 progress=False, engine="fmu"):
+        self.engine = engine  # "fmu" (the master) or "fast" (engine.fast: the same samples)
         self.build_dir = Path(build_dir) if build_dir else default_build_dir()
         self.scenarios = Path(scenarios)
         self.parameters = parameters or {}  # {"fmu.variable": value} applied to every run
@@ -55,7 +57,9 @@ class Comparison:
                   if k.split(".")[0] in {f.name for f in sc.fmus}}
         if values:
             sc = sc.with_parameters(values)
-        return sc, run(sc, progress=self.progress)
+        if self.engine == "fmu":
+            return sc, run(sc, progress=self.progress)
+        return sc, run_with(sc, self.engine, progress=self.progress)[0]
 
     def table1(self, model_parameters=None):
         """BW-only and RBW modelling error at each frequency (the platform against the model)."""

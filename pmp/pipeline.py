@@ -1,19 +1,20 @@
 """`pmp pipeline`: the whole paper from one command, on the virtual platform as the rig.
 
 1. record: the rig (PmpPlant.fmu with 10 nm sensor noise, any parameter changed by --rig) is
-   driven through the master by the identification excitations of pmp.experiments (the sine
+   driven (on the fast engine, engine.fast: the same samples as the master) by the identification excitations of pmp.experiments (the sine
    u = 18 sin(2 pi t + 1.5 pi) + 18 V for 3 s and the 1..100 Hz swept sine for 5 s); the
    recordings are written as CSV (t, u, y);
 2. identify: BW by CMTPDE, the linear block by RLS, IBW by CMTPDE, PI by NNLS (params.toml);
 3. build the controllers from the result: IBW, linear block and PI in the controller FMU, and
    the feedback gains by the same tuning procedure (pmp.tuning), now on the identified model;
 4. compare: Tables 1-3, Fig. 15 and robustness with the rig as the platform, the identified model
-   in Table 1 and the identified controllers everywhere.
+   in Table 1 and the identified controllers everywhere (on the fast engine too).
 """
 import sys
 from pathlib import Path
 
-from cosim import Scenario, run
+from cosim import Scenario
+from engine.engines import run_with
 from fmus.build import ensure_fmus
 from fmus.pmp_model import RBWPlant
 from fmus.pmp_model.files import atomic_open, check_output_dir, dumps_toml
@@ -64,7 +65,7 @@ def record(out_dir, build_dir, rig):
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, sc in recording_scenarios(build_dir, rig).items():
-        res = run(sc, progress=False)
+        res = run_with(sc, "fast")[0]  # the fast engine: the FMU's samples, compiled
         path = out_dir / f"{name}.csv"
         with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
             write_csv(fh, res.t, res.signals["plant.u"], res.signals["plant.y"])
@@ -120,7 +121,7 @@ def pipeline(out_dir="pipeline", build_dir=None, rig=None, as_json=False, stream
     params = {**controller_parameters(ident), **{f"model.{k}": v for k, v in model.items()},
               **{f"platform.{k}": v for k, v in rig.items()},
               **{f"plant.{k}": v for k, v in rig.items()}}
-    cmp = Comparison(build_dir, parameters=params, gains=gains_only(gains)).run_all()
+    cmp = Comparison(build_dir, parameters=params, gains=gains_only(gains), engine="fast").run_all()
     report(cmp, out, as_json, stream, also_written=(out / "params.toml", out / "gains.toml"))
     return cmp
 

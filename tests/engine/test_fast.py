@@ -33,8 +33,9 @@ def test_every_scenario_gives_the_fmu_samples(fmu_dir):
         if kind != "scenario":
             continue
         sc = Scenario.load(path, build_dir=fmu_dir)
-        if fast.unsupported(sc) is not None:
-            skipped.append(path)  # the rig bridge: not one of the engine's FMUs
+        why = fast.unsupported(sc)
+        if why is not None:  # the rig bridge, or a DAQ recording that is not here to play
+            skipped.append((path, why))
             continue
         sc = sc.with_duration(min(sc.duration, CUT))
         d = _same(fast.run(sc), run(sc, progress=False))
@@ -42,7 +43,7 @@ def test_every_scenario_gives_the_fmu_samples(fmu_dir):
         assert d <= TOL, f"{path}: max |fast - fmu| = {d:g}"
         checked.append(path)
     assert len(checked) >= 82 and worst <= TOL
-    assert all("rig" in p.parts for p in skipped)
+    assert all("PmpBridge" in why or "recording" in why for _, why in skipped), skipped
 
 
 RIG = {"noise_std": 0.02, "noise_seed": 7, "adc_lsb": 0.005, "y_min": -1.0, "y_max": 30.0,
