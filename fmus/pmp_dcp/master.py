@@ -53,6 +53,7 @@ class DcpMaster:
         self.y = 0.0
         self.extra_dat = 0
         self.y_gaps = 0
+        self.stale = 0
         self._f64 = struct.Struct("<d")
 
     @property
@@ -112,6 +113,7 @@ class DcpMaster:
     def _expect(self, what, acks, target=None, passing=(), want_dat=False, deadline=None):
         """Receive until every ack in acks, the target state and (want_dat) one DAT y arrived."""
         acks = set(acks)
+        first = self._first_seq(acks)
         deadline = deadline if deadline is not None else time.monotonic() + self.timeout
         while acks or target is not None or want_dat:
             data = self._recv(deadline, what)
@@ -120,6 +122,9 @@ class DcpMaster:
             except P.PduError as exc:
                 self.fail(f"malformed reply ({exc}) while waiting for {what}", "malformed")
             t = msg.type
+            if t in (P.RSP_ACK, P.RSP_NACK) and msg.resp_seq not in acks and self._stale(msg.resp_seq, first):
+                self.stale += 1   # the answer to a request given up on before (a failed step)
+                continue
             if t == P.RSP_ACK:
                 if msg.resp_seq not in acks:
                     self.fail(f"unexpected RSP_ack for seq {msg.resp_seq} while waiting for {what}")
@@ -129,10 +134,10 @@ class DcpMaster:
                           f"(expected seq {msg.exp_seq}) while waiting for {what}", "nack")
             elif t == P.NTF_STATE_CHANGED:
                 self.state = msg.state_id
-                if msg.state_id in (P.ERROR_HANDLING, P.ERROR_RESOLVED):
-                    self.fail(f"rig entered {P.state_name(msg.state_id)} while waiting for {what}", "error_state")
                 if msg.state_id == target:
                     target = None
+                elif msg.state_id in (P.ERROR_HANDLING, P.ERROR_RESOLVED):
+                    self.fail(f"rig entered {P.state_name(msg.state_id)} while waiting for {what}", "error_state")
                 elif msg.state_id not in passing:
                     self.fail(f"unexpected state {P.state_name(msg.state_id)} while waiting for {what}")
             elif t == P.DAT_INPUT_OUTPUT:
@@ -142,6 +147,17 @@ class DcpMaster:
                     self.extra_dat += 1
             else:
                 self.fail(f"unexpected {P.pdu_name(t)} while waiting for {what}")
+
+    def _first_seq(self, acks):
+        """The oldest seq of this exchange (the counter before it when there is none)."""
+        if not acks:
+            return self.seq
+        return min(acks, key=lambda q: (q - self.seq) & 0xFFFF)
+
+    @staticmethod
+    def _stale(seq, first):
+        """seq was sent before `first` (mod 2^16, within half the counter)."""
+        return 0 < ((first - seq) & 0xFFFF) < 0x8000
 
     def _take_dat(self, msg, what):
         """Store y from a DAT PDU; True if one was wanted (False: counted as extra)."""
@@ -233,10 +249,32 @@ class DcpMaster:
         finally:
             self.sock.setblocking(True)
 
+    def _flush(self, settle=None):
+        """Before stopping: read what is queued (stale replies, y), keep the rig's last state;
+        settle: also wait (within the timeout) until the rig reaches this state."""
+        deadline = time.monotonic() + self.timeout
+        self.sock.setblocking(False)
+        try:
+            while True:
+                try:
+                    data = self.sock.recv(65536)
+                except (BlockingIOError, InterruptedError):
+                    if settle is None or self.state == settle or time.monotonic() > deadline:
+                        return
+                    time.sleep(0.001)
+                    continue
+                except OSError as exc:
+                    self.fail(f"receive failed ({exc.strerror or exc}) while stopping", "socket")
+                if data[:1] == bytes([P.NTF_STATE_CHANGED]) and len(data) == 3:
+                    self.state = data[2]
+        finally:
+            self.sock.setblocking(True)
+
     def stop(self):
         """STC_stop (from a running state) and STC_deregister; a rig in error is deregistered."""
         if self.sock is None:
             return
+        self._flush(P.ERROR_RESOLVED if self.state == P.ERROR_HANDLING else None)
         if self.state not in (P.ALIVE, P.STOPPED, P.ERROR_RESOLVED, P.ERROR_HANDLING):
             self._stc(P.STC_STOP, "STC_stop", P.STOPPED, (P.STOPPING,))
         if self.state in (P.STOPPED, P.ERROR_RESOLVED):

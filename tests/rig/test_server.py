@@ -138,6 +138,7 @@ def test_watchdog_nrt(rig_server):
         m.step(50.0)
     assert info.value.kind in ("error_state", "nack")
     m.stop()   # deregisters from ERROR_RESOLVED
+    assert m.state == P.ALIVE
     rows, i = watchdog_event(rig.logs()[-1])
     assert float(rows[i]["u"]) == 0.0 and float(rows[i - 1]["u"]) == 50.0
     silent_ms = float(re.search(r"silent ([\d.]+) ms", rows[i]["event"]).group(1))
@@ -159,6 +160,7 @@ def test_watchdog_srt_within_one_sample(rig_server):
         for _ in range(5):
             m.step(60.0)
     m.stop()
+    assert m.state == P.ALIVE
     rows, i = watchdog_event(rig.logs()[-1])
     ev = rows[i]
     last = int(re.search(r"last master PDU before sample (\d+)", ev["event"]).group(1))
