@@ -131,7 +131,7 @@ def test_every_subcommand_and_option_has_help_and_no_source_path_default():
 
 
 WRITES_FOLDER = {"build", "run", "compare", "pipeline", "sweep"}
-WRITES_FILE = {"tune", "identify"}
+WRITES_FILE = {"tune", "identify", "export"}
 
 
 def test_o_means_the_output_folder_or_file_and_out_is_its_alias_everywhere():
