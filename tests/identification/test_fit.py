@@ -50,10 +50,10 @@ def noiseless():
     return identify(sine_rec, sweep_rec, rng=0, **FAST), sine_rec, sweep_rec
 
 
-def test_noiseless_bouc_wen_within_half_percent(noiseless):
+def test_noiseless_bouc_wen_exact(noiseless):
     model = noiseless[0]
     err = rel_errors(model)
-    assert np.all(err < 0.005), f"BW relative errors {err}"
+    assert np.all(err < 1e-8), f"BW relative errors {err}"  # after the output-error refinement
     # why the alternation: the first round fits d*u + H to y directly (the paper's eq. 5) and
     # the linear block's lag of about two samples then skews gamma by far more than 0.5 %
     first = model.rounds_[0]["bouc_wen"]
@@ -64,9 +64,9 @@ def test_noiseless_linear_block_frequency_response(noiseless):
     model = noiseless[0]
     mag, ph = frequency_response_error(model.linear_, LinearBlock.second_order(1500.0, 0.7),
                                        F_BAND)
-    assert mag < 0.1 and ph < 0.5, (mag, ph)
-    assert model.fn_ == pytest.approx(1500.0, rel=0.01)
-    assert model.zeta_ == pytest.approx(0.7, rel=0.01)
+    assert mag < 1e-6 and ph < 1e-6, (mag, ph)
+    assert model.fn_ == pytest.approx(1500.0, rel=1e-8)
+    assert model.zeta_ == pytest.approx(0.7, rel=1e-8)
     assert model.linear_.dc_gain == pytest.approx(1.0, abs=1e-12)
 
 
@@ -82,21 +82,21 @@ def test_noiseless_inverse_and_pi(noiseless):
     assert q["prandtl_ishlinskii"]["max_percent"] < 0.3
     assert all(w >= 0 for w in model.pi_weights_)
     assert q["bouc_wen"]["fitness"] < 1e-4  # RBW model vs y, RMS [um]
-    assert q["linear"]["rms_um"] < 1e-3
+    assert q["linear"]["rms_um"] < 1e-9
 
 
-def test_noisy_10nm_within_2_percent_and_0p3_db():
+def test_noisy_10nm_within_1_percent_and_0p01_db():
     # 10 s of the 1 Hz sine: with 3 s the noise scatter of gamma alone is about 1.4 % (one
-    # standard deviation, docs/identification.md), which a 2 % bound does not hold reliably
+    # standard deviation, docs/identification.md); here it lands 0.8 % off (seeded noise)
     sine_rec = recording(*ident_sine(10.0), noise=0.01, seed=1, name="sine")
     sweep_rec = recording(*ident_sweep(), noise=0.01, seed=2, name="sweep")
     model = identify(sine_rec, sweep_rec, rng=0, **FAST)
     err = rel_errors(model)
-    assert np.all(err < 0.02), f"BW relative errors {err}"
+    assert np.all(err < 0.01), f"BW relative errors {err}"
     mag, ph = frequency_response_error(model.linear_, LinearBlock.second_order(1500.0, 0.7),
                                        F_BAND)
-    assert mag < 0.3, (mag, ph)
-    assert ph < 1.0
+    assert mag < 0.01, (mag, ph)
+    assert ph < 0.01
     assert model.quality_["linear"]["rms_um"] == pytest.approx(0.01, rel=0.05)  # the noise
 
 
@@ -150,7 +150,7 @@ def test_validation_table_and_figure(noiseless, tmp_path):
         (1, "bw"), (1, "rbw"), (10, "bw"), (10, "rbw"), (100, "bw"), (100, "rbw")]
     by = {(round(r["frequency_hz"]), r["method"]): r for r in rows}
     # the virtual platform is exactly RBW: RBW errors vanish, BW errors grow with frequency
-    assert by[(100, "rbw")]["rms_um"] < 1e-3 < by[(1, "bw")]["rms_um"]
+    assert by[(100, "rbw")]["rms_um"] < 1e-9 < 1e-3 < by[(1, "bw")]["rms_um"]
     assert by[(100, "bw")]["rms_um"] > 1.0 and by[(100, "bw")]["max_percent"] > 4.0
     assert by[(1, "bw")]["rms_um"] < by[(10, "bw")]["rms_um"] < by[(100, "bw")]["rms_um"]
     png = model.plot_validation(recs, tmp_path / "loops.png")
