@@ -38,6 +38,9 @@ from fmus.build import (FMUS, build_all, default_build_dir, ensure_fmus,  # noqa
 from fmus.pmp_model.files import check_output_dir, check_output_file  # noqa: E402
 from identification.cli import add_identify_parser  # noqa: E402
 from pmp.paper import add_compare_parser  # noqa: E402
+from pmp.doctor import add_doctor_parser  # noqa: E402
+from pmp.export import add_export_parser  # noqa: E402
+from pmp.info import add_info_parser  # noqa: E402
 from pmp.pipeline import add_pipeline_parser  # noqa: E402
 from pmp.stability import register as register_loop_check  # noqa: E402
 from pmp.sweep import add_sweep_parser  # noqa: E402
@@ -109,6 +112,7 @@ SCENARIO_ARGS = {
     "check": lambda a: [a.directory],
     "identify": lambda a: [p for p in [*a.data, *a.validate] if str(p).endswith(".toml")],
     "sweep": lambda a: [a.scenario],
+    "export": lambda a: [a.scenario],
 }
 
 
@@ -133,12 +137,15 @@ def make_parser():
     p.set_defaults(func=_tune)
 
     run_parser = functools.partial(add_run_parser, engines=RUN_ENGINES)  # --engine fmu|fast
-    for add in (run_parser, add_check_parser, add_identify_parser, add_sweep_parser):
+    for add in (run_parser, add_check_parser, add_identify_parser, add_sweep_parser,
+                add_export_parser):
         p = add(sub)
         p.set_defaults(func=_with_fmus(p.get_default("func"), SCENARIO_ARGS[p.prog.split()[-1]]))
     add_compare_parser(sub)
     add_pipeline_parser(sub)
     add_rig_parser(sub)  # pmp rig serve / describe (docs/rig.md)
+    add_doctor_parser(sub)  # pmp doctor / info (docs/export.md)
+    add_info_parser(sub)
     return parser
 
 

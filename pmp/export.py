@@ -21,6 +21,13 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import attrs  # fmpy's model variables are attrs classes (attrs.evolve copies one)
+from fmpy import read_model_description
+from fmpy.container_fmu.cli import create_container_fmu
+from fmpy.container_fmu.config import Component, Configuration, Connection
+from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
+                                    ModelVariable, Unit, Unknown)
+
 from cosim import ssp
 from cosim.plan import Plan
 from cosim.scenario import Scenario, default_build_dir
@@ -85,8 +92,6 @@ def _literal(value):
 def _container_variables(loop: Loop, models):
     """(container variable, instance, component variable) for every parameter (start = the
     scenario's value, else the FMU's), every unconnected input and every output."""
-    from fmpy.model_description import ModelVariable  # fmpy's writer types (export only)
-
     driven = {t for _, t in loop.connections}
     out = []
     for inst, md in models.items():
@@ -113,13 +118,6 @@ def _container_variables(loop: Loop, models):
 
 def write_container(loop: Loop, out: Path, model_name: str) -> Path:
     """The loop as one co-simulation FMU (fmpy.container_fmu)."""
-    # fmpy's container writer: only this export uses it
-    from fmpy import read_model_description
-    from fmpy.container_fmu.cli import create_container_fmu
-    from fmpy.container_fmu.config import Component, Configuration, Connection
-    import attrs  # fmpy's model variables are attrs classes (evolve copies one)
-    from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
-                                        ModelVariable, Unit, Unknown)
 
     sc = loop.scenario
     models = {i: read_model_description(str(p)) for i, p in loop.components.items()}

@@ -1,0 +1,97 @@
+"""cosim.ssp: SSP 1.0 packages written from a loop of FMUs and read back into the master's Scenario
+(schema-validated), on the master's fixture FMUs."""
+import dataclasses
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy.ssp.ssd import read_ssd
+
+from cosim import Scenario, ScenarioError, run, ssp
+
+
+@pytest.fixture
+def loop(tmp_path, fmus):
+    """A closed loop with its reference held constant on the controller's inputs (no [reference]:
+    cosim.ssp carries FMUs, connections and values only)."""
+    text = f'''
+name = "held"
+duration = 0.01
+[[fmu]]
+name = "controller"
+path = "{fmus['cosim_fx_pcontrol'].name}"
+[fmu.parameters]
+kp = 0.5
+kff = 1.0
+mode = 2
+r = 10.0
+r_next = 10.0
+[[fmu]]
+name = "plant"
+path = "{fmus['cosim_fx_plant'].name}"
+[fmu.parameters]
+tau = 1e-3
+[[connection]]
+from = "plant.y"
+to = "controller.y"
+[[connection]]
+from = "controller.u"
+to = "plant.u"
+'''
+    path = tmp_path / "held.toml"
+    path.write_text(text)
+    return Scenario.load(path, build_dir=fmus["cosim_fx_plant"].parent)
+
+
+def write(sc, out):
+    return ssp.write_ssp(out, sc, {f.name: f.path for f in sc.fmus},
+                         [(c.source, c.target) for c in sc.connections],
+                         {f.name: dict(f.parameters) for f in sc.fmus})
+
+
+def test_package_validates_and_reads_back_as_the_jacobi_scenario(loop, tmp_path):
+    path = write(loop, tmp_path / "held.ssp")
+    ssd = read_ssd(str(path), validate=True)
+    assert [e.name for e in ssd.system.elements] == ["controller", "plant"]
+    with zipfile.ZipFile(path) as z:
+        assert sorted(n for n in z.namelist() if n.startswith("resources/")) == sorted(
+            f"resources/{f.path.name}" for f in loop.fmus)
+    back = ssp.load(path)
+    assert back.algorithm == "jacobi" and back.duration == loop.duration
+    assert back.step_size == loop.step_size and back.n_steps == 100
+    assert {f.name: f.parameters for f in back.fmus} == {f.name: f.parameters for f in loop.fmus}
+    assert isinstance(back.fmu("controller").parameters["mode"], int)
+    assert back.connections == loop.connections
+    a, b = run(back), run(dataclasses.replace(loop, algorithm="jacobi"))
+    assert np.array_equal(a.signals["plant.y"], b.signals["plant.y"])
+    assert b.signals["plant.y"][-1] > 1.0  # the loop moved
+
+
+def _rewrite_ssd(path, edit):
+    with zipfile.ZipFile(path) as z:
+        items = {n: z.read(n) for n in z.namelist()}
+    items["SystemStructure.ssd"] = edit(items["SystemStructure.ssd"].decode()).encode()
+    with zipfile.ZipFile(path, "w") as z:
+        for n, data in items.items():
+            z.writestr(n, data)
+
+
+@pytest.mark.parametrize("edit, says", [
+    (lambda s: s.replace('stepSize="0.0001"', ""), "stepSize"),
+    (lambda s: s.replace('endConnector="u"', ""), "SystemStructure.ssd"),
+    (lambda s: s.replace('name="controller.kp"', 'name="nothere.kp"'), "names no component"),
+])
+def test_a_bad_package_is_one_line_naming_it(loop, tmp_path, edit, says):
+    path = write(loop, tmp_path / "bad.ssp")
+    _rewrite_ssd(path, edit)
+    with pytest.raises(ScenarioError) as e:
+        ssp.load(path)
+    assert says in str(e.value) and str(path) in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+def test_not_a_package(tmp_path):
+    path = tmp_path / "x.ssp"
+    path.write_text("no zip")
+    with pytest.raises(ScenarioError, match="not a readable SSP package"):
+        ssp.load(path)

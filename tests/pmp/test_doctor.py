@@ -1,0 +1,52 @@
+"""`pmp doctor`: the environment a C host needs for the pythonfmu FMUs; its printed lines, set as
+they are, run PmpPlant.fmu in fmusim."""
+import os
+import shlex
+import subprocess
+import sys
+
+from pmp.cli import main
+from pmp.doctor import diagnose, find_libpython
+
+VARS = ("LD_PRELOAD", "PYTHONHOME", "PYTHONPATH")
+
+
+def _exports(text):
+    env = {}
+    for line in text.splitlines():
+        if line.startswith("export "):
+            key, value = line[len("export "):].split("=", 1)
+            env[key] = shlex.split(value)[0]
+    return env
+
+
+def test_printed_lines_run_the_plant_in_fmusim(fmusim, fmu_dir, tmp_path, capsys):
+    assert main(["doctor", "--env-only", "--host-tool", str(fmusim)]) == 0
+    lines = _exports(capsys.readouterr().out)
+    assert sorted(lines) == sorted(VARS)
+    env = {k: v for k, v in os.environ.items() if k not in VARS and not k.startswith("PYTHON")}
+    env.update(lines)
+    out = tmp_path / "plant.csv"
+    proc = subprocess.run([str(fmusim), "--interface-type", "cs", "--stop-time", "0.1",
+                           "--output-interval", "1e-4", "--output-file", str(out),
+                           str(fmu_dir / "PmpPlant.fmu")], env=env, capture_output=True,
+                          text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert len(out.read_text().splitlines()) == 1 + 1001  # header + t = 0 .. 0.1 s
+
+
+def test_report_names_this_python(capsys):
+    assert main(["doctor"]) == 0
+    out = capsys.readouterr().out
+    lib = find_libpython()
+    assert lib is not None and lib.is_file() and f"{sys.version_info[0]}.{sys.version_info[1]}" in lib.name
+    assert f"export LD_PRELOAD={lib}" in out
+    assert f"export PYTHONHOME={sys.base_prefix}" in out
+    assert "FAIL" not in out and out.count("ok ") >= 4
+
+
+def test_a_missing_host_tool_fails_the_check(capsys):
+    assert main(["doctor", "--host-tool", "no-such-fmi-tool"]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL host tool no-such-fmi-tool: not found" in out
+    assert not diagnose("no-such-fmi-tool").ok
