@@ -95,17 +95,18 @@ def rdi_step(b, a, rh, wh, r, r_next):
     n = len(rh)
     for i in range(n - 1, 0, -1):
         rh[i] = rh[i - 1]
-    if n > 0:
-        rh[0] = r
+    rh[0] = r  # n >= 1: the block has one sample of delay
     acc = r_next
     for i in range(1, n + 1):
         acc += a[i] * rh[i - 1]
     m = len(wh)
-    for j in range(2, n + 1):
-        acc -= b[j] * wh[j - 2]
+    if m > 0:  # (the guards spare the Python path an empty loop per sample)
+        for j in range(2, n + 1):
+            acc -= b[j] * wh[j - 2]
     w = acc / b[1]
-    for j in range(m - 1, 0, -1):
-        wh[j] = wh[j - 1]
+    if m > 1:
+        for j in range(m - 1, 0, -1):
+            wh[j] = wh[j - 1]
     if m > 0:
         wh[0] = w
     return w
