@@ -44,6 +44,16 @@ _INDEXED = re.compile(r"^(\w+)\[(\d+)\]$")
 
 def unsupported(sc):
     """None if the fast engine runs this scenario, else the reason (one line)."""
+    key = _structure(sc)
+    if key not in _why:
+        _why[key] = _unsupported(sc)
+    return _why[key]
+
+
+_why = {}
+
+
+def _unsupported(sc):
     for f in sc.fmus:
         name = f.model.model_name
         if name not in INPUTS:
@@ -67,17 +77,23 @@ def unsupported(sc):
 _plans = {}
 
 
-def plan_of(sc):
-    """cosim.Plan of the scenario, memoised on what it depends on: the structure and the values
-    of unconnected inputs (a sweep's variants differ only in parameter values)."""
+def _structure(sc):
+    """What a scenario's plan and the engine's support depend on: its structure, the values of
+    unconnected inputs and the DAQ's file (a sweep's variants differ in other values only)."""
     inputs = {f.name: tuple(sorted((k, v) for k, v in f.parameters.items()
                                    if k in f.model.variables
                                    and f.model.variables[k].causality == "input"))
               for f in sc.fmus}
-    key = (sc.source, sc.text, sc.record, sc.expect, sc.algorithm, sc.connections,
-           sc.reference and (sc.reference.name, sc.reference.targets, sc.reference.ahead),
-           tuple((f.name, str(f.path), f.timing, tuple(sorted(f.output_timing.items())),
-                  inputs[f.name]) for f in sc.fmus))
+    return (sc.source, sc.text, sc.record, sc.expect, sc.algorithm, sc.connections, sc.step_size,
+            sc.reference and (sc.reference.name, sc.reference.targets, sc.reference.ahead),
+            tuple((f.name, str(f.path), f.model.model_name, f.timing,
+                   tuple(sorted(f.output_timing.items())), inputs[f.name],
+                   str(f.parameters.get("file", ""))) for f in sc.fmus))
+
+
+def plan_of(sc):
+    """cosim.Plan of the scenario, memoised on _structure (a sweep's variants share it)."""
+    key = _structure(sc)
     if key not in _plans:
         if len(_plans) > 64:
             _plans.clear()
@@ -85,20 +101,34 @@ def plan_of(sc):
     return _plans[key]
 
 
+_TYPES = {"Integer": int, "String": str, "Boolean": bool}
+
+
+def _parameters(model):
+    """[(name, type)] of the model description's parameters, once per model."""
+    key = id(model)
+    if key not in _params_of or _params_of[key][0] is not model:
+        _params_of[key] = (model, [(v.name, _TYPES.get(v.type, float), v.start)
+                                   for v in model.variables.values()
+                                   if v.causality == "parameter"])
+    return _params_of[key][1]
+
+
+_params_of = {}
+
+
 def _values(f):
     """The FMU's parameter values: the scenario's, else the model description's start values;
     indexed names (pi_r[1] ...) become lists, as the FMU scripts pass them."""
     out, lists = {}, {}
-    for v in f.model.variables.values():
-        if v.causality != "parameter":
-            continue
-        value = f.parameters.get(v.name, v.start)
-        value = {"Integer": int, "String": str, "Boolean": bool}.get(v.type, float)(value)
-        m = _INDEXED.match(v.name)
+    given = f.parameters
+    for name, typ, start in _parameters(f.model):
+        value = typ(given.get(name, start))
+        m = _INDEXED.match(name) if "[" in name else None
         if m:
             lists.setdefault(m.group(1), {})[int(m.group(2))] = value
         else:
-            out[v.name] = value
+            out[name] = value
     out.update({k: [d[i] for i in sorted(d)] for k, d in lists.items()})
     return out
 
@@ -221,12 +251,27 @@ def col_node(plan, name):
     return next(i for i, nd in enumerate(plan.nodes) if nd.col == col)
 
 
+def _reference(signal, n, h, duration):
+    """Reference.sample, memoised for hashable references (a sweep samples the same one)."""
+    try:
+        return _reference_cached(signal, n, h, duration)
+    except TypeError:  # unhashable (a CSV trajectory's arrays)
+        return signal.sample(n, h, duration)
+
+
+@functools.lru_cache(maxsize=32)
+def _reference_cached(signal, n, h, duration):
+    r = np.asarray(signal.sample(n, h, duration), dtype=float)
+    r.flags.writeable = False
+    return r
+
+
 def _fill(buf, sc, plan):
     """Reference, r[k+1] and constant columns, as the master fills them."""
     N = sc.n_steps
     r = None
     if sc.reference is not None:
-        r = sc.reference.signal.sample(N + 1, sc.step_size, sc.duration)
+        r = _reference(sc.reference.signal, N + 1, sc.step_size, sc.duration)
         if not np.all(np.isfinite(r)):
             bad = int(np.argmax(~np.isfinite(r)))
             raise ValueError(f"{sc.source}: reference: not finite at t = {bad * sc.step_size:g} s")

@@ -14,7 +14,9 @@ whatever the number of workers or the order they finish in (only the wall time d
 """
 from __future__ import annotations
 
+import contextlib
 import itertools
+import logging
 import math
 import re
 import time
@@ -193,6 +195,22 @@ def run_one(sc, run, engine, metrics):
 def run_batch(sc, runs, engine, metrics):
     """Several runs in one task (fewer scheduler round trips for millisecond runs)."""
     return [run_one(sc, r, engine, metrics) for r in runs]
+
+
+@contextlib.contextmanager
+def client(workers=None, scheduler=None):
+    """A Dask client: the given scheduler address, or a LocalCluster of `workers` processes (one
+    thread each: numba and the FMUs hold the GIL; the nanny gives each one BLAS thread)."""
+    from dask.distributed import Client, LocalCluster  # why: dask loads only where sweeps run
+    if scheduler:
+        with Client(scheduler, timeout="10s") as c:
+            yield c
+        return
+    kw = {"n_workers": workers} if workers else {}
+    with LocalCluster(threads_per_worker=1, processes=True, dashboard_address=None,
+                      worker_dashboard_address=None, silence_logs=logging.ERROR, **kw) as lc, \
+            Client(lc) as c:
+        yield c
 
 
 def batches(runs, workers, max_size=25):

@@ -14,7 +14,6 @@ heatmap_<metric>.png. Ctrl-C or SIGTERM keeps the rows so far as runs.incomplete
 from __future__ import annotations
 
 import contextlib
-import logging
 import signal
 import sys
 import time
@@ -81,22 +80,6 @@ class Bar:
 
 
 @contextlib.contextmanager
-def _client(workers=None, scheduler=None):
-    """A Dask client: the given scheduler, or a LocalCluster of processes (one thread each:
-    numba and the FMUs hold the GIL)."""
-    from dask.distributed import Client, LocalCluster  # why: dask loads only for a sweep
-    if scheduler:
-        with Client(scheduler, timeout="10s") as c:
-            yield c
-        return
-    kw = {"n_workers": workers} if workers else {}
-    with LocalCluster(threads_per_worker=1, processes=True, dashboard_address=None,
-                      worker_dashboard_address=None, silence_logs=logging.ERROR, **kw) as lc, \
-            Client(lc) as c:
-        yield c
-
-
-@contextlib.contextmanager
 def _sigterm_as_interrupt():
     """SIGTERM ends the sweep like Ctrl-C: rows so far are kept, marked incomplete."""
     def handler(signum, frame):
@@ -133,7 +116,7 @@ def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", met
     t0 = time.perf_counter()
     with _sigterm_as_interrupt():
         try:
-            with _client(workers, scheduler) as client:
+            with sw.client(workers, scheduler) as client:
                 meta["workers"] = len(client.scheduler_info().get("workers", {}))
                 rows, complete, reason = sw.execute(
                     client, sc, runs, engine, metrics,
