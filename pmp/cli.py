@@ -8,9 +8,12 @@
     pmp identify DATA [-o FILE]    parameters from recorded data
     pmp pipeline [-o DIR]          record, identify, build the controllers, compare
     pmp sweep SCENARIO [-o DIR]    grid and Monte Carlo runs of a scenario (Dask)
+    pmp export SCENARIO -o FILE    the closed loop as one FMU or an SSP package
+    pmp doctor | info FMU          the host environment; an FMU's variables
+    pmp rig serve | describe       the rig as a DCP 1.0 slave
 
 -o/--out is the output FOLDER of the commands that write a set of files (build, run, compare,
-pipeline, sweep) and the output FILE of those that write one file (tune, identify).
+pipeline, sweep) and the output FILE of those that write one file (tune, identify, export).
 FMUs are built, when missing or older than their sources, into $PMP_BUILD_DIR, else
 ~/.cache/pmp-cosim/fmus-<version>-<digest> (never the current folder); a command builds only
 the FMUs it runs.
