@@ -3,7 +3,8 @@
 No equation is written here. Each kernel is the core's own function object rebuilt with
 `types.FunctionType(f.__code__, globals, ...)`, where `globals` is the function's module namespace
 with every other kernel it calls replaced by that kernel's compiled dispatcher, and then given to
-`numba.njit(inline="always")` (numba resolves a function's globals from `func.__globals__`). The kernels are
+`numba.njit` (numba resolves a function's globals from `func.__globals__`), inlined into its callers
+except the float-only Bouc-Wen increments (CALLED). The kernels are
 rebuilt in dependency order (a callee before its callers), found from the names each function's
 code reads.
 
@@ -32,6 +33,13 @@ KERNELS = {
     controllers: ("pid_step", "mrac_step", "rdi_step", "controller_step"),
     plant: ("plant_step", "plant_measure"),
 }
+
+# Kernels compiled as ordinary calls; every other one is inlined into its callers at numba's IR
+# level (inline="always"), so that a compiled loop pays no call and no reference counting of its
+# array arguments per kernel and sample (measured on a closed loop: 270 -> 190 ns a step). These
+# two take floats only (no reference counting), and inlining them at each of their call sites
+# multiplies the IR: a closed loop then compiles in 18 s instead of 5 s.
+CALLED = ("bw_increment", "bw_increment_n")
 
 
 def originals():
@@ -76,9 +84,8 @@ def compiled():
     functions = originals()
     done = {}
     for name in dependency_order(functions):
-        # inline="always": numba inlines each kernel into its callers at the IR level, so a
-        # compiled loop pays no call (and no array reference counting) per kernel and sample
-        done[name] = numba.njit(inline="always")(rebuild(functions[name], done))
+        inline = "never" if name in CALLED else "always"
+        done[name] = numba.njit(inline=inline)(rebuild(functions[name], done))
     return types.SimpleNamespace(names=tuple(done), **done)
 
 
