@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 from fmpy.ssp.ssd import read_ssd
 
+from tests.cosim.fixtures.cosim_fixtures import loop_text
+
 from cosim import Scenario, ScenarioError, run, ssp
 
 
@@ -14,33 +16,12 @@ from cosim import Scenario, ScenarioError, run, ssp
 def loop(tmp_path, fmus):
     """A closed loop with its reference held constant on the controller's inputs (no [reference]:
     cosim.ssp carries FMUs, connections and values only)."""
-    text = f'''
-name = "held"
-duration = 0.01
-[[fmu]]
-name = "controller"
-path = "{fmus['cosim_fx_pcontrol'].name}"
-[fmu.parameters]
-kp = 0.5
-kff = 1.0
-mode = 2
-r = 10.0
-r_next = 10.0
-[[fmu]]
-name = "plant"
-path = "{fmus['cosim_fx_plant'].name}"
-[fmu.parameters]
-tau = 1e-3
-[[connection]]
-from = "plant.y"
-to = "controller.y"
-[[connection]]
-from = "controller.u"
-to = "plant.u"
-'''
+    text = loop_text(duration=0.01).split("[reference]")[0]  # inputs r, r_next held
     path = tmp_path / "held.toml"
     path.write_text(text)
-    return Scenario.load(path, build_dir=fmus["cosim_fx_plant"].parent)
+    sc = Scenario.load(path, build_dir=fmus["cosim_fx_plant"].parent)
+    return sc.with_parameters({"controller.r": 10.0, "controller.r_next": 10.0,
+                               "controller.mode": 2})
 
 
 def write(sc, out):
