@@ -69,7 +69,7 @@ def bw_increment(H, dv, alpha, beta, gamma):
         x = -dv
         sa = -alpha
     else:
-        return H
+        return H if dv == 0.0 else dv  # dv is NaN: H becomes NaN, as the recursion makes it
     g = gamma if H > 0.0 or (H == 0.0 and sa > 0.0) else -gamma
     if dv < 0.0:
         g = -g

@@ -105,6 +105,7 @@ def test_exact_step_is_stable_for_huge_increments():
         for dv in (150.0, -150.0, 1e6, -1e6, 1e300):
             H = bw_increment(H0, dv, *BW)
             assert math.isfinite(H) and abs(H) <= bound * (1 + 1e-12), (H0, dv, H)
+    assert math.isnan(bw_increment(0.2, math.nan, *BW))  # a NaN input is not swallowed
     # after a huge increment H sits at its limit H* = alpha/(beta*s + gamma*sigma)
     assert abs(bw_increment(0.0, 1e6, *BW) - BW[0] / (BW[1] - BW[2])) < 1e-15
 
