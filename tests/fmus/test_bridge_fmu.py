@@ -27,16 +27,18 @@ def test_bridge_fmu_validates_and_has_the_plant_interface(fmu_dir):
     assert {"resources/pmp_dcp/pdu.py", "resources/pmp_dcp/master.py", "resources/pmp_bridge_fmu.py"} <= names
 
 
-def test_bridge_without_a_rig_fails_its_initialisation_with_the_address(fmu_dir, open_fmu):
+def test_bridge_without_a_rig_fails_its_initialisation_with_the_address(fmu_dir, tmp_path):
+    # through the master, which calls an instance nothing more after fmi2Fatal (pythonfmu's status
+    # for the failed initialisation): freeing it again would corrupt the process
     import socket
+    from cosim import Scenario, run
+    from cosim.errors import FMUError
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]   # bound, never answering: a timeout
-        f = open_fmu(fmu_dir / "PmpBridge.fmu")
-        f.s.setupExperiment(startTime=0.0)
-        f.s.enterInitializationMode()
-        f.set(port=port, timeout_ms=100)
-        with pytest.raises(Exception):
-            f.s.exitInitializationMode()
-    said = " ".join(m for _, m in f.messages)
-    assert f"rig at 127.0.0.1:{port}: timeout: no reply within 100 ms while waiting for STC_register" in said
+        f = tmp_path / "norig.toml"
+        f.write_text(f'duration = 0.001\n[[fmu]]\nname = "plant"\npath = "PmpBridge.fmu"\n'
+                     f'[fmu.parameters]\nport = {port}\ntimeout_ms = 100\n')
+        with pytest.raises(FMUError) as info:
+            run(Scenario.load(f, build_dir=fmu_dir), progress=False)
+    assert f"rig at 127.0.0.1:{port}: timeout: no reply within 100 ms while waiting for STC_register" in str(info.value)
