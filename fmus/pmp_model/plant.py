@@ -175,6 +175,11 @@ class RBWPlant:
         self._noise = None
         self._y = self._measure()
 
+    def kernel_arguments(self):
+        """plant_step's arguments before u (plant_measure takes z, s, p of them): the blocks' own
+        state lists, the very ones this plant steps (copy them to start a run elsewhere)."""
+        return self._args
+
     @property
     def k(self):
         """Sample index of the present output."""
