@@ -17,6 +17,7 @@ from fmus.pmp_model.files import atomic_open, check_output_dir
 from pmp.experiments import (CONTROLLERS, FIG15, FMUS, FREQUENCIES, ROBUSTNESS, WAVES,
                              fig15_file, robustness_file, table1_file, tracking_file)
 from pmp.figures import LABELS, NAMES as FIGURE_NAMES, figures
+from pmp.sweep import MC_NAMES, MonteCarlo
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 PAPER_TABLES = SCENARIOS / "paper-tables.csv"  # the paper's Tables 1-3
@@ -49,6 +50,7 @@ class Comparison:
         self.progress = progress
         self.rows = []
         self.recordings = {}
+        self.monte_carlo = None  # pmp.sweep.MonteCarlo: the robustness study, when compare runs it
 
     def _run(self, rel, overrides=None, controller=None):
         sc = Scenario.load(self.scenarios / rel, build_dir=self.build_dir)
@@ -150,6 +152,8 @@ class Comparison:
                     f"{by[c]['max_error_percent']:.2f}/{by[c]['rms_error_um']:.4f}".ljust(15)
                     for c in CONTROLLERS if c in by))
             out.append("")
+        if self.monte_carlo is not None:
+            out.append(self.monte_carlo.table_text())
         return "\n".join(out)
 
     def as_json(self):
@@ -159,7 +163,10 @@ class Comparison:
             p = paper.get((r["table"], r["frequency_hz"], r["method"])) if isinstance(r["table"], int) else None
             rows.append({**r, "paper_max_error_percent": p[0] if p else None,
                          "paper_rms_error_um": p[1] if p else None})
-        return json.dumps({"rows": rows}, indent=2)
+        doc = {"rows": rows}
+        if self.monte_carlo is not None:
+            doc["monte_carlo"] = self.monte_carlo.as_dict()
+        return json.dumps(doc, indent=2)
 
     def write_csv(self, path):
         path = Path(path)
@@ -180,9 +187,11 @@ def compare(build_dir=None, out_dir="results", as_json=False, parameters=None,
     """Run the whole comparison; print the tables (or JSON); write CSV and figures to out_dir.
     The output folder is checked before anything runs; only the FMUs the experiments run are
     built (into the default build folder unless build_dir is given)."""
-    check_output_dir(out_dir, RESULT_NAMES)
+    check_output_dir(out_dir, RESULT_NAMES + MC_NAMES)
     build_dir = ensure_fmus(FMUS, build_dir)
     cmp = Comparison(build_dir, scenarios, parameters).run_all()
+    print("running the Monte Carlo robustness study (fast engine, Dask) ...", file=sys.stderr)
+    cmp.monte_carlo = MonteCarlo(build_dir)
     report(cmp, out_dir, as_json, stream)
     return cmp
 
@@ -193,6 +202,8 @@ def report(cmp, out_dir, as_json=False, stream=None, also_written=()):
     stream = stream or sys.stdout
     out = Path(out_dir)
     written = [*also_written, cmp.write_csv(out / "comparison.csv"), *cmp.figures(out)]
+    if cmp.monte_carlo is not None:
+        written += cmp.monte_carlo.write(out)
     print(cmp.as_json() if as_json else cmp.table_text(), file=stream)
     print("written: " + ", ".join(str(p) for p in written),
           file=sys.stderr if as_json else stream)

@@ -24,8 +24,10 @@ import numpy as np
 from cosim import Scenario
 from cosim.cli import default_build_dir
 from cosim.errors import ScenarioError
+from engine import montecarlo
 from engine import sweep as sw
 from engine import table
+from fmus.pmp_model import MODE_LABELS as LABELS
 from fmus.pmp_model.files import atomic_open, check_output_dir
 
 
@@ -207,3 +209,61 @@ def handle_sweep(args):
         print(f"pmp sweep: {args.scheduler or 'local cluster'}: {e}", file=sys.stderr)
         return 2
     return 0 if meta["complete"] else 130
+
+
+# ---- the Monte Carlo robustness study of `pmp compare` (engine/montecarlo.py) -----------------
+MC_STUDY = Path(__file__).resolve().parents[1] / "scenarios" / "robustness" / "monte_carlo.toml"
+MC_NAMES = ("monte_carlo.csv", "fig16_monte_carlo.png")
+
+
+class MonteCarlo:
+    """The study's rows (plant, controller, frequency, RMS, MAX, error) and its summary."""
+
+    def __init__(self, build_dir=None, study=MC_STUDY, workers=None):
+        self.rows, self.study = montecarlo.run_study(study, build_dir, workers)
+        self.summary = montecarlo.summary(self.rows, self.study)
+
+    def table_text(self):
+        s = self.study
+        out = [f"Beyond the paper: Monte Carlo over {s['plants']} plants (+-{100 * s['spread']:g} % "
+               f"on {', '.join(v.split('.')[-1] for v in s['vary'])}; {1000 * s['noise_std']:g} nm "
+               "noise) -- RMS error (um): median [5 %, 95 %] max"]
+        for f in s["frequencies"]:
+            out.append(f"{f:>3} Hz sine")
+            for r in (x for x in self.summary if x["frequency_hz"] == f):
+                out.append(f"  {LABELS.get(r['controller'], r['controller']):10s} "
+                           f"{r['median']:.4f} [{r['q05']:.4f}, {r['q95']:.4f}] {r['max']:.4f}"
+                           + (f"  ({r['failed']} failed)" if r["failed"] else ""))
+        return "\n".join(out) + "\n"
+
+    def as_dict(self):
+        return {"study": str(self.study["path"]), "plants": self.study["plants"],
+                "summary": self.summary}
+
+    def write(self, out_dir):
+        """monte_carlo.csv (one row per plant, controller and frequency) and the figure."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        csv_path = out / MC_NAMES[0]
+        with atomic_open(csv_path, "w", encoding="utf-8", newline="") as fh:
+            fh.write(table._csv_text(self.rows, list(self.rows[0]) if self.rows else ["plant"]))
+        return [csv_path, self.figure(out / MC_NAMES[1])]
+
+    def figure(self, path):
+        """Box plots of each controller's RMS error per frequency (whiskers 5-95 %)."""
+        import matplotlib  # why: figures only (and a headless backend before pyplot loads)
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt  # why: after the backend is chosen
+        s = self.study
+        fig, axes = plt.subplots(1, len(s["frequencies"]), figsize=(5.2 * len(s["frequencies"]), 4))
+        for ax, f in zip(np.atleast_1d(axes), s["frequencies"]):
+            data = [[r["rms_um"] for r in self.rows if r["controller"] == c
+                     and r["frequency_hz"] == f and not r["error"]] for c in s["controllers"]]
+            ax.boxplot(data, whis=(5, 95), showfliers=False)
+            ax.set_xticks(range(1, len(data) + 1),
+                          [LABELS.get(c, c) for c in s["controllers"]], rotation=30, fontsize=8)
+            ax.set_yscale("log")
+            ax.set_ylabel("RMS error [µm]")
+            ax.set_title(f"{f} Hz sine, {s['plants']} plants", fontsize=9)
+        fig.suptitle("Robustness: RMS error over plants within ±10 % of nominal")
+        return _save(fig, path, plt)

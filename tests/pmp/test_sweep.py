@@ -154,3 +154,29 @@ def test_cli_errors_are_one_line_and_exit_2(tmp_path, capsys):
         assert args.func(args) == 2
         err = capsys.readouterr().err
         assert err.startswith("pmp sweep: ") and err.count("\n") == 1 and said in err, err
+
+
+def test_monte_carlo_study_same_plants_for_every_controller(fmu_dir, tmp_path):
+    from engine import montecarlo
+    from pmp.sweep import MC_STUDY, MonteCarlo
+    study = tmp_path / "mc.toml"
+    study.write_text(MC_STUDY.read_text().replace("plants = 1000", "plants = 4").replace(
+        '["icc", "ibw_pid", "ipi_pid", "ibw_mrac", "rdi_pid", "rdi_mrac"]', '["icc", "rdi_pid"]')
+        .replace('"../tracking/', f'"{SCENARIOS / "tracking"}/'))
+    mc = MonteCarlo(fmu_dir, study, workers=1)
+    assert len(mc.rows) == 4 * 2 * 2 and not any(r["error"] for r in mc.rows)
+    s = {(r["controller"], r["frequency_hz"]): r for r in mc.summary}
+    assert s[("rdi_pid", 100)]["median"] < s[("icc", 100)]["median"]  # feedback helps off-nominal
+    assert s[("icc", 10)]["q05"] <= s[("icc", 10)]["median"] <= s[("icc", 10)]["q95"]
+    # plant i is the same plant under every controller: its draws come from run index i only
+    sc = Scenario.load(SCENARIO, build_dir=fmu_dir)
+    runs = sw.plan(sc, (), 4, sw.spread(sc, montecarlo.load_study(study)["vary"], 0.1), 2021)
+    assert len({r.values["plant.noise_seed"] for r in runs}) == 4
+    assert all(0.9 * 1.0988 <= r.values["plant.d"] <= 1.1 * 1.0988 for r in runs)
+    paths = mc.write(tmp_path / "out")
+    assert paths[0].read_text().count("\n") == 17 and paths[1].stat().st_size > 1000
+    assert "Monte Carlo over 4 plants" in mc.table_text()
+    with pytest.raises(ValueError, match="monte_carlo.plants"):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(study.read_text().replace("plants = 4", "plants = 0"))
+        montecarlo.load_study(bad)

@@ -1,0 +1,109 @@
+"""The fast engine against the FMU master and the core's Python loop, and a sweep on 1 and 2
+Dask workers: ratios measured side by side in one run (docs/scale.md).
+
+    .venv/bin/python benchmarks/bench_engine.py [--duration 2] [--repeat 3] [--runs 1000]
+                                                [--skip-sweep]
+
+1. One core, tracking/sine_100hz_ibw_mrac.toml with its duration replaced by --duration (so the
+   timing is stable): steps/s and real-time factor of
+   - the fast engine, every signal recorded (record="all") and metrics only (record="metrics"):
+     the compiled loop alone (metadata real_time_factor) and the whole call (build + loop +
+     recording);
+   - the FMU master (cosim.run: its stepping loop, metadata real_time_factor, and the whole run);
+   - simulate_closed_loop (the core's Python loop over the same plant and controller).
+   CPU time of this process (time.process_time) as well as wall time: the machine may be shared.
+2. A --runs sweep of the same scenario (Monte Carlo on plant.d, seed 1, the fast engine, metrics
+   only) on a LocalCluster with 1 and with 2 workers: wall time and the speed-up (cluster start
+   excluded; each cluster warms up on a few runs first, so numba's cached loop is loaded).
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cosim import Scenario, run
+from engine import fast
+from engine import sweep as sw
+from fmus.build import ensure_fmus
+from fmus.pmp_model import Controller, RBWPlant, simulate_closed_loop
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = ROOT / "scenarios" / "tracking" / "sine_100hz_ibw_mrac.toml"
+
+
+def best(f, repeat):
+    """(wall, cpu) of the fastest of `repeat` calls, and f's last result."""
+    out, walls, cpus = None, [], []
+    for _ in range(repeat):
+        w, c = time.perf_counter(), time.process_time()
+        out = f()
+        walls.append(time.perf_counter() - w)
+        cpus.append(time.process_time() - c)
+    return min(walls), min(cpus), out
+
+
+def core_loop(sc):
+    """simulate_closed_loop on the scenario's plant and controller (their FMU parameters)."""
+    c = Controller.from_parameters(**fast._values(sc.fmu("controller")))
+    p = RBWPlant.from_parameters(**fast._values(sc.fmu("plant")))
+    r = sc.reference.signal.sample(sc.n_steps + 1, sc.step_size, sc.duration)
+    return simulate_closed_loop(p, c, r[:-1], r[1:])
+
+
+def one_core(sc, repeat):
+    sim, n = sc.duration, sc.n_steps
+    rows = []
+    fast.run(sc)  # compile (or load the cached loop) outside the timing
+    for label, f in (("fast engine, all signals", lambda: fast.run(sc)),
+                     ("fast engine, metrics only", lambda: fast.run(sc, record="metrics")),
+                     ("FMU master (cosim.run)", lambda: run(sc, progress=False)),
+                     ("simulate_closed_loop", lambda: core_loop(sc))):
+        wall, cpu, res = best(f, repeat if "master" not in label else max(1, repeat // 2))
+        loop_rt = res.metadata.get("real_time_factor") if hasattr(res, "metadata") else None
+        rows.append((label, n / wall, sim / wall, sim / cpu, loop_rt))
+    print(f"1. one core: {SCENARIO.relative_to(ROOT)}, {sim:g} s = {n} steps, best of {repeat}")
+    print(f"   {'':28s} {'steps/s':>12s} {'RT (wall)':>10s} {'RT (cpu)':>10s} {'RT loop':>10s}")
+    for label, sps, rt, rtc, lrt in rows:
+        print(f"   {label:28s} {sps:12.4g} {rt:9.4g}x {rtc:9.4g}x "
+              + (f"{lrt:9.4g}x" if lrt else f"{'':>10s}"))
+    fmu, core = rows[2][2], rows[3][2]
+    for label, _, rt, _, lrt in rows[:2]:
+        print(f"   {label}: {rt / fmu:.4g}x the FMU master, {rt / core:.4g}x simulate_closed_loop "
+              f"(whole call); loop alone {lrt:.4g}x real time")
+
+
+def sweep_speedup(runs, repeat_warm=8):
+    sc = Scenario.load(SCENARIO, build_dir=ensure_fmus(("PmpPlant", "PmpController")))
+    plan = sw.plan(sc, (), runs, [sw.parse_vary("plant.d=normal(1.0988,0.02)")], seed=1)
+    times = {}
+    for workers in (1, 2):
+        with sw.client(workers) as c:
+            sw.execute(c, sc, plan[:repeat_warm * workers], "fast")  # warm: load numba's cache
+            t = time.perf_counter()
+            rows, complete, _ = sw.execute(c, sc, plan, "fast")
+            times[workers] = time.perf_counter() - t
+            assert complete and not any(r["error"] for r in rows), rows[0]["error"]
+    print(f"2. a {runs}-run sweep of {SCENARIO.name} (fast engine, metrics only) on a LocalCluster")
+    for w, t in times.items():
+        print(f"   {w} worker(s): {t:7.2f} s  ({runs / t:7.1f} runs/s)")
+    print(f"   speed-up 1 -> 2 workers: {times[1] / times[2]:.2f}x")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds (default 2)")
+    ap.add_argument("--repeat", type=int, default=3, help="best of N (default 3)")
+    ap.add_argument("--runs", type=int, default=1000, help="sweep size (default 1000)")
+    ap.add_argument("--skip-sweep", action="store_true", help="only the one-core figures")
+    a = ap.parse_args(argv)
+    sc = Scenario.load(SCENARIO, build_dir=ensure_fmus(("PmpPlant", "PmpController")))
+    one_core(sc.with_duration(a.duration), a.repeat)
+    if not a.skip_sweep:
+        sweep_speedup(a.runs)
+
+
+if __name__ == "__main__":
+    main()
