@@ -101,9 +101,9 @@ def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", met
           out_dir="sweep", workers=None, scheduler=None, build_dir=None, progress=None,
           stream=sys.stdout):
     """Plan, run and write a sweep; returns (rows, meta, paths)."""
-    sc = Scenario.load(scenario, build_dir=default_build_dir(build_dir))
     grids = [g if isinstance(g, sw.Grid) else sw.parse_grid(g) for g in grids]
     vary = [v if isinstance(v, sw.Vary) else sw.parse_vary(v) for v in vary]
+    sc = Scenario.load(scenario, build_dir=default_build_dir(build_dir))
     metrics = tuple(metrics or sw.DEFAULT_METRICS)
     if not sc.expect:
         raise ValueError(f"{scenario}: no [expect]: a sweep reports the metrics of its [expect]")

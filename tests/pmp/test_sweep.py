@@ -142,7 +142,7 @@ def test_sweep_on_a_scheduler_with_two_worker_processes_gives_the_local_table(
     assert len(_table(paths["parquet"])) == 6
 
 
-def test_cli_errors_are_one_line_and_exit_2(tmp_path, capsys):
+def test_cli_errors_are_one_line_and_exit_2(fmu_dir, tmp_path, capsys):
     import argparse
     from pmp.sweep import add_sweep_parser
     parser = argparse.ArgumentParser(prog="pmp")
@@ -150,7 +150,8 @@ def test_cli_errors_are_one_line_and_exit_2(tmp_path, capsys):
     for argv, said in (([str(SCENARIO), "--grid", "plant.d=1:2"], "--grid 'plant.d=1:2'"),
                        ([str(SCENARIO), "--vary", "plant.d=uniform(1,2)"], "--monte-carlo"),
                        ([str(tmp_path / "none.toml")], "none.toml")):
-        args = parser.parse_args(["sweep", *argv, "-o", str(tmp_path / "out"), "-q"])
+        args = parser.parse_args(["sweep", *argv, "-o", str(tmp_path / "out"), "-q",
+                                  "--build-dir", str(fmu_dir)])
         assert args.func(args) == 2
         err = capsys.readouterr().err
         assert err.startswith("pmp sweep: ") and err.count("\n") == 1 and said in err, err
