@@ -338,6 +338,7 @@ def run(sc, record="all", progress=None, **_):
     started = time.perf_counter()
     loop, args, buf, plan, rec_sc = build(sc, record)
     N, k = sc.n_steps, 0
+    loop(buf, 0, 0, *args)  # compile (or load) for these argument types outside the timing
     t0 = time.perf_counter()
     stopped = None
     try:
