@@ -104,9 +104,8 @@ def load_config(path=None):
         raise ValueError(f"{path}: rig.host and rig.log_dir are strings")
     if cfg.log_dir and not Path(cfg.log_dir).is_absolute():
         cfg.log_dir = str(p.parent / cfg.log_dir)
-    for key in ("file",):
-        if isinstance(cfg.replay.get(key), str) and not Path(cfg.replay[key]).is_absolute():
-            cfg.replay[key] = str(p.parent / cfg.replay[key])
+    if isinstance(cfg.replay.get("file"), str) and not Path(cfg.replay["file"]).is_absolute():
+        cfg.replay["file"] = str(p.parent / cfg.replay["file"])
     return cfg
 
 
@@ -148,9 +147,8 @@ def rig_options(args, cfg):
     if getattr(args, "parameters", None):
         cfg.sim.update(plant_table(args.parameters))
     overrides = parse_set(getattr(args, "set", None))
-    target = {"sim": cfg.sim, "replay": cfg.replay, "nidaqmx": cfg.nidaqmx}[cfg.backend] \
-        if cfg.backend in BACKENDS else cfg.sim
-    target.update(overrides)
+    # --set goes to the chosen backend's table (an unknown backend is reported by check())
+    {"replay": cfg.replay, "nidaqmx": cfg.nidaqmx}.get(cfg.backend, cfg.sim).update(overrides)
     if cfg.source == "<defaults>":
         cfg.source = "command line"
     return cfg.check()

@@ -155,7 +155,7 @@ class Slave:
 
     def _malformed(self, out, exc, addr):
         if exc.code is None or exc.seq is None or (self.state != P.ALIVE and addr != self.master):
-            self.counters.drop(str(exc).split(" of ")[0] if " of " in str(exc) else "malformed")
+            self.counters.drop("empty datagram" if exc.type_id is None else f"malformed {P.pdu_name(exc.type_id)}")
             return out
         if self.state != P.ALIVE:
             if exc.seq != (self.seq + 1) & 0xFFFF:
