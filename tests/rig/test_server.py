@@ -1,6 +1,7 @@
 """`pmp rig serve` as a process on 127.0.0.1, driven by the project's DCP master: exactness,
 limits, the watchdog, one master, bad PDUs, restarts (docs/rig.md, "Safety")."""
 import math
+from pathlib import Path
 import re
 import socket
 import time
@@ -214,3 +215,16 @@ def test_replay_backend_streams_the_recording(rig_server, tmp_path):
     ys = [m.step(5.0) for _ in range(60)]
     m.stop()
     assert y0 == y[0] and ys[:49] == list(y[1:]) and ys[49:] == [y[-1]] * 11
+
+
+def test_parameters_file_sets_the_sim_plant(rig_server):
+    from rig.config import plant_table
+    ident = Path(__file__).resolve().parents[2] / "scenarios" / "identified.toml"
+    rig = rig_server("--parameters", str(ident), "--set", "noise_std=0.02")
+    m = master(rig.port)
+    m.start()
+    u = [5.0 * k for k in range(20)]
+    ys = [m.step(uk) for uk in u]
+    m.stop()
+    params = {**plant_table(ident), "noise_std": 0.02}
+    assert np.array_equal(ys, core_run(u, **params)[1]) and not np.array_equal(ys, core_run(u, noise_std=0.02)[1])
