@@ -88,8 +88,9 @@ def _tuning_inputs(ident):
 
 
 def check_outputs(out_dir):
+    """The pipeline's folder and its recordings/ folder (made if missing, not a file), before work."""
     out = Path(out_dir)
-    check_output_dir(out, ("params.toml", "gains.toml", "recordings", *RESULT_NAMES))
+    check_output_dir(out, ("params.toml", "gains.toml", *RESULT_NAMES))
     check_output_dir(out / "recordings", tuple(f"{n}.csv" for n in EXCITATIONS))
 
 

@@ -14,6 +14,7 @@ from pmp import cli, paper
 from pmp.cli import main, make_parser
 from pmp.experiments import FREQUENCIES
 from pmp.paper import Comparison, report
+from pmp.pipeline import check_outputs
 
 REPO = Path(__file__).resolve().parents[2]
 PLANT_ONLY = '''name = "plant_only"
@@ -61,6 +62,20 @@ def test_bad_output_folder_is_one_line_exit_2_before_any_run(command, bad_output
     for case, (out, said) in bad_outputs.items():
         assert main([command, "-o", str(out)]) == 2, case
         assert said in _one_error_line(capsys, command), case
+
+
+def test_pipeline_accepts_its_own_output_folder_again(tmp_path):
+    # a second `pmp pipeline -o SAME` must pass the check: recordings/ is a folder there
+    (tmp_path / "recordings").mkdir()
+    (tmp_path / "recordings" / "sine_1hz.csv").write_text("t,u,y\n")
+    (tmp_path / "comparison.csv").write_text("x\n")
+    check_outputs(tmp_path)
+    (tmp_path / "recordings" / "sweep_1_100hz.csv").mkdir()
+    with pytest.raises(ValueError, match="sweep_1_100hz.csv: is a folder"):
+        check_outputs(tmp_path)
+    (tmp_path / "x").write_text("")
+    with pytest.raises(ValueError, match="is a file"):
+        check_outputs(tmp_path / "x")
 
 
 def test_run_and_identify_check_their_output_first(fmu_dir, bad_outputs, tmp_path, capsys,
