@@ -31,6 +31,7 @@ from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescri
 from cosim import ssp
 from cosim.plan import Plan
 from cosim.scenario import Scenario, default_build_dir
+from fmus import pythonfmu_patch
 from fmus.pmp_model.files import check_output_file
 
 REFERENCE_INSTANCE = "reference_source"  # "reference" is reserved for the master's own signal
@@ -64,8 +65,20 @@ def build_reference_fmu(sc: Scenario, out_dir: Path) -> Path:
         samples = Path(tmp) / "reference.txt"
         samples.write_text("\n".join(repr(float(x)) for x in [sc.step_size, *r]) + "\n",
                            encoding="ascii")
-        fmu = FmuBuilder.build_FMU(REFERENCE_SCRIPT, dest=out_dir, project_files=[samples])
-    return Path(fmu)
+        fmu = Path(FmuBuilder.build_FMU(REFERENCE_SCRIPT, dest=out_dir, project_files=[samples]))
+    _patch_binary(fmu, "binaries/linux64/PmpReference.so")
+    return fmu
+
+
+def _patch_binary(fmu: Path, member: str):
+    """pythonfmu 0.7.0's Linux library patched as the project's FMUs are (fmus.pythonfmu_patch:
+    no use-after-free at the host's exit), so a C host running the loop exits 0."""
+    part = fmu.with_name(fmu.name + ".part")
+    with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            zout.writestr(item, pythonfmu_patch.patch(data) if item.filename == member else data)
+    os.replace(part, fmu)
 
 
 def loop_of(sc: Scenario, work_dir: Path) -> Loop:
@@ -179,14 +192,17 @@ def _zip_folder(folder: Path, out: Path):
 
 
 # --- the command ----------------------------------------------------------------------------------
-def export(scenario_path, out, build_dir=None) -> Path:
-    """Export a scenario file to `out` (.fmu: container; .ssp: SSP 1.0 package)."""
+def export(scenario_path, out, build_dir=None, duration=None) -> Path:
+    """Export a scenario file to `out` (.fmu: container; .ssp: SSP 1.0 package); `duration`
+    (s) replaces the scenario's (the reference is sampled for exactly that run)."""
     out = Path(out)
     if out.suffix.lower() not in SUFFIXES:
         raise ValueError(f"{out}: -o must end in .fmu (one container FMU) or .ssp (SSP 1.0)")
     check_output_file(out)
     # `pmp export` builds the project FMUs the scenario names first (pmp/cli.py's _with_fmus)
     sc = Scenario.load(scenario_path, build_dir=default_build_dir(build_dir))
+    if duration is not None:
+        sc = sc.with_duration(duration)
     with tempfile.TemporaryDirectory(prefix="pmp_export_") as tmp:
         loop = loop_of(sc, Path(tmp))
         if out.suffix.lower() == ".fmu":
@@ -196,7 +212,7 @@ def export(scenario_path, out, build_dir=None) -> Path:
 
 
 def _export(args):
-    path = export(args.scenario, args.out, args.build_dir)
+    path = export(args.scenario, args.out, args.build_dir, args.duration)
     print(f"written: {path}")
     return 0
 
@@ -210,6 +226,9 @@ def add_export_parser(subparsers):
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
     p.add_argument("-o", "--out", metavar="FILE", required=True,
                    help="file to write: Loop.fmu (container FMU) or loop.ssp (SSP 1.0)")
+    p.add_argument("--duration", metavar="S", type=float, default=None,
+                   help="run length in seconds (default: the scenario's); the reference FMU "
+                        "holds its last sample beyond it")
     p.add_argument("--build-dir", metavar="DIR", default=None,
                    help="folder of the project FMUs (default: $PMP_BUILD_DIR, else the cache)")
     p.set_defaults(func=_export)

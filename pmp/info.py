@@ -17,9 +17,15 @@ FEEDBACK_GAINS = {"pid": ("kp", "ki", "kd"), "mrac": ("mu",)}  # mode name suffi
 MODE = re.compile(r"(\d+)\s+([A-Za-z_][A-Za-z0-9_]*)")
 
 
-def modes_of(model) -> dict:
+def mode_prefixes(model) -> list[str]:
+    """"" for a controller FMU's own `mode`; "controller." etc. for a loop exported as one FMU
+    (`pmp export`: container variables are `<instance>.<variable>`)."""
+    return [n[:-len("mode")] for n in model.variables if n == "mode" or n.endswith(".mode")]
+
+
+def modes_of(model, prefix="") -> dict:
     """{number: name} from the `mode` variable's description, or {} (no mode variable)."""
-    v = model.variables.get("mode")
+    v = model.variables.get(prefix + "mode")
     if v is None or not v.description:
         return {}
     text = v.description.split(":", 1)[-1]
@@ -30,13 +36,16 @@ def gain_warnings(model, values=None) -> list[str]:
     """One line for each feedback mode whose gains are all 0 (start values, or `values`)."""
     values = values or {}
     out = []
-    for number, name in modes_of(model).items():
-        kind = name.rsplit("_", 1)[-1]
-        gains = [g for g in FEEDBACK_GAINS.get(kind, ()) if g in model.variables]
-        if gains and all(float(values.get(g, model.variables[g].start) or 0.0) == 0.0
-                         for g in gains):
-            out.append(f"warning: mode {number} ({name}): {' = '.join(gains)} = 0: no feedback "
-                       "(the loop runs open); set them, e.g. from scenarios/gains.toml")
+    for prefix in mode_prefixes(model):
+        for number, name in modes_of(model, prefix).items():
+            kind = name.rsplit("_", 1)[-1]
+            gains = [prefix + g for g in FEEDBACK_GAINS.get(kind, ())
+                     if prefix + g in model.variables]
+            if gains and all(float(values.get(g, model.variables[g].start) or 0.0) == 0.0
+                             for g in gains):
+                out.append(f"warning: {prefix}mode {number} ({name}): {' = '.join(gains)} = 0: "
+                           "no feedback (the loop runs open); set them, e.g. from "
+                           "scenarios/gains.toml")
     return out
 
 
@@ -59,11 +68,11 @@ def describe(path) -> list[str]:
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(5)]
     for r in [head, *rows]:
         lines.append("  ".join(c.ljust(w) for c, w in zip(r, widths)) + "  " + r[5])
-    modes = modes_of(model)
-    if modes:
-        start = model.variables["mode"].start
-        lines.append("modes: " + ", ".join(f"{n} {name}" + (" (start)" if n == start else "")
-                                           for n, name in modes.items()))
+    for prefix in mode_prefixes(model):
+        modes, start = modes_of(model, prefix), model.variables[prefix + "mode"].start
+        if modes:
+            lines.append(f"{prefix}modes: " + ", ".join(
+                f"{n} {name}" + (" (start)" if n == start else "") for n, name in modes.items()))
     lines += gain_warnings(model)
     return lines
 
