@@ -15,7 +15,9 @@ about two samples (one of ZOH delay, about 1.5 of phase). Fitting BW to y direct
 states, biases gamma by about 60 % on the default platform (docs/identification.md has the
 measurements), so the fit alternates: BW against y with no linear block, RLS of G from the
 resulting w on the sweep, then BW again with G in the fitness (model output G{d*u + H}), and RLS
-again, `alternations` times. Two rounds bring noiseless data to the parameters' last digits.
+again, `alternations` times. Two rounds bring noiseless data to the parameters' last digits;
+with the output-error refinement after them (the default) one round is enough to start it
+inside its basin, and the refinement ends where two would (docs/identification.md).
 """
 import math
 import time
@@ -163,7 +165,8 @@ class RBWIdentification:
     """Identification of the RBW model, IBW and PI from a 1 Hz sine and a 1..100 Hz sweep.
 
     Hyper-parameters: CMTPDE settings (popsize = D per population, maxiter = Gmax, K, F1, F2, CR,
-    Pcm, rng seed), search bounds, `alternations` (BW/RLS rounds after the first BW fit),
+    Pcm, rng seed), search bounds, `alternations` (BW/RLS rounds after the first BW fit; None:
+    1 with the refinement, 2 without),
     `bw_records` ("sine": BW fitted on the identification sine as the paper does; "sine+sweep":
     the rounds with G in the loop also use the sweep, which lowers the scatter under noise),
     the ARX/RLS settings (na, nb, nk, lam, p0, reset_every, iv_iterations), ibw_smooth_hz and
@@ -171,7 +174,7 @@ class RBWIdentification:
     """
 
     def __init__(self, popsize=20, maxiter=200, K=10, F1=0.5, F2=0.8, CR=0.9, Pcm=0.5, rng=0,
-                 bw_bounds=BW_BOUNDS, ibw_bounds=IBW_BOUNDS, alternations=2, bw_records="sine",
+                 bw_bounds=BW_BOUNDS, ibw_bounds=IBW_BOUNDS, alternations=None, bw_records="sine",
                  na=2, nb=2, nk=1, lam=1.0, p0=1e8, reset_every=0, iv_iterations=2,
                  ibw_smooth_hz=50.0, pi_thresholds=PI_DEFAULT_THRESHOLDS, refine=True,
                  max_cmtpde_seconds=MAX_CMTPDE_SECONDS, progress=None):
@@ -208,7 +211,9 @@ class RBWIdentification:
         # the population searches see at most max_cmtpde_seconds of the sine (their cost grows
         # with the samples times 8,040 evaluations); the refinement and the figures see it all
         head = _head(sine, self.max_cmtpde_seconds)
-        seeds = np.random.SeedSequence(self.rng).spawn(self.alternations + 2)
+        self.alternations_ = (self.alternations if self.alternations is not None
+                              else 1 if self.refine else 2)
+        seeds = np.random.SeedSequence(self.rng).spawn(self.alternations_ + 2)
         self.sources_ = {"sine": sine.source, "sweep": sweep.source}
         self.timings_, self.rounds_, self.warnings_, self.fit_ = {}, [], [], {}
         t0 = time.perf_counter()
@@ -271,8 +276,8 @@ class RBWIdentification:
         """Hammerstein alternation: BW (no G) -> RLS -> [BW with G -> RLS] * alternations."""
         linear, x0 = None, None
         extra = ()
-        for r in range(self.alternations + 1):
-            self._say(f"Bouc-Wen fit, round {r + 1}/{self.alternations + 1} (CMTPDE, "
+        for r in range(self.alternations_ + 1):
+            self._say(f"Bouc-Wen fit, round {r + 1}/{self.alternations_ + 1} (CMTPDE, "
                       f"{len(sine.u)} samples), then the linear block (RLS)")
             ts = time.perf_counter()
             if linear is not None and self.bw_records == "sine+sweep":
