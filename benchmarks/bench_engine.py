@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim import Scenario, run
-from engine import fast
+from engine import fast, models
 from engine import sweep as sw
 from fmus.build import ensure_fmus
 from fmus.pmp_model import Controller, RBWPlant, simulate_closed_loop
@@ -47,8 +47,8 @@ def best(f, repeat):
 
 def core_loop(sc):
     """simulate_closed_loop on the scenario's plant and controller (their FMU parameters)."""
-    c = Controller.from_parameters(**fast._values(sc.fmu("controller")))
-    p = RBWPlant.from_parameters(**fast._values(sc.fmu("plant")))
+    c = Controller.from_parameters(**models.values(sc.fmu("controller")))
+    p = RBWPlant.from_parameters(**models.values(sc.fmu("plant")))
     r = sc.reference.signal.sample(sc.n_steps + 1, sc.step_size, sc.duration)
     return simulate_closed_loop(p, c, r[:-1], r[1:])
 

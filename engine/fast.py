@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import inspect
-import re
 import time
 from pathlib import Path
 
@@ -29,17 +27,14 @@ import numpy as np
 
 from cosim import Plan, Result
 from cosim.plan import Kind
-from fmus.pmp_model import (DT, MRAC, PI_DEFAULT_THRESHOLDS, PI_DEFAULT_WEIGHTS, PID, Controller,
-                            InverseBoucWen, LinearBlock, PrandtlIshlinskii, RBWPlant)
-from fmus.pmp_model.plant import noise_samples
+from fmus.pmp_model import DT
 from fmus.pmp_model.recording import load_recording
 
-from . import loopgen
+from . import loopgen, models
 
 INPUTS = {"PmpPlant": ("u",), "PmpController": ("r", "y", "r_next"), "PmpDaq": ()}
 OUTPUTS = {"PmpPlant": ("y", "w"), "PmpController": ("u", "ym", "kc", "e"),
            "PmpDaq": ("u", "y", "t_data", "end_of_data")}
-_INDEXED = re.compile(r"^(\w+)\[(\d+)\]$")
 
 
 def unsupported(sc):
@@ -101,104 +96,12 @@ def plan_of(sc):
     return _plans[key]
 
 
-_TYPES = {"Integer": int, "String": str, "Boolean": bool}
-
-
-def _parameters(model):
-    """[(name, type)] of the model description's parameters, once per model."""
-    key = id(model)
-    if key not in _params_of or _params_of[key][0] is not model:
-        _params_of[key] = (model, [(v.name, _TYPES.get(v.type, float), v.start)
-                                   for v in model.variables.values()
-                                   if v.causality == "parameter"])
-    return _params_of[key][1]
-
-
-_params_of = {}
-
-
-def _values(f):
-    """The FMU's parameter values: the scenario's, else the model description's start values;
-    indexed names (pi_r[1] ...) become lists, as the FMU scripts pass them."""
-    out, lists = {}, {}
-    given = f.parameters
-    for name, typ, start in _parameters(f.model):
-        value = typ(given.get(name, start))
-        m = _INDEXED.match(name) if "[" in name else None
-        if m:
-            lists.setdefault(m.group(1), {})[int(m.group(2))] = value
-        else:
-            out[name] = value
-    out.update({k: [d[i] for i in sorted(d)] for k, d in lists.items()})
-    return out
-
-
-def _array(x):
-    """Kernel arguments for numba: lists become float64 arrays; numbers and tuples stay."""
-    return np.array(x, dtype=np.float64) if isinstance(x, list) else x
-
-
-def _key(params):
-    return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in params.items()))
-
-
-@functools.lru_cache(maxsize=256)
-def _model(kind, key):
-    """(kernel arguments, initial outputs, noise seed or None) of a model made by the core's own
-    constructor, memoised on its parameter values (a sweep or a tuning run makes the same plant
-    or controller many times; each construction discretises G by scipy). Callers copy the state
-    arrays before stepping."""
-    params = {k: list(v) if isinstance(v, tuple) else v for k, v in key}
-    if kind == "PmpPlant":
-        m = RBWPlant.from_parameters(**params)
-        args = getattr(m, "kernel_arguments", lambda: m._args)()
-        seed = m.extras.noise_seed if m.extras.noise_std > 0.0 else None
-        return [_array(a) for a in args], {"y": m.output(), "w": 0.0}, seed
-    m = _controller(params)
-    return [_array(a) for a in m.kernel_arguments()], \
-        {"u": m.u, "e": m.e, "ym": m.ym, "kc": m.kc}, None
-
-
-@functools.lru_cache(maxsize=64)
-def _linear(fn, zeta, dt):
-    """LinearBlock.second_order, memoised: its scipy discretisation costs a millisecond (tens
-    under a busy BLAS thread pool) and a tuning run changes only the gains."""
-    return LinearBlock.second_order(fn, zeta, dt)
-
-
-_CONTROLLER_DEFAULTS = {k: v.default for k, v in
-                        inspect.signature(Controller.from_parameters).parameters.items()}
-
-
-def _controller(params):
-    """Controller.from_parameters(**params), its blocks made by the same constructors in the same
-    way, the linear block memoised (the tests check the samples against the FMU)."""
-    p = {**_CONTROLLER_DEFAULTS, **params}
-    unknown = set(params) - set(_CONTROLLER_DEFAULTS)
-    if unknown:
-        raise ValueError(f"unknown controller parameter(s) {sorted(unknown)}")
-    dt = p["dt"]
-    pi = PrandtlIshlinskii(p["pi_r"] if p["pi_r"] is not None else PI_DEFAULT_THRESHOLDS,
-                           p["pi_w"] if p["pi_w"] is not None else PI_DEFAULT_WEIGHTS)
-    return Controller(p["mode"], InverseBoucWen(p["d"], p["alpha"], p["beta"], p["gamma"]),
-                      _linear(p["fn"], p["zeta"], dt).copy(), pi,
-                      PID(p["kp"], p["ki"], p["kd"], p["tf"], p["pid_limit"], dt),
-                      MRAC(p["mu"], p["km"], p["kc0"], p["kc_min"], p["kc_max"], dt=dt),
-                      p["u_min"], p["u_max"], dt)
-
-
-@functools.lru_cache(maxsize=64)
-def _noise(seed, n):
-    noise = np.ascontiguousarray(noise_samples(seed, 0, n), dtype=np.float64)
-    return noise
-
-
 class _Fmu:
     """One FMU of the scenario as kernel arguments, initial outputs and its lines of the loop."""
 
     def __init__(self, j, f, sc):
         self.j, self.spec, self.kind = j, f, f.model.model_name
-        params = _values(f)
+        params = models.values(f)
         self.args, self.initial = [], {}
         try:
             if self.kind == "PmpDaq":
@@ -206,13 +109,13 @@ class _Fmu:
                     params.get("file", ""), columns={c: params.get(f"column_{c}") for c in "tuy"},
                     dt=DT, check_input=False)
                 return
-            args, self.initial, seed = _model(self.kind, _key(params))
+            args, self.initial, seed = models.model(self.kind, models.key(params))
         except ValueError as e:
             raise ValueError(f"{sc.source}: {f.name} ({self.kind}): {e}") from None
         self.args = [a.copy() if isinstance(a, np.ndarray) else a for a in args]  # fresh state
         if self.kind == "PmpPlant":
             n = sc.n_steps + 2
-            self.args.append(_noise(seed, n) if seed is not None else np.zeros(n))
+            self.args.append(models.noise(seed, n) if seed is not None else np.zeros(n))
 
     def lines(self, o, read, write):
         return _lines(self.kind, o, len(self.args), read, write)
@@ -386,12 +289,12 @@ def closed_loop(plant_params, controller_params, r, r_next=None):
     n = len(r)
     rn = np.append(r[1:], r[-1]) if r_next is None else np.asarray(r_next, dtype=np.float64)
     try:
-        pargs, pinit, seed = _model("PmpPlant", _key(plant_params or {}))
-        cargs, cinit, _ = _model("PmpController", _key(controller_params or {}))
+        pargs, pinit, seed = models.model("PmpPlant", models.key(plant_params or {}))
+        cargs, cinit, _ = models.model("PmpController", models.key(controller_params or {}))
     except ValueError as e:
         raise ValueError(f"closed loop: {e}") from None
     args = [a.copy() if isinstance(a, np.ndarray) else a for a in cargs + pargs]
-    args.append(_noise(seed, n + 2) if seed is not None else np.zeros(n + 2))
+    args.append(models.noise(seed, n + 2) if seed is not None else np.zeros(n + 2))
     col = {name: i for i, name in enumerate(_CL)}
     buf = np.zeros((n + 2, len(_CL)))
     buf[1:n + 1, col["r"]], buf[1:n + 1, col["r_next"]] = r, rn

@@ -1,0 +1,110 @@
+"""The model objects of the fast engine: made by the core's own constructors from an FMU's
+parameter values, memoised on those values (a sweep or a tuning run makes the same plant or
+controller many times, and each construction discretises G by scipy), as kernel arguments for
+numba (states as float64 arrays, parameters as tuples)."""
+from __future__ import annotations
+
+import functools
+import inspect
+import re
+
+import numpy as np
+
+from fmus.pmp_model import (MRAC, PI_DEFAULT_THRESHOLDS, PI_DEFAULT_WEIGHTS, PID, Controller,
+                            InverseBoucWen, LinearBlock, PrandtlIshlinskii, RBWPlant)
+from fmus.pmp_model.plant import noise_samples
+
+_INDEXED = re.compile(r"^(\w+)\[(\d+)\]$")
+
+
+_TYPES = {"Integer": int, "String": str, "Boolean": bool}
+
+
+def parameters_of(model):
+    """[(name, type)] of the model description's parameters, once per model."""
+    key = id(model)
+    if key not in _params_of or _params_of[key][0] is not model:
+        _params_of[key] = (model, [(v.name, _TYPES.get(v.type, float), v.start)
+                                   for v in model.variables.values()
+                                   if v.causality == "parameter"])
+    return _params_of[key][1]
+
+
+_params_of = {}
+
+
+def values(f):
+    """The FMU's parameter values: the scenario's, else the model description's start values;
+    indexed names (pi_r[1] ...) become lists, as the FMU scripts pass them."""
+    out, lists = {}, {}
+    given = f.parameters
+    for name, typ, start in parameters_of(f.model):
+        value = typ(given.get(name, start))
+        m = _INDEXED.match(name) if "[" in name else None
+        if m:
+            lists.setdefault(m.group(1), {})[int(m.group(2))] = value
+        else:
+            out[name] = value
+    out.update({k: [d[i] for i in sorted(d)] for k, d in lists.items()})
+    return out
+
+
+def array(x):
+    """Kernel arguments for numba: lists become float64 arrays; numbers and tuples stay."""
+    return np.array(x, dtype=np.float64) if isinstance(x, list) else x
+
+
+def key(params):
+    """A hashable form of a parameter dict (lists as tuples), the memo's key."""
+    return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in params.items()))
+
+
+@functools.lru_cache(maxsize=256)
+def model(kind, values_key):
+    """(kernel arguments, initial outputs, noise seed or None) of a model made by the core's own
+    constructor, memoised on its parameter values (a sweep or a tuning run makes the same plant
+    or controller many times; each construction discretises G by scipy). Callers copy the state
+    arrays before stepping."""
+    params = {k: list(v) if isinstance(v, tuple) else v for k, v in values_key}
+    if kind == "PmpPlant":
+        m = RBWPlant.from_parameters(**params)
+        args = getattr(m, "kernel_arguments", lambda: m._args)()
+        seed = m.extras.noise_seed if m.extras.noise_std > 0.0 else None
+        return [array(a) for a in args], {"y": m.output(), "w": 0.0}, seed
+    m = _controller(params)
+    return [array(a) for a in m.kernel_arguments()], \
+        {"u": m.u, "e": m.e, "ym": m.ym, "kc": m.kc}, None
+
+
+@functools.lru_cache(maxsize=64)
+def _linear(fn, zeta, dt):
+    """LinearBlock.second_order, memoised: its scipy discretisation costs a millisecond (tens
+    under a busy BLAS thread pool) and a tuning run changes only the gains."""
+    return LinearBlock.second_order(fn, zeta, dt)
+
+
+_CONTROLLER_DEFAULTS = {k: v.default for k, v in
+                        inspect.signature(Controller.from_parameters).parameters.items()}
+
+
+def _controller(params):
+    """Controller.from_parameters(**params), its blocks made by the same constructors in the same
+    way, the linear block memoised (the tests check the samples against the FMU)."""
+    p = {**_CONTROLLER_DEFAULTS, **params}
+    unknown = set(params) - set(_CONTROLLER_DEFAULTS)
+    if unknown:
+        raise ValueError(f"unknown controller parameter(s) {sorted(unknown)}")
+    dt = p["dt"]
+    pi = PrandtlIshlinskii(p["pi_r"] if p["pi_r"] is not None else PI_DEFAULT_THRESHOLDS,
+                           p["pi_w"] if p["pi_w"] is not None else PI_DEFAULT_WEIGHTS)
+    return Controller(p["mode"], InverseBoucWen(p["d"], p["alpha"], p["beta"], p["gamma"]),
+                      _linear(p["fn"], p["zeta"], dt).copy(), pi,
+                      PID(p["kp"], p["ki"], p["kd"], p["tf"], p["pid_limit"], dt),
+                      MRAC(p["mu"], p["km"], p["kc0"], p["kc_min"], p["kc_max"], dt=dt),
+                      p["u_min"], p["u_max"], dt)
+
+
+@functools.lru_cache(maxsize=64)
+def noise(seed, n):
+    noise = np.ascontiguousarray(noise_samples(seed, 0, n), dtype=np.float64)
+    return noise
