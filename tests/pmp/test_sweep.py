@@ -181,3 +181,30 @@ def test_monte_carlo_study_same_plants_for_every_controller(fmu_dir, tmp_path):
         bad = tmp_path / "bad.toml"
         bad.write_text(study.read_text().replace("plants = 4", "plants = 0"))
         montecarlo.load_study(bad)
+
+
+def test_sigterm_keeps_the_rows_so_far_marked_incomplete(fmu_dir, tmp_path):
+    import signal
+    code = ("import sys; from pmp.sweep import sweep\n"
+            "if __name__ == '__main__':\n"
+            f"    sweep({str(SCENARIO)!r}, ['controller.mu=1:40:400'], engine='fmu', "
+            f"out_dir={str(tmp_path)!r}, workers=1, build_dir={str(fmu_dir)!r}, progress=True)\n")
+    script = tmp_path / "run_sweep.py"
+    script.write_text(code)
+    p = subprocess.Popen([sys.executable, str(script)], stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 180
+        seen = ""
+        while "[sweep]" not in seen and time.monotonic() < deadline:
+            seen += p.stderr.read(1) or ""  # the progress line: a run has finished
+        assert "[sweep]" in seen
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    table = tmp_path / "runs.incomplete.csv"
+    assert table.exists() and not (tmp_path / "runs.csv").exists()
+    rows = table.read_text().splitlines()
+    assert 2 <= len(rows) < 401  # the header and at least one run, not all 400
+    assert json.loads((tmp_path / "summary.incomplete.json").read_text())["complete"] is False
