@@ -151,7 +151,9 @@ def test_repo_scenarios_folder_skips_only_its_parameter_files():
     files = files_to_check(root)
     skipped = [p for p, kind in files if kind == "parameters"]
     assert "gains.toml" in {p.name for p in skipped}
-    assert all(p.parent == root for p in skipped), "no scenario in tracking/, fig15/, ... skipped"
+    # besides the root's parameter files: the Monte Carlo study (data for pmp compare, docs/scale.md)
+    assert all(p.parent == root or p == root / "robustness" / "monte_carlo.toml"
+               for p in skipped), "no scenario in tracking/, fig15/, ... skipped"
     assert sum(kind == "scenario" for _, kind in files) >= 80
 
 
