@@ -80,6 +80,7 @@ def _structure(sc):
                                    and f.model.variables[k].causality == "input"))
               for f in sc.fmus}
     return (sc.source, sc.text, sc.record, sc.expect, sc.algorithm, sc.connections, sc.step_size,
+            sc.n_steps,  # Plan.fill writes N + 2 rows
             sc.reference and (sc.reference.name, sc.reference.targets, sc.reference.ahead),
             tuple((f.name, str(f.path), f.model.model_name, f.timing,
                    tuple(sorted(f.output_timing.items())), inputs[f.name],
@@ -129,7 +130,7 @@ class _Fmu:
         for var in OUTPUTS["PmpDaq"]:
             name = f"{self.spec.name}.{var}"
             col, _ = plan.column(name)
-            off = plan.nodes[col_node(plan, name)].offset
+            off = plan.node(name).offset
             buf[1 + off:1 + off + n, col] = data[var][idx]
             buf[1 if off else 0, col] = data[var][0]
 
@@ -148,12 +149,6 @@ def _lines(kind, o, nargs, read, write):
     return []
 
 
-def col_node(plan, name):
-    """Index of the node that holds signal `name` (by its column)."""
-    col, _ = plan.column(name)
-    return next(i for i, nd in enumerate(plan.nodes) if nd.col == col)
-
-
 def _reference(signal, n, h, duration):
     """Reference.sample, memoised for hashable references (a sweep samples the same one)."""
     try:
@@ -170,24 +165,14 @@ def _reference_cached(signal, n, h, duration):
 
 
 def _fill(buf, sc, plan):
-    """Reference, r[k+1] and constant columns, as the master fills them."""
-    N = sc.n_steps
+    """The reference, r[k+1] and the held inputs, as the master fills them (cosim.Plan.fill)."""
     r = None
     if sc.reference is not None:
-        r = _reference(sc.reference.signal, N + 1, sc.step_size, sc.duration)
+        r = _reference(sc.reference.signal, sc.n_steps + 1, sc.step_size, sc.duration)
         if not np.all(np.isfinite(r)):
             bad = int(np.argmax(~np.isfinite(r)))
             raise ValueError(f"{sc.source}: reference: not finite at t = {bad * sc.step_size:g} s")
-    for n in plan.nodes:
-        if n.kind == Kind.REF:
-            buf[1:, n.col] = r
-            buf[0, n.col] = r[0]
-        elif n.kind == Kind.AHEAD:
-            buf[1:N + 1, n.col] = r[1:]
-            buf[N + 1, n.col] = r[N]
-            buf[0, n.col] = r[0]
-        elif n.kind == Kind.CONST:
-            buf[:, n.col] = n.value
+    plan.fill(buf, r)
 
 
 def build(sc, record="all"):
@@ -220,7 +205,7 @@ def build(sc, record="all"):
                 col, _ = plan.column(full)
             except KeyError:
                 return []
-            off = plan.nodes[col_node(plan, full)].offset
+            off = plan.node(full).offset
             return [f"buf[k + {1 + off}, {col}] = {expr}"]
 
         steps.append(fm.lines(len(args), read, write))
@@ -229,7 +214,7 @@ def build(sc, record="all"):
             fm.prefill(buf, plan, N)
         for var, value in fm.initial.items():  # the outputs after initialisation
             col, _ = plan.column(f"{name}.{var}")
-            off = plan.nodes[col_node(plan, f"{name}.{var}")].offset
+            off = plan.node(f"{name}.{var}").offset
             buf[1 if off else 0, col] = value
     loop = loopgen.compiled(loopgen.source(steps, len(args)))
     return loop, args, buf, plan, rec_sc
