@@ -31,6 +31,7 @@ from fmus.pmp_model import MODE_NAMES
 
 METRICS = ("max_percent", "rms_um", "max_abs_um")
 DEFAULT_METRICS = ("max_percent", "rms_um")
+WORKER_WAIT = 60.0  # s: how long a sweep waits for the first worker of an existing cluster
 _NUM = r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*"
 _GRID = re.compile(r"^\s*([A-Za-z_][\w.\[\]]*)\s*=" + _NUM + ":" + _NUM + r":\s*(\d+)\s*$")
 _VARY = re.compile(r"^\s*([A-Za-z_][\w.\[\]]*)\s*=\s*(normal|uniform)\s*\(" + _NUM + ","
@@ -204,6 +205,11 @@ def client(workers=None, scheduler=None):
     from dask.distributed import Client, LocalCluster  # why: dask loads only where sweeps run
     if scheduler:
         with Client(scheduler, timeout="10s") as c:
+            try:  # a cluster without workers would leave the sweep waiting for ever
+                c.wait_for_workers(1, timeout=WORKER_WAIT)
+            except TimeoutError:
+                raise TimeoutError(f"no worker joined the scheduler at {scheduler} within "
+                                   f"{WORKER_WAIT:g} s (start one: dask worker {scheduler})") from None
             yield c
         return
     kw = {"n_workers": workers} if workers else {}
