@@ -17,6 +17,8 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from . import pythonfmu_patch
+
 HERE = Path(__file__).resolve().parent
 CORE = HERE / "pmp_model"
 WRAPPERS = HERE / "wrappers"
@@ -113,12 +115,23 @@ def complete_model_description(xml_bytes, specs, dependencies):
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def _rewrite_zip(fmu_path, member, data):
+def _rewrite_zip(fmu_path, replace):
+    """Rewrite the FMU with the members of `replace` ({name: function(old bytes) -> new bytes})."""
     tmp = Path(str(fmu_path) + ".tmp")
     with zipfile.ZipFile(fmu_path) as zin, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
         for item in zin.infolist():
-            zout.writestr(item, data if item.filename == member else zin.read(item.filename))
+            data = zin.read(item.filename)
+            zout.writestr(item, replace[item.filename](data) if item.filename in replace else data)
     tmp.replace(fmu_path)
+
+
+def _patch_library(data):
+    try:
+        return pythonfmu_patch.patch(data)
+    except pythonfmu_patch.UnknownBinary as exc:
+        print(f"warning: fmus/pythonfmu_patch.py: {exc}: the FMU's Linux library is left as "
+              "pythonfmu built it (it may crash its host at exit)", file=sys.stderr)
+        return data
 
 
 def build_fmu(name, out_dir=None):
@@ -136,10 +149,13 @@ def build_fmu(name, out_dir=None):
         shutil.copytree(HERE / "pmp_dcp", dcp, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=[core, dcp, GLUE],
                                    canGetAndSetFMUstate=True, canSerializeFMUstate=True, **options)
-    with zipfile.ZipFile(fmu) as z:
-        xml = z.read("modelDescription.xml")
-    _rewrite_zip(fmu, "modelDescription.xml",
-                 complete_model_description(xml, module.SPECS, module.DEPENDENCIES))
+    # the model description completed, and pythonfmu 0.7.0's Linux library patched so that the
+    # host does not crash at exit (fmus/pythonfmu_patch.py; docs/fmi-hosts.md, "Unload")
+    _rewrite_zip(fmu, {
+        "modelDescription.xml":
+            lambda xml: complete_model_description(xml, module.SPECS, module.DEPENDENCIES),
+        f"binaries/linux64/{name}.so": _patch_library,
+    })
     return Path(fmu)
 
 

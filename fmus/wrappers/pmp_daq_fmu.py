@@ -50,6 +50,7 @@ class PmpDaq(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        glue.hold_script_globals(self, kwargs)
         self.dt = DT
         self.rec = None
         self.k = 0

@@ -13,6 +13,8 @@ What this adds to pythonfmu:
 - FMU state that holds the model's internal state (H, filter states, integrator, kc), not only
   the registered variables.
 """
+import ctypes
+import sys
 from collections import namedtuple
 
 from pythonfmu import Fmi2Causality, Fmi2Variability, Integer, Real
@@ -24,6 +26,25 @@ import pmp_model
 # kind: "real" or "integer"; causality: "parameter", "input", "output"
 Var = namedtuple("Var", "name causality kind start unit description")
 
+
+
+def hold_script_globals(slave, kwargs):
+    """Give back the reference pythonfmu 0.7.0's native side takes from the FMU script's module.
+
+    Every fmi2Instantiate runs its `findClass` (PySlaveInstance.cpp), which releases the borrowed
+    `PyModule_GetDict(module)` with `Py_DECREF`: the script module's __dict__ ends one reference
+    short per instance, is freed while the script's functions still use it, and Py_Finalize
+    (or a host dropping the module) then frees it again: heap corruption at unload
+    (docs/fmi-hosts.md, "Unload"). Called from the constructor, which the native side runs right
+    after findClass; only then (its calls pass `logger`; pythonfmu's builder and Python tests
+    construct the class without it). A fixed pythonfmu would leave the dict one reference
+    high: it then lives to the end of the process, which a loaded module does anyway.
+    """
+    if "logger" not in kwargs:
+        return
+    module = sys.modules.get(type(slave).__module__)
+    if module is not None:
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(module.__dict__))
 
 
 def attr_name(name):
@@ -171,6 +192,7 @@ def pmp_slave(cls):
     """
     def __init__(self, **kwargs):
         super(cls, self).__init__(**kwargs)
+        hold_script_globals(self, kwargs)
         declare(self, cls.SPECS)
         self.model = None
 
