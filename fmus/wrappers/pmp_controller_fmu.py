@@ -91,12 +91,15 @@ class PmpController(Fmi2Slave):
     def do_step(self, current_time, step_size):
         m = self.model
         if step_size != m.pid.dt:
-            # a sampled-data controller at 10 kHz: its step is one sample, nothing else
-            if glue.substeps(self, step_size, m.pid.dt) is not None:
-                self.log(f"PmpController '{self.instance_name}': communication step {step_size!r} s; "
-                         f"this controller samples at {m.pid.dt!r} s and steps one sample at a time",
-                         glue.Fmi2Status.error)
-            return False
+            # a sampled-data controller at 10 kHz: each communication step is one sample
+            n = glue.substeps(self, step_size, m.pid.dt)
+            if n is None:
+                return False
+            if n != 1:
+                self.log(f"PmpController '{self.instance_name}': communication step {step_size!r} s "
+                         f"is {n} samples; this controller takes exactly one sample ({m.pid.dt!r} s) "
+                         "per step: step it at its sample time", glue.Fmi2Status.error)
+                return False
         self.u = m.step(self.r, self.y, self.r_next)
         self.e, self.ym, self.kc = m.e, m.ym, m.kc
         return True

@@ -155,10 +155,15 @@ def exit_initialization_mode(self):
     build_model(self)
 
 
+STEP_TOLERANCE = 1e-9  # relative: hosts step h = t_next - t, off from k*dt in the last bits
+
+
 def substeps(self, step_size, dt):
-    """The model is discrete at dt: a communication step must be a whole number of samples."""
+    """The model is discrete at dt: a communication step must be a whole number n of samples,
+    within STEP_TOLERANCE of n*dt relative (FMI 2.0 4.2.2: the host picks the step; hosts such as
+    fmpy's simulate_fmu and fmusim compute it as t_next - t). Returns n, or None (logged)."""
     n = round(step_size / dt)
-    if n < 1 or abs(n * dt - step_size) > 1e-9 * dt:
+    if n < 1 or abs(n * dt - step_size) > STEP_TOLERANCE * n * dt:
         self.log(f"{self.modelName} '{self.instance_name}': communication step {step_size!r} s is "
                  f"not a whole number of the model's {dt!r} s samples", Fmi2Status.error)
         return None
