@@ -8,6 +8,7 @@ project. pythonfmu writes neither units nor ModelStructure dependencies nor Init
 """
 import hashlib
 import importlib
+import json
 import os
 import shutil
 import sys
@@ -17,7 +18,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from . import pythonfmu_patch
+from . import pythonfmu_patch, start_values
 
 HERE = Path(__file__).resolve().parent
 CORE = HERE / "pmp_model"
@@ -58,9 +59,13 @@ def _wrapper_module(script):
     return importlib.import_module(Path(script).stem)
 
 
-def complete_model_description(xml_bytes, specs, dependencies):
-    """Units, UnitDefinitions, ModelStructure/Outputs dependencies and InitialUnknowns."""
+def complete_model_description(xml_bytes, specs, dependencies, starts=None):
+    """Units, UnitDefinitions, ModelStructure/Outputs dependencies and InitialUnknowns; `starts`
+    ({name: value}, fmus/start_values.py) replace the start values pythonfmu read."""
     root = ET.fromstring(xml_bytes)
+    for sv in root.find("ModelVariables").findall("ScalarVariable"):
+        if sv.get("name") in (starts or {}):
+            sv[0].set("start", repr(starts[sv.get("name")]))
     spec_by_name = {s.name: s for s in specs}
     variables = root.find("ModelVariables")
     index = {}
@@ -134,8 +139,9 @@ def _patch_library(data):
         return data
 
 
-def build_fmu(name, out_dir=None):
-    """Build one FMU of FMUS into out_dir (default: default_build_dir()); returns its path."""
+def build_fmu(name, out_dir=None, starts=None):
+    """Build one FMU of FMUS into out_dir (default: default_build_dir()) with the start values
+    `starts` ({parameter: value}) baked in; returns its path."""
     from pythonfmu.builder import FmuBuilder
 
     script, options = FMUS[name]
@@ -147,35 +153,42 @@ def build_fmu(name, out_dir=None):
         core, dcp = Path(tmp) / "pmp_model", Path(tmp) / "pmp_dcp"
         shutil.copytree(CORE, core, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         shutil.copytree(HERE / "pmp_dcp", dcp, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-        fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=[core, dcp, GLUE],
+        baked = Path(tmp) / _wrapper_module(GLUE).START_VALUES_FILE
+        baked.write_text(json.dumps(starts or {}), encoding="utf-8")
+        fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=[core, dcp, GLUE, baked],
                                    canGetAndSetFMUstate=True, canSerializeFMUstate=True, **options)
     # the model description completed, and pythonfmu 0.7.0's Linux library patched so that the
     # host does not crash at exit (fmus/pythonfmu_patch.py; docs/fmi-hosts.md, "Unload")
     _rewrite_zip(fmu, {
         "modelDescription.xml":
-            lambda xml: complete_model_description(xml, module.SPECS, module.DEPENDENCIES),
+            lambda xml: complete_model_description(xml, module.SPECS, module.DEPENDENCIES, starts),
         f"binaries/linux64/{name}.so": _patch_library,
     })
     return Path(fmu)
 
 
-def build_all(out_dir=None, names=None):
-    """Build every FMU (or those named); returns {name: path}."""
-    return {n: build_fmu(n, out_dir) for n in (names or FMUS)}
+def build_all(out_dir=None, names=None, parameters=None):
+    """Build every FMU (or those named), with the start values of fmus/start_values.py (the
+    frozen gains; a parameter file's FMU tables when `parameters` names one); {name: path}."""
+    names = list(names or FMUS)
+    kinds = {n: {s.name: s.kind for s in _wrapper_module(FMUS[n][0]).SPECS
+                 if s.causality == "parameter"} for n in names}
+    starts = start_values.start_values(names, kinds, parameters)
+    return {n: build_fmu(n, out_dir, starts[n]) for n in names}
 
 
 # ---- the one build folder ---------------------------------------------------------------------
 def _sources():
     """What an FMU is made of: every .py under fmus/ (the shipped packages, the wrapper scripts
-    and this file)."""
-    return sorted(HERE.rglob("*.py"))
+    and this file) and the frozen gains baked into PmpController (fmus/start_values.py)."""
+    return sorted(HERE.rglob("*.py")) + [p for p in [start_values.GAINS_FILE] if p.exists()]
 
 
 def sources_digest():
     """SHA-256 (hex) of the sources (_sources), names and contents."""
     h = hashlib.sha256()
     for p in _sources():
-        h.update(p.relative_to(HERE).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
+        h.update(p.relative_to(HERE.parent).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
     return h.hexdigest()
 
 

@@ -57,7 +57,7 @@ BUILD_DIR_HELP = "$PMP_BUILD_DIR, else ~/.cache/pmp-cosim/fmus-<version>-<digest
 
 def _build(args):
     out = check_output_dir(args.out or default_build_dir(), [f"{n}.fmu" for n in FMUS])
-    for name, path in build_all(out).items():
+    for name, path in build_all(out, parameters=args.parameters).items():
         print(f"{name}: {path}")
     return 0
 
@@ -130,6 +130,8 @@ def make_parser():
                        description="Build the project's FMUs (pythonfmu) with complete model "
                                    "descriptions.")
     p.add_argument("-o", "--out", metavar="DIR", help=f"output folder (default: {BUILD_DIR_HELP})")
+    p.add_argument("--parameters", metavar="FILE", help="bake a parameter file's [plant] and "
+                   "[controller] tables into the FMUs' start values (e.g. scenarios/identified.toml)")
     p.set_defaults(func=_build)
 
     p = sub.add_parser("tune", help="tune every feedback controller by the one documented procedure",

@@ -52,13 +52,29 @@ def attr_name(name):
     return name.replace("[", "_").replace("]", "")
 
 
+START_VALUES_FILE = "pmp_start_values.json"  # written into resources/ by fmus/start_values.py
+
+
+def baked_start_values(resources):
+    """{name: value} baked into this FMU at build time (none when the file is not there)."""
+    import json  # only FMUs built with start values read a file
+    import os
+    path = os.path.join(resources or "", START_VALUES_FILE)
+    if not resources or not os.path.exists(path):
+        return {}
+    with open(path, encoding="utf-8") as fh:
+        return json.load(fh)
+
+
 def declare(slave, specs):
-    """Register every Var with pythonfmu and build the value-reference tables."""
+    """Register every Var with pythonfmu and build the value-reference tables; start values are
+    the specs' unless the build baked others into the resources (baked_start_values)."""
     slave._real_attrs = {}
     slave._int_attrs = {}
+    baked = baked_start_values(getattr(slave, "resources", None))
     for spec in specs:
         a = attr_name(spec.name)
-        setattr(slave, a, spec.start)
+        setattr(slave, a, baked.get(spec.name, spec.start))
         causality = getattr(Fmi2Causality, spec.causality)
         if spec.causality == "parameter":
             variability = Fmi2Variability.fixed

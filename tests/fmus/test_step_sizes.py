@@ -24,8 +24,8 @@ def test_host_steps_are_not_exactly_dt():
 
 
 def test_controller_takes_every_host_step_and_equals_the_core(fmu_dir, open_fmu):
-    f = open_fmu(fmu_dir / "PmpController.fmu").init(mode=1, kp=0.3, ki=200.0)
-    core = Controller.from_parameters(mode=1, kp=0.3, ki=200.0)
+    f = open_fmu(fmu_dir / "PmpController.fmu").init(mode=1, kp=0.3, ki=200.0, kd=0.0)
+    core = Controller.from_parameters(mode=1, kp=0.3, ki=200.0, kd=0.0)
     for k, (t, h) in enumerate(host_steps(N, t0=1000.0)):
         r = 10.0 + 5.0 * np.sin(2 * np.pi * 100 * k * DT)
         f.set(r=r, y=0.9 * r, r_next=r)

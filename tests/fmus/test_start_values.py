@@ -1,0 +1,68 @@
+"""Start values baked at build time (issue 9.3): the frozen gains in PmpController, so that every
+feedback mode works in a tool that sets nothing; `pmp build --parameters FILE`."""
+import zipfile
+from xml.etree import ElementTree as ET
+
+import pytest
+
+from fmus.build import build_all
+from fmus.pmp_model import MODES, Controller
+from fmus.start_values import frozen_gains
+
+
+def starts(fmu):
+    root = ET.fromstring(zipfile.ZipFile(fmu).read("modelDescription.xml"))
+    return {sv.get("name"): sv[0].get("start") for sv in root.iter("ScalarVariable")}
+
+
+def test_controller_starts_from_the_frozen_gains(fmu_dir, open_fmu):
+    gains = frozen_gains()
+    assert set(gains) == {"kp", "ki", "kd", "mu"} and all(v > 0 for v in gains.values())
+    md = starts(fmu_dir / "PmpController.fmu")
+    assert {k: float(md[k]) for k in gains} == gains
+    f = open_fmu(fmu_dir / "PmpController.fmu").init()  # nothing set, as fmusim does
+    assert f.get(*gains) == list(gains.values())
+    core = Controller.from_parameters(mode="ibw_mrac", **gains)
+    for _ in range(50):
+        f.set(r=10.0, y=9.0, r_next=10.0)
+        f.s.doStep(0.0, 1e-4)
+        assert f.get("u")[0] == core.step(10.0, 9.0, 10.0)
+
+
+@pytest.mark.parametrize("mode", [1, 2, 3, 4, 5])
+def test_every_feedback_mode_feeds_back_with_the_start_values(fmu_dir, open_fmu, mode):
+    """A constant error of 1 um moves u away from the open-loop inverse's u in 100 samples."""
+    u = {}
+    for label, params in (("start", {}), ("no gains", dict(kp=0, ki=0, kd=0, mu=0))):
+        f = open_fmu(fmu_dir / "PmpController.fmu", instance=f"{mode}{label}").init(mode=mode, **params)
+        for _ in range(100):
+            f.set(r=10.0, y=9.0, r_next=10.0)
+            f.s.doStep(0.0, 1e-4)
+        u[label] = f.get("u")[0]
+    assert u["start"] - u["no gains"] > 1e-3  # the loop pushes u up towards r
+    assert mode in MODES.values()
+
+
+def test_build_bakes_a_parameter_files_fmu_tables(tmp_path, open_fmu):
+    params = tmp_path / "p.toml"
+    params.write_text('[plant]\nd = 1.25\nfn = 1400.0\nb = [0.0, 1.0]\n[plant.fit]\nrms_um = 0.1\n'
+                      '[controller]\nmode = 1\nkp = 0.2\n[bouc_wen]\nd = 9.0\n')
+    out = build_all(tmp_path / "fmus", ["PmpPlant", "PmpController"], parameters=params)
+    assert float(starts(out["PmpPlant"])["d"]) == 1.25 and float(starts(out["PmpPlant"])["fn"]) == 1400.0
+    md = starts(out["PmpController"])
+    assert md["mode"] == "1" and float(md["kp"]) == 0.2 and float(md["mu"]) == frozen_gains()["mu"]
+    f = open_fmu(out["PmpPlant"]).init()
+    assert f.get("d", "fn") == [1.25, 1400.0]
+
+
+@pytest.mark.parametrize("text,words", [
+    ("[plant]\nkp = 1.0\n", ["p.toml", "[plant] kp", "not a parameter of PmpPlant"]),
+    ("[controller]\nmode = 1.5\n", ["p.toml", "[controller] mode", "an integer"]),
+    ("[plant]\nd = 'x'\n", ["p.toml", "[plant] d", "a number"]),
+])
+def test_a_bad_parameter_file_is_refused_before_any_build(tmp_path, text, words):
+    params = tmp_path / "p.toml"
+    params.write_text(text)
+    with pytest.raises(ValueError) as exc:
+        build_all(tmp_path / "fmus", ["PmpPlant", "PmpController"], parameters=params)
+    assert all(w in str(exc.value) for w in words) and not (tmp_path / "fmus").exists()
