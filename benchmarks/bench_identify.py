@@ -138,12 +138,12 @@ def report(rows, title):
     print("seed " + "".join(f"{k:>9}" for k in NAMES) + f"{'phase100':>10}{'time s':>8}")
     for seed, _, err, _, seconds in rows:
         print(f"{seed:4d} " + "".join(f"{err[k]:+9.3f}" for k in NAMES)
-              + f"{err['phase100']:+10.4f}{seconds:8.1f}")
+              + f"{err['phase100']:+10.5f}{seconds:8.1f}")
     worst = {k: max(abs(r[2][k]) for r in rows) for k in (*NAMES, "phase100")}
-    print("max  " + "".join(f"{worst[k]:9.3f}" for k in NAMES) + f"{worst['phase100']:10.4f}")
+    print("max  " + "".join(f"{worst[k]:9.3f}" for k in NAMES) + f"{worst['phase100']:10.5f}")
     keys = list(rows[0][3])
     print(f"-- validation: RMS(prediction - measured) / noise RMS ({NOISE_UM * 1e3:g} nm + ADC)")
-    print("seed " + "".join(f"{w[:3]}{f:>4}Hz" for w, f in keys))
+    print("seed " + "".join(f"{w[:3] + str(f) + 'Hz':>9}" for w, f in keys))
     for seed, _, _, val, _ in rows:
         print(f"{seed:4d} " + "".join(f"{val[k]:9.2f}" for k in keys))
     print("max  " + "".join(f"{max(r[3][k] for r in rows):9.2f}" for k in keys))
