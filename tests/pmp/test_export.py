@@ -139,11 +139,11 @@ def test_duration_sets_the_experiment_and_the_reference_samples(fmu_dir, tmp_pat
     assert float(lines[0]) == 1e-4 and len(lines) == 1 + 101  # the step, then r[0..N]
 
 
-def test_info_on_the_exported_loop(exported, capsys):
+def test_info_on_the_exported_loop(exported, scenario, capsys):
     """The container's variables are `<instance>.<variable>`, start values = the scenario's."""
     assert main(["info", str(exported / "Loop.fmu")]) == 0
     out = capsys.readouterr().out
     assert "controller.modes: 0 icc, 1 ibw_pid, 2 ipi_pid, 3 ibw_mrac (start)" in out
     mu = next(line.split() for line in out.splitlines() if line.startswith("controller.mu "))
-    assert float(mu[4]) == pytest.approx(7.003851253809395, rel=1e-9)
+    assert float(mu[4]) == pytest.approx(scenario.fmu("controller").parameters["mu"], rel=1e-9)
     assert "(ibw_mrac)" not in out  # mu is given: the scenario's mode has feedback
