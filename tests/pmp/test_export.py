@@ -76,11 +76,6 @@ def test_container_fmu_in_fmusim_equals_the_jacobi_run(exported, scenario, maste
     dy, du = _same_samples(data["plant.y"], data["controller.u"], master_jacobi,
                            scenario.n_steps)
     assert dy <= TOL and du <= TOL
-    if proc.returncode in (-11, -6):
-        # every row written and right, then SIGSEGV/SIGABRT in Py_FinalizeEx at exit: 2 or more
-        # pythonfmu libraries in one C process (about 1 run in 5 even with fmus/pythonfmu_patch;
-        # issue 9.2, FMI's): marked, not hidden, until that fix lands
-        pytest.xfail(f"fmusim exit {proc.returncode} at unload after all rows (issue 9.2)")
     assert proc.returncode == 0, proc.stderr[-2000:]
 
 
