@@ -82,3 +82,17 @@ def open_fmu():
             f.close()
         except Exception:
             pass
+
+
+@pytest.fixture(scope="session")
+def fmusim():
+    """Path of fmusim (the Reference FMUs' C host), built once with /work/shared/hosts/build-fmusim.sh
+    into ~/.cache/pmp-cosim/fmusim (FMI). Under CI=true a failed build FAILS the test, else it skips."""
+    import os
+    from tests.fmus import fmusim as host
+    try:
+        return host.build()
+    except (RuntimeError, OSError) as exc:
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"fmusim cannot be built: {exc}")
+        pytest.skip(f"fmusim cannot be built: {exc}")
