@@ -15,7 +15,9 @@ r[k+1], exactly what the master gives its `to` and `ahead` inputs (docs/export.m
 This file is a pythonfmu script: it imports only pythonfmu and the standard library, because it
 runs inside the FMU in any host's Python.
 """
+import ctypes
 import os
+import sys
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
@@ -28,6 +30,12 @@ class PmpReference(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        if "logger" in kwargs:  # run by the native side (not by pythonfmu's builder)
+            # pythonfmu 0.7.0's findClass releases the borrowed module dict once per instance:
+            # give the reference back, as the project's FMUs do (fmus/wrappers/pmp_fmi_glue.py,
+            # hold_script_globals; not imported: that module needs the model core)
+            module = sys.modules[type(self).__module__]
+            ctypes.pythonapi.Py_IncRef(ctypes.py_object(module.__dict__))
         self.samples = self._read_samples()
         self.dt = float(self.samples.pop(0))  # first line: the step size of the samples
         self.r = self.samples[0]
