@@ -1,5 +1,10 @@
 """The FMUs in a C host (issue 9.2, 9.4): fmusim runs PmpPlant, PmpController in every mode and
 PmpDaq; every run exits 0 (no crash at unload) and the results equal fmpy's to 1e-9, every row."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from fmpy import simulate_fmu
@@ -88,3 +93,24 @@ def test_every_run_in_fmusim_exits_0(fmusim, fmu_dir, tmp_path, name):
     start = {"file": str(recording(tmp_path))} if name == "PmpDaq" else {}
     codes = host.exit_codes(fmusim, fmu_dir / f"{name}.fmu", tmp_path, 10 * DT, RUNS, start)
     assert codes == [0] * RUNS
+
+
+def readme_recipe():
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    block = text.split("<!-- recipe: fmusim -->", 1)[1].split("```sh\n", 1)[1]
+    return block.split("```", 1)[0]
+
+
+def test_readme_recipe_runs_as_written_in_fmusim(fmusim, tmp_path):
+    """README, "Using the FMUs in another FMI tool": the shell lines, verbatim, with the venv's
+    bin and fmusim's folder on PATH as the text says."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "LD_PRELOAD", "PMP_"))}
+    env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), str(fmusim.parent), env["PATH"]])
+    proc = subprocess.run(["bash", "-e", "-c", readme_recipe()], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    plant = host.read_csv(tmp_path / "plant.csv")
+    assert len(plant["time"]) == 10001 and plant["y"].max() > 50  # 120 V at 0.5 s
+    ctl = host.read_csv(tmp_path / "controller.csv")
+    assert len(ctl["time"]) == 1001
+    assert ctl["u"][-1] - ctl["u"][1] > 0.1  # the baked PID gains act on the 1 um error
