@@ -142,7 +142,7 @@ def _patch_library(data):
 def build_fmu(name, out_dir=None, starts=None):
     """Build one FMU of FMUS into out_dir (default: default_build_dir()) with the start values
     `starts` ({parameter: value}) baked in; returns its path."""
-    from pythonfmu.builder import FmuBuilder
+    from pythonfmu.builder import FmuBuilder  # only a build needs pythonfmu's builder
 
     script, options = FMUS[name]
     module = _wrapper_module(script)

@@ -139,7 +139,7 @@ def test_no_import_cycles():
 
 
 # Files whose owners are adding the comments (team NOTES, issue 7); empty this set as they land.
-PENDING = {"fmus/build.py", "fmus/wrappers/pmp_fmi_glue.py"}
+PENDING = set()
 
 
 def _hidden():

@@ -14,6 +14,9 @@ What this adds to pythonfmu:
   the registered variables.
 """
 import ctypes
+import hashlib
+import json
+import os
 import sys
 from collections import namedtuple
 
@@ -57,8 +60,6 @@ START_VALUES_FILE = "pmp_start_values.json"  # written into resources/ by fmus/s
 
 def baked_start_values(resources):
     """{name: value} baked into this FMU at build time (none when the file is not there)."""
-    import json  # only FMUs built with start values read a file
-    import os
     path = os.path.join(resources or "", START_VALUES_FILE)
     if not resources or not os.path.exists(path):
         return {}
@@ -136,8 +137,6 @@ def build_model(self):
 
 def source_digest(folder):
     """sha256 of a package folder's Python sources (None if it cannot be read)."""
-    import hashlib
-    import os
     h = hashlib.sha256()
     try:
         for name in sorted(os.listdir(folder)):
@@ -152,8 +151,6 @@ def source_digest(folder):
 def check_shared_core(self):
     """Python keeps one `pmp_model` per process: the first FMU to import it supplies it to every
     other (pythonfmu puts each FMU's resources on sys.path). Warn if that copy is not this FMU's."""
-    import os
-    import pmp_model
     if not self.resources:
         return
     mine = os.path.join(self.resources, "pmp_model")
