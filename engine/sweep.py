@@ -213,7 +213,8 @@ def client(workers=None, scheduler=None):
             yield c
         return
     kw = {"n_workers": workers} if workers else {}
-    with LocalCluster(threads_per_worker=1, processes=True, dashboard_address=None,
+    # dashboard_address ":0": the scheduler's HTTP server (health, metrics) takes a free port
+    with LocalCluster(threads_per_worker=1, processes=True, dashboard_address=":0",
                       worker_dashboard_address=None, silence_logs=logging.ERROR, **kw) as lc, \
             Client(lc) as c:
         yield c
