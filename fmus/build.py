@@ -51,6 +51,17 @@ UNITS = {
 }
 
 
+# min/max written into the model description (FMI 2.0 2.2.7; cosim.ranges warns from them): the
+# bounds the model core itself enforces (docs/model.md), not tighter; max of mode = the last mode
+_NONNEG = {n: (0, None) for n in ("fn", "zeta", "beta")}
+RANGES = {
+    "PmpPlant": {**_NONNEG, **{n: (0, None) for n in ("noise_std", "adc_lsb", "gain_drift_time",
+                                                      "creep_tau", "disturbance_time")}},
+    "PmpController": {**_NONNEG, "mode": (0, 5),
+                      **{n: (0, None) for n in ("tf", "pid_limit", "mu", "km")}},
+}
+
+
 def _wrapper_module(script):
     """Import a wrapper script the way the FMU will (pmp_model and the glue as top-level)."""
     for p in (str(HERE), str(WRAPPERS)):
@@ -59,13 +70,17 @@ def _wrapper_module(script):
     return importlib.import_module(Path(script).stem)
 
 
-def complete_model_description(xml_bytes, specs, dependencies, starts=None):
+def complete_model_description(xml_bytes, specs, dependencies, starts=None, ranges=None):
     """Units, UnitDefinitions, ModelStructure/Outputs dependencies and InitialUnknowns; `starts`
-    ({name: value}, fmus/start_values.py) replace the start values pythonfmu read."""
+    ({name: value}, fmus/start_values.py) replace the start values pythonfmu read; `ranges`
+    ({name: (min, max)}, None for no bound) add min/max."""
     root = ET.fromstring(xml_bytes)
     for sv in root.find("ModelVariables").findall("ScalarVariable"):
         if sv.get("name") in (starts or {}):
             sv[0].set("start", repr(starts[sv.get("name")]))
+        for attr, bound in zip(("min", "max"), (ranges or {}).get(sv.get("name"), ())):
+            if bound is not None:
+                sv[0].set(attr, repr(bound))
     spec_by_name = {s.name: s for s in specs}
     variables = root.find("ModelVariables")
     index = {}
@@ -161,7 +176,8 @@ def build_fmu(name, out_dir=None, starts=None):
     # host does not crash at exit (fmus/pythonfmu_patch.py; docs/fmi-hosts.md, "Unload")
     _rewrite_zip(fmu, {
         "modelDescription.xml":
-            lambda xml: complete_model_description(xml, module.SPECS, module.DEPENDENCIES, starts),
+            lambda xml: complete_model_description(xml, module.SPECS, module.DEPENDENCIES, starts,
+                                                   RANGES.get(name)),
         f"binaries/linux64/{name}.so": _patch_library,
     })
     return Path(fmu)

@@ -66,3 +66,13 @@ def test_a_bad_parameter_file_is_refused_before_any_build(tmp_path, text, words)
     with pytest.raises(ValueError) as exc:
         build_all(tmp_path / "fmus", ["PmpPlant", "PmpController"], parameters=params)
     assert all(w in str(exc.value) for w in words) and not (tmp_path / "fmus").exists()
+
+
+def test_model_description_gives_the_bounds_the_core_enforces(fmu_dir):
+    from fmpy import read_model_description
+    ctl = {v.name: v for v in read_model_description(str(fmu_dir / "PmpController.fmu")).modelVariables}
+    assert (ctl["mode"].min, ctl["mode"].max) == ("0", "5") or (int(ctl["mode"].min), int(ctl["mode"].max)) == (0, 5)
+    assert float(ctl["mu"].min) == 0.0 and ctl["mu"].max is None
+    plant = {v.name: v for v in read_model_description(str(fmu_dir / "PmpPlant.fmu")).modelVariables}
+    assert float(plant["noise_std"].min) == 0.0 and float(plant["beta"].min) == 0.0
+    assert plant["u"].min is None  # u is clamped by u_min/u_max, any value is accepted
