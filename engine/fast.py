@@ -119,7 +119,8 @@ class _Fmu:
             self.args.append(models.noise(seed, n) if seed is not None else np.zeros(n))
 
     def lines(self, o, read, write):
-        return _lines(self.kind, o, len(self.args), read, write)
+        return _lines(self.kind, o, len(self.args), read, write,
+                      self.args[0] if self.kind == "PmpController" else None)
 
     def prefill(self, buf, plan, n):
         """The DAQ's outputs: after step k it shows sample min(k + 1, last) of its recording."""
@@ -135,15 +136,19 @@ class _Fmu:
             buf[1 if off else 0, col] = data[var][0]
 
 
-def _lines(kind, o, nargs, read, write):
-    """The loop lines of one FMU whose kernel arguments are a{o} .. a{o+nargs-1}; read(var) is
-    the expression of an input, write(var, expr) the lines that store an output."""
+def _lines(kind, o, nargs, read, write, mode=None):
+    """The loop lines of one FMU whose kernel arguments are a{o} .. a{o+nargs-1} (a controller's
+    first one is its `mode`); read(var) is the expression of an input, write(var, expr) the lines
+    that store an output."""
     a = [f"a{o + i}" for i in range(nargs)]
     if kind == "PmpPlant":
         return [f"w = plant_step({', '.join(a[:7])}, {read('u')})", *write("w", "w"),
                 *write("y", f"plant_measure({a[4]}, {a[5]}, {a[6]}, {a[7]}[k + 1])")]
     if kind == "PmpController":
         ins = ", ".join(read(v) for v in INPUTS[kind])
+        # the mode as a literal: numba keeps only that controller's branch (1.5x per step; one
+        # compiled loop per mode, each cached on disk)
+        a[0] = str(int(mode))
         return [f"u, e, ym, kc = controller_step({', '.join(a)}, {ins})",
                 *[line for v in ("u", "e", "ym", "kc") for line in write(v, v)]]
     return []
@@ -295,7 +300,7 @@ def closed_loop(plant_params, controller_params, r, r_next=None):
     def write(var, expr):
         return [f"buf[k + {1 + offs.get(var, 0)}, {col[var]}] = {expr}"]
 
-    lines = _lines("PmpController", 0, len(cargs), read, write) + \
+    lines = _lines("PmpController", 0, len(cargs), read, write, cargs[0]) + \
         _lines("PmpPlant", len(cargs), len(pargs) + 1, read, write)
     loop = loopgen.compiled(loopgen.source([lines], len(args)))
     loop(buf, 0, n, *args)
