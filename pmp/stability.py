@@ -22,7 +22,15 @@ CONTROLLER_MODELS = ("PmpController",)
 PLANT_MODELS = ("PmpPlant",)
 NOMINAL = (*BW_DEFAULTS, "fn", "zeta")  # the plant's model parameters; the rig effects stay off
 _ACCEPTED = set(inspect.signature(Controller.from_parameters).parameters)
-FEEDBACK = {"kp", "ki", "kd", "mu"}
+FEEDBACK = ("kp", "ki", "kd", "mu")
+
+
+def _values(f):
+    """The FMU's parameter values as it will run: its model description's start values (the
+    build may bake in the frozen gains), then the scenario's."""
+    start = {n: v.start for n, v in f.model.variables.items()
+             if v.causality == "parameter" and v.start is not None}
+    return {**start, **f.parameters}
 
 
 def _controller_parameters(values):
@@ -48,14 +56,15 @@ def loop_warnings(sc):
     model; [] when it is stable, has no feedback, or its parameters are refused (the FMU says
     why at initialisation)."""
     plants = [f for f in sc.fmus if f.model.model_name in PLANT_MODELS]
-    nominal = {k: v for k, v in (plants[0].parameters if plants else {}).items() if k in NOMINAL}
+    nominal = {k: v for k, v in (_values(plants[0]) if plants else {}).items() if k in NOMINAL}
     n = int(round(TEST_SECONDS / DT))
     r = 18.0 - 9.0 * np.cos(2 * np.pi * 23.0 * np.arange(n) * DT)
     out = []
     for f in sc.fmus:
         if f.model.model_name not in CONTROLLER_MODELS:
             continue
-        params = _controller_parameters(f.parameters)
+        values = _values(f)
+        params = _controller_parameters(values)
         try:
             own = Controller.from_parameters(**params)
             icc = Controller.from_parameters(**{**params, "mode": 0})
@@ -68,7 +77,9 @@ def loop_warnings(sc):
         plant.reset()
         base = _error_rms(icc, plant, r)
         if rms > UNSTABLE_UM and rms > 2 * base:
-            gains = ", ".join(f"{k} = {v:g}" for k, v in f.parameters.items() if k in FEEDBACK)
+            known = [k for k in FEEDBACK if k in values]
+            shown = [k for k in known if k in f.parameters] or known  # the scenario's first
+            gains = ", ".join(f"{k} = {values[k]:g}" for k in shown)
             out.append(f"{sc.source}: {f.name} ({f.model.model_name}) {gains or 'its gains'}: "
                        f"the loop is unstable on the nominal model (r - y RMS {rms:.2f} um on "
                        f"a 23 Hz test tone, {base:.2f} um without feedback)")

@@ -15,7 +15,9 @@ def test_record_identify_and_track_with_the_identified_controller(fmu_dir, tmp_p
     assert len([k for k in params if k.startswith("controller.pi_w[")]) == 10
     # the rate-dependent inverse alone (no feedback to hide a wrong model)
     sc = Scenario.load(SCENARIOS / "tracking" / "sine_100hz_icc.toml", build_dir=fmu_dir)
-    rig = {"plant.d": 1.15, "plant.fn": 1300.0, "controller.mode": 4}
+    # no feedback: the FMU's start values may hold the frozen gains, so zero them here
+    rig = {"plant.d": 1.15, "plant.fn": 1300.0, "controller.mode": 4,
+           "controller.kp": 0.0, "controller.ki": 0.0, "controller.kd": 0.0}
     own = run(sc.with_parameters({**params, **rig}), progress=False).metrics(actual="plant.y")
     default = run(sc.with_parameters(rig), progress=False).metrics(actual="plant.y")
     assert own.rms_um < 0.5 and own.rms_um < default.rms_um / 2  # built for the rig in front of it
