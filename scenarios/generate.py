@@ -31,9 +31,9 @@ from cosim import Scenario, run
 from fmus.build import ensure_fmus
 from fmus.pmp_model import MODES
 from fmus.pmp_model.files import write_text_atomic
-from identification import identify
-from pmp.experiments import (CONTROLLERS, FIG15, FMUS, FREQUENCIES, NOISE, ROBUSTNESS, WAVES,
-                             fig15_file, robustness_file, scenario_name, table1_file,
+from identification import identify, load_recording
+from pmp.experiments import (CONTROLLERS, EXCITATIONS, FIG15, FMUS, FREQUENCIES, NOISE, ROBUSTNESS,
+                             WAVES, fig15_file, robustness_file, scenario_name, table1_file,
                              tracking_file)
 from pmp.pipeline import record
 from pmp.tuning import read_gains
@@ -213,7 +213,11 @@ def main(argv=None):
     build_dir = ensure_fmus(FMUS, args.build_dir)
     if not args.no_expect or not (HERE / "identified.toml").exists():
         with tempfile.TemporaryDirectory() as tmp:
-            identify(*record(tmp, build_dir, {})).write(HERE / "identified.toml")
+            # labelled by what they are, not by the temporary folder they lived in
+            recs = [load_recording(path) for path in record(tmp, build_dir, {})]
+            for rec, name in zip(recs, EXCITATIONS):
+                rec.source = f"virtual platform, {name} (pmp.pipeline.record, 10 nm noise)"
+            identify(*recs).write(HERE / "identified.toml")
         print("identified.toml")
     for rel, (text, expects) in files.items():
         (HERE / rel).parent.mkdir(parents=True, exist_ok=True)
