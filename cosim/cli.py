@@ -123,7 +123,7 @@ def add_run_parser(subparsers, engines=None):
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     p.add_argument("--progress", action="store_true",
                    help="show the progress line even when stderr is not a terminal")
-    p.set_defaults(func=handle_run, engines=engines)
+    p.set_defaults(func=handle_run, engines=engines, prog=p.prog)
     return p
 
 
@@ -136,10 +136,10 @@ def handle_run(args) -> int:
                                progress=progress, formats=tuple(args.format or FORMATS),
                                engine=engines[getattr(args, "engine", None) or "fmu"])
     except (ScenarioError, OutputError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"{args.prog}: error: {e}", file=sys.stderr)
         return 2
     except FMUError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"{args.prog}: error: {e}", file=sys.stderr)
         return 2 if e.result is None else 1  # rejected before the first step: bad input
     except KeyboardInterrupt as e:
         print(f"{'stopped' if getattr(e, 'signum', 2) != 2 else 'interrupted'}: {e}",
@@ -178,19 +178,19 @@ def add_check_parser(subparsers):
     p.add_argument("--workers", type=int, default=1, metavar="N",
                    help="run scenarios in N processes (default: 1)")
     p.add_argument("--build-dir", help="where relative FMU paths are looked up first")
-    p.set_defaults(func=handle_check)
+    p.set_defaults(func=handle_check, prog=p.prog)
     return p
 
 
 def handle_check(args) -> int:
     if args.workers < 1:
-        print(f"error: --workers {args.workers}: expected 1 or more", file=sys.stderr)
+        print(f"{args.prog}: error: --workers {args.workers}: expected 1 or more", file=sys.stderr)
         return 2
     if args.junit:
         try:
             check_output_file(args.junit)
         except ValueError as e:
-            print(f"error: --junit {e}", file=sys.stderr)
+            print(f"{args.prog}: error: --junit {e}", file=sys.stderr)
             return 2
     found = check(args.directory, args.json, build_dir=default_build_dir(args.build_dir),
                   junit=args.junit, pattern=args.pattern, workers=args.workers)

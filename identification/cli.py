@@ -53,7 +53,7 @@ def add_identify_parser(subparsers):
                    help="CMTPDE population size D, each of two (default: %(default)s)")
     p.add_argument("--maxiter", type=int, default=200,
                    help="CMTPDE generations Gmax (default: %(default)s)")
-    p.set_defaults(func=run_identify)
+    p.set_defaults(func=run_identify, prog=p.prog)
     return p
 
 
@@ -166,10 +166,10 @@ def run_identify(args, out=None):
         if vrecs:
             model.plot_validation(vrecs, plot)
     except (ValueError, OSError) as exc:
-        print(f"identify: error: {exc}", file=sys.stderr)
+        print(f"{getattr(args, 'prog', 'identify')}: error: {exc}", file=sys.stderr)
         return 2
     except RuntimeError as exc:  # an FMU failed while recording through the master (FMUError)
-        print(f"identify: error: {exc}", file=sys.stderr)
+        print(f"{getattr(args, 'prog', 'identify')}: error: {exc}", file=sys.stderr)
         return 1
     if args.json:  # (the text summary lists the warnings itself)
         for note in model.warnings_:

@@ -203,10 +203,10 @@ def handle_sweep(args):
                               args.engine, args.metric, args.out, args.workers, args.scheduler,
                               args.build_dir, progress=False if args.quiet else None)
     except (ScenarioError, ValueError, FileNotFoundError) as e:
-        print(f"pmp sweep: {e}", file=sys.stderr)
+        print(f"pmp sweep: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # e.g. no scheduler at --scheduler
-        print(f"pmp sweep: {args.scheduler or 'local cluster'}: {e}", file=sys.stderr)
+        print(f"pmp sweep: error: {args.scheduler or 'local cluster'}: {e}", file=sys.stderr)
         return 2
     return 0 if meta["complete"] else 130
 

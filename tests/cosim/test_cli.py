@@ -67,7 +67,7 @@ def test_main_run_errors(scenarios, capsys):
     assert main(["run", str(scenarios / "good.toml"), "--no-write", "--set",
                  "controller.mdoe=3"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and "override controller.mdoe: unknown variable 'mdoe'" in err
+    assert err.startswith("python -m cosim.cli run: error: ") and "override controller.mdoe: unknown variable 'mdoe'" in err
     assert main(["run", str(scenarios / "good.toml"), "--no-write", "--set",
                  "plant.fail_at=0.0105"]) == 1
     assert "fmi2Fatal at t = 0.0105 s" in capsys.readouterr().err

@@ -123,7 +123,7 @@ def test_second_concurrent_run_fails_and_sigterm_keeps_the_samples(scenario_file
     second = child(["-m", "cosim.cli", "run", str(sc), "-o", str(out), "-q"])
     _, err = second.communicate(timeout=60)
     assert second.returncode == 2
-    assert err.strip().splitlines() == [f"error: {out / 'loop'}: another run (pid {first.pid}) "
+    assert err.strip().splitlines() == [f"python -m cosim.cli run: error: {out / 'loop'}: another run (pid {first.pid}) "
                                         "is writing this result set; wait for it to end or "
                                         "choose another output folder"]
     first.send_signal(signal.SIGTERM)
@@ -141,7 +141,7 @@ def test_a_run_that_never_starts_writes_nothing(scenario_file, tmp_path, capsys)
     out = tmp_path / "out"
     assert main(["run", str(scenario_file()), "-o", str(out), "--set", "plant.tau=0.0"]) == 2
     err = capsys.readouterr().err
-    assert err.splitlines() == ["error: plant (CosimFxPlant): parameter tau = 0 must be > 0"]
+    assert err.splitlines() == ["python -m cosim.cli run: error: plant (CosimFxPlant): parameter tau = 0 must be > 0"]
     assert not out.exists(), "no folder, no files"
 
 

@@ -34,7 +34,7 @@ def _one_error_line(capsys, command):
     err = [line for line in capsys.readouterr().err.strip().splitlines()
            if not line.startswith("building ")]  # a rebuild when a source changed meanwhile
     assert len(err) == 1, err
-    assert err[0].startswith((f"pmp {command}: error: ", f"{command}: error: ", "error: ")), err
+    assert err[0].startswith(f"pmp {command}: error: "), err  # one prefix for every command
     assert "Traceback" not in err[0]
     return err[0]
 
