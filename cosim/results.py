@@ -4,6 +4,7 @@ set (cosim/resultset.py: <name>.csv, .mat and the manifest .json, written as one
 from __future__ import annotations
 
 import datetime
+import functools
 import platform
 from importlib.metadata import PackageNotFoundError, version
 from dataclasses import dataclass
@@ -18,6 +19,7 @@ from .resultset import FORMATS, read_set, write_set
 from .scenario import Scenario
 
 
+@functools.lru_cache(maxsize=None)  # importlib.metadata parses the METADATA file: ~0.8 ms a call
 def package_version(name="pmp-cosim"):
     try:
         return version(name)
