@@ -16,8 +16,8 @@ states, biases gamma by about 60 % on the default platform (docs/identification.
 measurements), so the fit alternates: BW against y with no linear block, RLS of G from the
 resulting w on the sweep, then BW again with G in the fitness (model output G{d*u + H}), and RLS
 again, `alternations` times. Two rounds bring noiseless data to the parameters' last digits;
-with the output-error refinement after them (the default) one round is enough to start it
-inside its basin, and the refinement ends where two would (docs/identification.md).
+with the output-error refinement after them (the default) the first BW fit and its RLS start it
+inside its basin, and it ends where two more rounds would (docs/identification.md).
 """
 import math
 import time
@@ -166,7 +166,7 @@ class RBWIdentification:
 
     Hyper-parameters: CMTPDE settings (popsize = D per population, maxiter = Gmax, K, F1, F2, CR,
     Pcm, rng seed), search bounds, `alternations` (BW/RLS rounds after the first BW fit; None:
-    1 with the refinement, 2 without),
+    0 with the refinement, 2 without),
     `bw_records` ("sine": BW fitted on the identification sine as the paper does; "sine+sweep":
     the rounds with G in the loop also use the sweep, which lowers the scatter under noise),
     the ARX/RLS settings (na, nb, nk, lam, p0, reset_every, iv_iterations), ibw_smooth_hz and
@@ -212,7 +212,7 @@ class RBWIdentification:
         # with the samples times 8,040 evaluations); the refinement and the figures see it all
         head = _head(sine, self.max_cmtpde_seconds)
         self.alternations_ = (self.alternations if self.alternations is not None
-                              else 1 if self.refine else 2)
+                              else 0 if self.refine else 2)
         seeds = np.random.SeedSequence(self.rng).spawn(self.alternations_ + 2)
         self.sources_ = {"sine": sine.source, "sweep": sweep.source}
         self.timings_, self.rounds_, self.warnings_, self.fit_ = {}, [], [], {}

@@ -81,7 +81,7 @@ def test_noiseless_inverse_and_pi(noiseless):
     assert q["prandtl_ishlinskii"]["rms_um"] < 0.03
     assert q["prandtl_ishlinskii"]["max_percent"] < 0.3
     assert all(w >= 0 for w in model.pi_weights_)
-    assert q["bouc_wen"]["fitness"] < 1e-4  # RBW model vs y, RMS [um]
+    assert model.fit_["cost_after_um"] < 1e-9  # RBW model vs y over both records, RMS [um]
     assert q["linear"]["rms_um"] < 1e-9
 
 

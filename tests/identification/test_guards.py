@@ -76,7 +76,7 @@ def test_column_per_file_and_progress(files, capsys):
             "--column", "sine.csv:y=disp", "--popsize", "8", "--maxiter", "30"]
     assert cli.main(argv) == 0
     err = capsys.readouterr().err
-    assert "identify: Bouc-Wen fit, round 1/2 (CMTPDE, 30000 samples)" in err
+    assert "identify: Bouc-Wen fit, round 1/1 (CMTPDE, 30000 samples)" in err
     assert "identify: output-error refinement" in err and out.exists()
     # the same mapping for every file fails on the sweep, which has t, u, y
     bad = [a.replace("sine.csv:", "") for a in argv]
