@@ -43,10 +43,10 @@ from .rls import ARXRLS
 # 0..36 V excitation of a platform of about 1 um/V; pass bw_bounds / ibw_bounds for others.
 BW_BOUNDS = ((0.5, 2.0), (-2.0, 1.0), (0.0, 3.0), (-3.0, 3.0))
 IBW_BOUNDS = ((0.3, 2.0), (-2.0, 1.0), (0.0, 10.0), (-10.0, 10.0))
-# The population searches (CMTPDE) use at most this much of the sine [s]: ten periods pin the
-# static loop, and a 60 s recording would cost 20 times the evaluations for little gain; the
-# output-error refinement then fits the whole of both records.
-MAX_CMTPDE_SECONDS = 10.0
+# The population searches (CMTPDE) use at most this much of the sine [s], the standard
+# excitation's length: they only start the output-error refinement, which then fits the whole of
+# both records; a 60 s recording would cost them 20 times the evaluations for nothing.
+MAX_CMTPDE_SECONDS = 3.0
 
 
 # ---- metrics (docs/model.md; the core's figures) ----------------------------------------------------
