@@ -232,7 +232,10 @@ def execute(client, sc, runs, engine="fast", metrics=DEFAULT_METRICS, progress=N
     `progress(done, total, failed)` is called as rows arrive."""
     from dask.distributed import as_completed  # why: dask is needed only where a sweep runs
     nworkers = max(1, len(client.scheduler_info().get("workers", {})))
-    base = client.scatter(sc, broadcast=True)
+    # hash=False: a key of its own per call; with the content hash, a second execute on the same
+    # client scattered the same key while the first call's release of it was under way, and the
+    # scheduler dropped the data under the new tasks ("lost dependencies")
+    base = client.scatter(sc, broadcast=True, hash=False)
     futures = [client.submit(run_batch, base, b, engine, tuple(metrics), pure=False)
                for b in batches(runs, nworkers)]
     rows, failed, reason = [], 0, None
