@@ -1,8 +1,8 @@
 """The fast engine against the FMU master and the core's Python loop, and a sweep on 1 and 2
 Dask workers: ratios measured side by side in one run (docs/scale.md).
 
-    .venv/bin/python benchmarks/bench_engine.py [--duration 2] [--repeat 3] [--runs 1000]
-                                                [--skip-sweep]
+    .venv/bin/python benchmarks/bench_engine.py [--duration 2] [--loop-duration 10] [--repeat 3]
+                                                [--runs 1000] [--skip-sweep]
 
 1. One core, tracking/sine_100hz_ibw_mrac.toml with its duration replaced by --duration (so the
    timing is stable): steps/s and real-time factor of
@@ -10,7 +10,8 @@ Dask workers: ratios measured side by side in one run (docs/scale.md).
      the compiled loop alone (metadata real_time_factor) and the whole call (build + loop +
      recording);
    - the FMU master (cosim.run: its stepping loop, metadata real_time_factor, and the whole run);
-   - simulate_closed_loop (the core's Python loop over the same plant and controller).
+   - simulate_closed_loop (the core's Python loop over the same plant and controller);
+   and the compiled loop alone on --loop-duration (CPU ns a step, both record modes).
    CPU time of this process (time.process_time) as well as wall time: the machine may be shared.
 2. A --runs sweep of the same scenario (Monte Carlo on plant.d, seed 1, the fast engine, metrics
    only) on a LocalCluster with 1 and with 2 workers: wall time and the speed-up (cluster start
@@ -35,14 +36,15 @@ SCENARIO = ROOT / "scenarios" / "tracking" / "sine_100hz_ibw_mrac.toml"
 
 
 def best(f, repeat):
-    """(wall, cpu) of the fastest of `repeat` calls, and f's last result."""
-    out, walls, cpus = None, [], []
+    """(wall, cpu, loop real-time factor) of the fastest of `repeat` calls (each its own best)."""
+    walls, cpus, loops = [], [], []
     for _ in range(repeat):
         w, c = time.perf_counter(), time.process_time()
         out = f()
         walls.append(time.perf_counter() - w)
         cpus.append(time.process_time() - c)
-    return min(walls), min(cpus), out
+        loops.append(out.metadata.get("real_time_factor") if hasattr(out, "metadata") else None)
+    return min(walls), min(cpus), max(loops) if None not in loops else None
 
 
 def core_loop(sc):
@@ -61,8 +63,7 @@ def one_core(sc, repeat):
                      ("fast engine, metrics only", lambda: fast.run(sc, record="metrics")),
                      ("FMU master (cosim.run)", lambda: run(sc, progress=False)),
                      ("simulate_closed_loop", lambda: core_loop(sc))):
-        wall, cpu, res = best(f, repeat if "master" not in label else max(1, repeat // 2))
-        loop_rt = res.metadata.get("real_time_factor") if hasattr(res, "metadata") else None
+        wall, cpu, loop_rt = best(f, repeat if "master" not in label else max(1, repeat // 2))
         rows.append((label, n / wall, sim / wall, sim / cpu, loop_rt))
     print(f"1. one core: {SCENARIO.relative_to(ROOT)}, {sim:g} s = {n} steps, best of {repeat}")
     print(f"   {'':28s} {'steps/s':>12s} {'RT (wall)':>10s} {'RT (cpu)':>10s} {'RT loop':>10s}")
@@ -73,6 +74,25 @@ def one_core(sc, repeat):
     for label, _, rt, _, lrt in rows[:2]:
         print(f"   {label}: {rt / fmu:.4g}x the FMU master, {rt / core:.4g}x simulate_closed_loop "
               f"(whole call); loop alone {lrt:.4g}x real time")
+
+
+def loop_cost(sc, record, repeat):
+    """CPU ns a step of the compiled loop alone (fast.build outside the timing), best of repeat."""
+    times = []
+    for _ in range(repeat + 1):  # the first call loads the cached loop
+        loop, args, buf, _, _ = fast.build(sc, record)
+        c, k = time.process_time(), 0
+        while k < sc.n_steps:
+            k = loop(buf, k, min(sc.n_steps, k + fast.loopgen.CHUNK), *args)
+        times.append(time.process_time() - c)
+    return min(times[1:]) / sc.n_steps * 1e9
+
+
+def loop_costs(sc, repeat):
+    print(f"   compiled loop alone on {sc.duration:g} s (CPU time, best of {repeat}):")
+    for record in ("all", "metrics"):
+        ns = loop_cost(sc, record, repeat)
+        print(f"   record={record:8s} {ns:6.1f} ns a step = {sc.step_size / ns * 1e9:6.0f}x real time")
 
 
 def sweep_speedup(runs, repeat_warm=8):
@@ -95,12 +115,15 @@ def sweep_speedup(runs, repeat_warm=8):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds (default 2)")
+    ap.add_argument("--loop-duration", type=float, default=10.0,
+                    help="simulated seconds for the loop-alone cost (default 10)")
     ap.add_argument("--repeat", type=int, default=3, help="best of N (default 3)")
     ap.add_argument("--runs", type=int, default=1000, help="sweep size (default 1000)")
     ap.add_argument("--skip-sweep", action="store_true", help="only the one-core figures")
     a = ap.parse_args(argv)
     sc = Scenario.load(SCENARIO, build_dir=ensure_fmus(("PmpPlant", "PmpController")))
     one_core(sc.with_duration(a.duration), a.repeat)
+    loop_costs(sc.with_duration(a.loop_duration), 2 * a.repeat)
     if not a.skip_sweep:
         sweep_speedup(a.runs)
 
