@@ -35,7 +35,25 @@ _params_of = {}
 
 def values(f):
     """The FMU's parameter values: the scenario's, else the model description's start values;
-    indexed names (pi_r[1] ...) become lists, as the FMU scripts pass them."""
+    indexed names (pi_r[1] ...) become lists, as the FMU scripts pass them. Memoised on the
+    model and the given values (a sweep asks for the same ones every run); callers get a copy."""
+    try:
+        memo = (id(f.model), tuple(sorted(f.parameters.items())))
+        hash(memo)
+    except TypeError:  # an unhashable given value: no memo
+        return _values(f)
+    hit = _values_memo.get(memo)
+    if hit is None or hit[0] is not f.model:
+        if len(_values_memo) > 256:
+            _values_memo.clear()
+        hit = _values_memo[memo] = (f.model, _values(f))
+    return {k: list(v) if isinstance(v, list) else v for k, v in hit[1].items()}
+
+
+_values_memo = {}
+
+
+def _values(f):
     out, lists = {}, {}
     given = f.parameters
     for name, typ, start in parameters_of(f.model):
