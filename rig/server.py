@@ -21,10 +21,10 @@ import time
 
 from fmus.pmp_dcp import Slave, rig_info
 from fmus.pmp_dcp import pdu as P
+from fmus.pmp_model.linear import DT  # the platform's one sample time
 
 from .log import SampleLog
 
-DT = 1e-4
 DRIVING = {P.SYNCHRONIZING, P.SYNCHRONIZED, P.RUNNING, P.COMPUTING, P.COMPUTED, P.SENDING_D}
 
 

@@ -86,7 +86,7 @@ def open_fmu():
 
 @pytest.fixture(scope="session")
 def fmusim():
-    """Path of fmusim (the Reference FMUs' C host), built once with /work/shared/hosts/build-fmusim.sh
+    """Path of fmusim (the Reference FMUs' C host), built once with ../shared/hosts/build-fmusim.sh
     into ~/.cache/pmp-cosim/fmusim (FMI). Under CI=true a failed build FAILS the test, else it skips."""
     import os
     from tests.fmus import fmusim as host

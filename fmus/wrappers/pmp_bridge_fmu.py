@@ -21,8 +21,8 @@ import pmp_fmi_glue as glue
 from pmp_dcp import PMP_RIG_UUID, DcpMaster, DcpMasterError
 from pmp_dcp import pdu as P
 from pmp_fmi_glue import Var  # fmus/build.py reads units and causalities from SPECS
+from pmp_model import DT  # the platform's one sample time
 
-DT = 1e-4
 SPECS = [
     Var("u", "input", "real", 0.0, "V", "piezo drive voltage, clamped to u_min..u_max and sent to the rig"),
     Var("y", "output", "real", 0.0, "um", "displacement measured by the rig"),
@@ -46,6 +46,7 @@ class PmpBridge(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        glue.hold_script_globals(self, kwargs)  # pythonfmu 0.7.0's findClass (docs/fmi-hosts.md)
         self.master = None
         self._real_attrs, self._int_attrs = {}, {}
         kinds = {"real": Real, "integer": Integer, "string": String}

@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-BUILD_SCRIPT = Path("/work/shared/hosts/build-fmusim.sh")
+from tests.hosts import FMUSIM_SCRIPT
+
+BUILD_SCRIPT = FMUSIM_SCRIPT
 CACHE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pmp-cosim" / "fmusim"
 
 

@@ -10,7 +10,9 @@ from pathlib import Path
 
 import pytest
 
-KIT = Path("/work/shared/hosts/dcp")
+from tests.hosts import DCP_KIT
+
+KIT = DCP_KIT
 ROOT = Path(__file__).resolve().parents[2]
 
 
