@@ -16,13 +16,17 @@ A run stopped early is the set `<name>.incomplete.*` (metadata complete = false)
 """
 from __future__ import annotations
 
+import collections
 import contextlib
 import fcntl
 import hashlib
+import io
+import itertools
 import json
 import math
 import os
 import re
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -154,8 +158,10 @@ def write_set(result, out_dir, formats=FORMATS, name=None, lock=True):
             path.unlink(missing_ok=True)  # an older run's file would pass for this run's
             continue
         with atomic_open(path, fsync=False) as f:  # read_set checks every file's digest
-            writer(result, f)
-        paths[fmt], files[fmt] = path, {"name": path.name, **_digest(path)}
+            out = _Digesting(f) if fmt == "csv" else f  # savemat seeks back: .mat is read again
+            writer(result, out)
+        digest = out.digest() if fmt == "csv" else _digest(path)
+        paths[fmt], files[fmt] = path, {"name": path.name, **digest}
     meta = dict(result.metadata, files=files)
     write_text_atomic(manifest, json.dumps(jsonable(meta), indent=1))
     paths["json"] = manifest
@@ -163,6 +169,25 @@ def write_set(result, out_dir, formats=FORMATS, name=None, lock=True):
         for ext in ("json", *FORMATS):
             (out_dir / f"{stem}{INCOMPLETE}.{ext}").unlink(missing_ok=True)
     return paths
+
+
+class _Digesting:
+    """A write-only file that hashes what passes through it: the manifest's digest without
+    reading the file back (for a writer that never seeks: the CSV's)."""
+
+    def __init__(self, f):
+        self._f, self._h, self._n = f, hashlib.sha256(), 0
+
+    def write(self, data):
+        self._h.update(data)
+        self._n += len(data)
+        return self._f.write(data)
+
+    def tell(self):
+        return self._n
+
+    def digest(self):
+        return {"bytes": self._n, "sha256": self._h.hexdigest()}
 
 
 def _digest(path):
@@ -173,13 +198,35 @@ def _digest(path):
     return {"bytes": path.stat().st_size, "sha256": h.hexdigest()}
 
 
+CSV_CHUNK = 20000  # rows formatted per task (pyarrow formats with the GIL released); measured best
+
+
 def _write_csv(result, f):
+    """The CSV by pyarrow's C writer. Formatting the doubles is nearly all its cost, so row
+    chunks are formatted on two threads (at most the cores there are) a few chunks ahead of the
+    writer, which hashes and writes them in order: the same bytes as one write_csv call."""
     import pyarrow as pa  # why here: pyarrow takes ~0.1 s to import; only CSV output needs it
     import pyarrow.csv as pa_csv  # (as above)
     columns = {"t": result.t, **{n: result.data[:, i] for i, n in enumerate(result.names)}}
     table = pa.table({k: pa.array(np.ascontiguousarray(v, dtype=float)) for k, v in
                       columns.items()})
-    pa_csv.write_csv(table, f, pa_csv.WriteOptions(quoting_style="none", quoting_header="none"))
+
+    def chunk(start):
+        buf = io.BytesIO()
+        pa_csv.write_csv(table.slice(start, CSV_CHUNK), buf, pa_csv.WriteOptions(
+            quoting_style="none", quoting_header="none", include_header=start == 0))
+        return buf.getvalue()
+
+    starts = iter(range(0, max(table.num_rows, 1), CSV_CHUNK))
+    workers = min(2, os.cpu_count() or 1)
+    with ThreadPoolExecutor(workers) as pool:
+        ahead = collections.deque(pool.submit(chunk, s) for s in itertools.islice(starts, workers))
+        while ahead:  # bounded look-ahead: memory stays a few chunks
+            text = ahead.popleft().result()
+            following = next(starts, None)
+            if following is not None:
+                ahead.append(pool.submit(chunk, following))
+            f.write(text)
 
 
 def _write_mat(result, f):
