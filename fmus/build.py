@@ -31,7 +31,10 @@ FMUS = {
     "PmpController": (WRAPPERS / "pmp_controller_fmu.py",
                       {"canHandleVariableCommunicationStepSize": False}),
     "PmpDaq": (WRAPPERS / "pmp_daq_fmu.py", {"canHandleVariableCommunicationStepSize": True}),
-    "PmpBridge": (WRAPPERS / "pmp_bridge_fmu.py", {"canHandleVariableCommunicationStepSize": True}),
+    # a bridge to hardware cannot restore an earlier state of the rig: it declares none
+    "PmpBridge": (WRAPPERS / "pmp_bridge_fmu.py", {"canHandleVariableCommunicationStepSize": True,
+                                                   "canGetAndSetFMUstate": False,
+                                                   "canSerializeFMUstate": False}),
 }
 
 # Unit definitions in SI base-unit exponents (FMI 2.0 section 2.2.2). "um" is the ASCII spelling
@@ -170,8 +173,9 @@ def build_fmu(name, out_dir=None, starts=None):
         shutil.copytree(HERE / "pmp_dcp", dcp, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         baked = Path(tmp) / _wrapper_module(GLUE).START_VALUES_FILE
         baked.write_text(json.dumps(starts or {}), encoding="utf-8")
+        state = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}  # the model's own state
         fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=[core, dcp, GLUE, baked],
-                                   canGetAndSetFMUstate=True, canSerializeFMUstate=True, **options)
+                                   **{**state, **options})
     # the model description completed, and pythonfmu 0.7.0's Linux library patched so that the
     # host does not crash at exit (fmus/pythonfmu_patch.py; docs/fmi-hosts.md, "Unload")
     _rewrite_zip(fmu, {

@@ -22,6 +22,11 @@ def test_bridge_fmu_validates_and_has_the_plant_interface(fmu_dir):
     # y has no direct feedthrough: the plant's timing
     (out,) = md.outputs
     assert out.variable.name == "y" and out.dependencies == []
+    # a rig's state cannot be saved or restored, so the bridge does not claim it can
+    cs = md.coSimulation
+    assert not cs.canGetAndSetFMUstate and not cs.canSerializeFMUstate
+    plant = read_model_description(str(fmu_dir / "PmpPlant.fmu")).coSimulation
+    assert plant.canGetAndSetFMUstate and plant.canSerializeFMUstate
     with zipfile.ZipFile(path) as z:
         names = set(z.namelist())
     assert {"resources/pmp_dcp/pdu.py", "resources/pmp_dcp/master.py", "resources/pmp_bridge_fmu.py"} <= names
