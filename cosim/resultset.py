@@ -152,16 +152,18 @@ def write_set(result, out_dir, formats=FORMATS, name=None, lock=True):
     manifest = out_dir / f"{stem}{tag}.json"
     manifest.unlink(missing_ok=True)  # while the data files change, the set has no manifest
     paths, files = {}, {}
-    for fmt, writer in (("csv", _write_csv), ("mat", _write_mat)):
-        path = out_dir / f"{stem}{tag}.{fmt}"
+    for fmt in FORMATS:
+        paths[fmt] = out_dir / f"{stem}{tag}.{fmt}"
         if fmt not in formats:
-            path.unlink(missing_ok=True)  # an older run's file would pass for this run's
-            continue
-        with atomic_open(path, fsync=False) as f:  # read_set checks every file's digest
-            out = _Digesting(f) if fmt == "csv" else f  # savemat seeks back: .mat is read again
-            writer(result, out)
-        digest = out.digest() if fmt == "csv" else _digest(path)
-        paths[fmt], files[fmt] = path, {"name": path.name, **digest}
+            paths.pop(fmt).unlink(missing_ok=True)  # an older run's file would pass for this run's
+    # the .mat is written beside the CSV, on a thread of its own: both spend their time outside
+    # the GIL (pyarrow's formatting, file writes, hashing), so the set costs about the CSV alone
+    with ThreadPoolExecutor(1) as pool:
+        mat = pool.submit(_write_file, "mat", result, paths["mat"]) if "mat" in paths else None
+        if "csv" in paths:
+            files["csv"] = _write_file("csv", result, paths["csv"])
+        if mat is not None:
+            files["mat"] = mat.result()
     meta = dict(result.metadata, files=files)
     write_text_atomic(manifest, json.dumps(jsonable(meta), indent=1))
     paths["json"] = manifest
@@ -169,6 +171,14 @@ def write_set(result, out_dir, formats=FORMATS, name=None, lock=True):
         for ext in ("json", *FORMATS):
             (out_dir / f"{stem}{INCOMPLETE}.{ext}").unlink(missing_ok=True)
     return paths
+
+
+def _write_file(fmt, result, path):
+    """One data file of the set, atomically; returns its manifest entry (name, bytes, sha256)."""
+    with atomic_open(path, fsync=False) as f:  # read_set checks every file's digest
+        out = _Digesting(f) if fmt == "csv" else f  # savemat seeks back: .mat is read again
+        (_write_csv if fmt == "csv" else _write_mat)(result, out)
+    return {"name": path.name, **(out.digest() if fmt == "csv" else _digest(path))}
 
 
 class _Digesting:

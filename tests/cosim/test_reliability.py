@@ -66,6 +66,15 @@ from cosim import Scenario, run
 def half_written_mat(result, f):  # the CSV is in place; the MAT only half written
     f.write(b"MATLAB 5.0 MAT-file, half")
     f.flush()
+    csv = sys.argv[2] + "/loop.csv"  # the two files are written side by side: wait for the CSV
+    for _ in range(3000):
+        try:
+            with open(csv) as fh:
+                if sum(1 for _ in fh) == 201:
+                    break
+        except OSError:
+            pass
+        time.sleep(0.01)
     print("between files", flush=True)
     time.sleep(60)
 
