@@ -145,9 +145,11 @@ def write_set(result, out_dir, formats=FORMATS, name=None, lock=True):
         raise ValueError(f"unknown result formats {sorted(unknown)} (accepted: csv, mat)")
     stem = safe_name(name or result.scenario.name)
     out_dir = check_out_dir(out_dir, stem, formats)
-    if lock:
-        with SetLock(out_dir, stem):
-            return write_set(result, out_dir, formats, stem, lock=False)
+    with SetLock(out_dir, stem) if lock else contextlib.nullcontext():
+        return _write_set(result, out_dir, formats, stem)
+
+
+def _write_set(result, out_dir, formats, stem):
     tag = "" if result.complete else INCOMPLETE
     manifest = out_dir / f"{stem}{tag}.json"
     manifest.unlink(missing_ok=True)  # while the data files change, the set has no manifest
