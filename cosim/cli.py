@@ -24,7 +24,7 @@ from .check import check
 from .errors import FMUError, ScenarioError
 from .master import run as run_master
 from .ranges import warn
-from .resultset import FORMATS, OutputError, output_set, safe_name, write_set
+from .resultset import FORMATS, OutputError, run_into_set
 from .scenario import Scenario, default_build_dir
 
 __all__ = ["ENGINES", "add_run_parser", "add_check_parser", "apply_overrides", "check",
@@ -83,19 +83,7 @@ def run_scenario_cli(path, out_dir=None, duration=None, overrides=(), *, build_d
     warn(sc)
     if out_dir is None:
         return engine(sc, progress=progress)
-    stem = safe_name(sc.name)
-    with output_set(out_dir, stem, formats) as out:
-        try:
-            res = engine(sc, progress=progress)
-        except (FMUError, KeyboardInterrupt) as e:
-            partial = getattr(e, "result", None)
-            if partial is not None:  # a run that never started has nothing to write
-                partial.paths = write_set(partial, out, formats, stem, lock=False)
-                print(f"[cosim] {sc.name}: run stopped; {partial.n} samples written to "
-                      f"{partial.paths['json']} (marked incomplete)", file=sys.stderr)
-            raise
-        res.paths = write_set(res, out, formats, stem, lock=False)
-    return res
+    return run_into_set(lambda: engine(sc, progress=progress), sc.name, out_dir, formats)
 
 
 def add_run_parser(subparsers, engines=None):

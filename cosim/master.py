@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import logging
 import signal
-import sys
 import threading
 import time
 from ctypes import addressof, c_double, c_int, c_uint
@@ -34,7 +33,7 @@ from .plan import GET, Plan
 from .progress import Progress
 from .ranges import warn
 from .results import Result
-from .resultset import FORMATS, output_set, safe_name, write_set
+from .resultset import FORMATS, run_into_set
 from .scenario import Scenario
 
 log = logging.getLogger("cosim.master")
@@ -249,20 +248,7 @@ def run(scenario: Scenario, out_dir=None, *, progress=None, formats=FORMATS, hol
     master = Master(scenario, progress=progress, hold_gil=hold_gil, logging_on=logging_on)
     if out_dir is None:
         return master.run()
-    stem = safe_name(scenario.name)
-    with output_set(out_dir, stem, formats) as out_dir:
-        try:
-            result = master.run()
-        except (FMUError, KeyboardInterrupt) as e:
-            partial = getattr(e, "result", None)
-            if partial is not None:
-                paths = write_set(partial, out_dir, formats, stem, lock=False)
-                partial.paths = paths
-                print(f"[cosim] {scenario.name}: run stopped; {partial.n} samples written to "
-                      f"{paths.get('csv') or next(iter(paths.values()))}", file=sys.stderr)
-            raise
-        result.paths = write_set(result, out_dir, formats, stem, lock=False)
-    return result
+    return run_into_set(master.run, scenario.name, out_dir, formats)
 
 
 class _Loop:

@@ -26,12 +26,15 @@ import json
 import math
 import os
 import re
+import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from fmus.pmp_model.files import atomic_open, check_output_dir, write_text_atomic
+
+from .errors import FMUError
 
 FORMATS = ("csv", "mat")
 INCOMPLETE = ".incomplete"
@@ -122,6 +125,25 @@ def output_set(out_dir, stem, formats=FORMATS):
         if made:
             with contextlib.suppress(OSError):
                 out.rmdir()  # only if empty
+
+
+def run_into_set(run, name, out_dir, formats=FORMATS):
+    """`run()` -> Result, with the set `name` in out_dir checked and locked first (output_set),
+    then written there. A run stopped by an FMU error or a signal (the exception carries
+    `.result`) writes the samples so far as the incomplete set and re-raises."""
+    stem = safe_name(name)
+    with output_set(out_dir, stem, formats) as out:
+        try:
+            res = run()
+        except (FMUError, KeyboardInterrupt) as e:
+            partial = getattr(e, "result", None)
+            if partial is not None:  # a run that never started has nothing to write
+                partial.paths = write_set(partial, out, formats, stem, lock=False)
+                print(f"[cosim] {name}: run stopped; {partial.n} samples written to "
+                      f"{partial.paths['json']} (marked incomplete)", file=sys.stderr)
+            raise
+        res.paths = write_set(res, out, formats, stem, lock=False)
+    return res
 
 
 def remove_stale(out_dir, stem):
