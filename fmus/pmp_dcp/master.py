@@ -225,17 +225,22 @@ class DcpMaster:
             self._drain()
         return self.y
 
+    def _queued(self, while_doing=""):
+        """The datagrams already queued, until none is (the caller sets the socket non-blocking)."""
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                self.fail(f"receive failed ({exc.strerror or exc}){while_doing}", "socket")
+            yield data
+
     def _drain(self):
         """SRT: take every y already queued, keep the newest."""
         self.sock.setblocking(False)
         try:
-            while True:
-                try:
-                    data = self.sock.recv(65536)
-                except (BlockingIOError, InterruptedError):
-                    return
-                except OSError as exc:
-                    self.fail(f"receive failed ({exc.strerror or exc})", "socket")
+            for data in self._queued():
                 try:
                     msg = P.decode(data)
                 except P.PduError as exc:
@@ -256,17 +261,12 @@ class DcpMaster:
         self.sock.setblocking(False)
         try:
             while True:
-                try:
-                    data = self.sock.recv(65536)
-                except (BlockingIOError, InterruptedError):
-                    if settle is None or self.state == settle or time.monotonic() > deadline:
-                        return
-                    time.sleep(0.001)
-                    continue
-                except OSError as exc:
-                    self.fail(f"receive failed ({exc.strerror or exc}) while stopping", "socket")
-                if data[:1] == bytes([P.NTF_STATE_CHANGED]) and len(data) == 3:
-                    self.state = data[2]
+                for data in self._queued(" while stopping"):
+                    if data[:1] == bytes([P.NTF_STATE_CHANGED]) and len(data) == 3:
+                        self.state = data[2]
+                if settle is None or self.state == settle or time.monotonic() > deadline:
+                    return
+                time.sleep(0.001)
         finally:
             self.sock.setblocking(True)
 
