@@ -10,8 +10,7 @@ import re
 
 import numpy as np
 
-from fmus.pmp_model import (MRAC, PI_DEFAULT_THRESHOLDS, PI_DEFAULT_WEIGHTS, PID, Controller,
-                            InverseBoucWen, LinearBlock, PrandtlIshlinskii, RBWPlant)
+from fmus.pmp_model import Controller, RBWPlant
 from fmus.pmp_model.plant import noise_samples
 
 _INDEXED = re.compile(r"^(\w+)\[(\d+)\]$")
@@ -86,19 +85,11 @@ def model(kind, values_key):
     params = {k: list(v) if isinstance(v, tuple) else v for k, v in values_key}
     if kind == "PmpPlant":
         m = RBWPlant.from_parameters(**params)
-        args = getattr(m, "kernel_arguments", lambda: m._args)()
         seed = m.extras.noise_seed if m.extras.noise_std > 0.0 else None
-        return [array(a) for a in args], {"y": m.output(), "w": 0.0}, seed
+        return [array(a) for a in m.kernel_arguments()], {"y": m.output(), "w": 0.0}, seed
     m = _controller(params)
     return [array(a) for a in m.kernel_arguments()], \
         {"u": m.u, "e": m.e, "ym": m.ym, "kc": m.kc}, None
-
-
-@functools.lru_cache(maxsize=64)
-def _linear(fn, zeta, dt):
-    """LinearBlock.second_order, memoised: its scipy discretisation costs a millisecond (tens
-    under a busy BLAS thread pool) and a tuning run changes only the gains."""
-    return LinearBlock.second_order(fn, zeta, dt)
 
 
 _CONTROLLER_DEFAULTS = {k: v.default for k, v in
@@ -106,23 +97,14 @@ _CONTROLLER_DEFAULTS = {k: v.default for k, v in
 
 
 def _controller(params):
-    """Controller.from_parameters(**params), its blocks made by the same constructors in the same
-    way, the linear block memoised (the tests check the samples against the FMU)."""
-    p = {**_CONTROLLER_DEFAULTS, **params}
+    """Controller.from_parameters(**params), an unknown name a ValueError (G's discretisation is
+    memoised by the core, linear.second_order_coefficients)."""
     unknown = set(params) - set(_CONTROLLER_DEFAULTS)
     if unknown:
         raise ValueError(f"unknown controller parameter(s) {sorted(unknown)}")
-    dt = p["dt"]
-    pi = PrandtlIshlinskii(p["pi_r"] if p["pi_r"] is not None else PI_DEFAULT_THRESHOLDS,
-                           p["pi_w"] if p["pi_w"] is not None else PI_DEFAULT_WEIGHTS)
-    return Controller(p["mode"], InverseBoucWen(p["d"], p["alpha"], p["beta"], p["gamma"]),
-                      _linear(p["fn"], p["zeta"], dt).copy(), pi,
-                      PID(p["kp"], p["ki"], p["kd"], p["tf"], p["pid_limit"], dt),
-                      MRAC(p["mu"], p["km"], p["kc0"], p["kc_min"], p["kc_max"], dt=dt),
-                      p["u_min"], p["u_max"], dt)
+    return Controller.from_parameters(**params)
 
 
 @functools.lru_cache(maxsize=64)
 def noise(seed, n):
-    noise = np.ascontiguousarray(noise_samples(seed, 0, n), dtype=np.float64)
-    return noise
+    return np.ascontiguousarray(noise_samples(seed, 0, n), dtype=np.float64)
