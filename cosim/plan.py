@@ -91,7 +91,8 @@ class Plan:
             if sc.reference.ahead:
                 self.ahead_node = self._add(Node(f"{sc.reference.name}[k+1]", Kind.AHEAD))
         self._add_outputs()
-        self.inputs = [self._inputs_of(j, f) for j, f in enumerate(sc.fmus)]
+        drivers = self._drivers()
+        self.inputs = [self._inputs_of(j, f, drivers) for j, f in enumerate(sc.fmus)]
         self._layout()
         self.calls = [c for j in range(len(sc.fmus)) for c in self._calls_of(j)]
 
@@ -122,8 +123,7 @@ class Plan:
             drivers.update({t: self.ahead_node for t in sc.reference.ahead})
         return drivers
 
-    def _inputs_of(self, j, f):
-        drivers = self._drivers()
+    def _inputs_of(self, j, f, drivers):
         ins = []
         for v in f.model.variables.values():
             if v.causality != "input" or v.type == "String":
@@ -172,7 +172,7 @@ class Plan:
                 yield Call(j, SET + typ, tuple(x.vr for x in group), typ,
                            staged=tuple((x.offset, col[id(x)]) for x in group))
         yield Call(j, "fmi2DoStep")
-        outs = [n for n in self.nodes if n.fmu == j and n.kind.from_fmu]
+        outs = self.outputs_of(j)
         group = sorted([n for n in outs if n.type == "Real"], key=lambda n: (n.offset, n.col))
         if group:
             vrs = tuple(vr_of[n.var].vr for n in group)
