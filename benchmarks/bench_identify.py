@@ -32,8 +32,9 @@ from fmus.pmp_model.bouc_wen import BoucWen
 from fmus.pmp_model.linear import DT, LinearBlock
 from fmus.pmp_model.recording import Recording, write_csv
 from identification.fit import fit_bouc_wen, identify
-from pmp.experiments import IDENT_SINE, IDENT_SWEEP
-from tests.identification.platform import NOISE_UM, draw, measure, simulate
+from pmp.experiments import IDENT_SINE
+from tests.identification.excitations import ident_sine, ident_sweep
+from tests.identification.platform import NOISE_UM, draw, measure, plant_scenario, simulate
 
 NAMES = ("d", "alpha", "beta", "gamma", "fn", "zeta")
 VALIDATION = {1: 2.0, 10: 0.3, 50: 0.1, 100: 0.05}
@@ -52,13 +53,9 @@ def bw_fit_time():
 
 
 def recordings(platform, sine_seconds=3.0):
-    out = []
-    for i, (ref, seconds) in enumerate(((IDENT_SINE, sine_seconds), (IDENT_SWEEP, 5.0))):
-        n = int(round(seconds / DT))
-        u = ref.sample(n, DT)
-        out.append(Recording(np.arange(n) * DT, u, measure(simulate(platform, u), 100 + i),
-                             source=("sine", "sweep")[i]))
-    return out
+    excitations = (("sine", ident_sine(sine_seconds)), ("sweep", ident_sweep(5.0)))
+    return [Recording(t, u, measure(simulate(platform, u), 100 + i), source=name)
+            for i, (name, (t, u)) in enumerate(excitations)]
 
 
 def predict_core(values, u):
@@ -73,19 +70,10 @@ def predict_fmu(model, u, work):
     np.savetxt(traj, np.column_stack([np.arange(len(u)) * DT, u]), delimiter=",",
                header="t,r", comments="")
     sc = Path(work) / "v.toml"
-    sc.write_text(f'''duration = {len(u) * DT}
-record = ["plant.u", "plant.y"]
-[[fmu]]
-name = "plant"
-path = "PmpPlant.fmu"
-parameter_file = "{params}"
-parameter_prefix = {{ plant = "" }}
-[reference]
+    sc.write_text(plant_scenario(len(u) * DT, params, "PmpPlant.fmu", reference=f'''
 kind = "csv"
 file = "{traj}"
-extrapolate = "hold"
-to = "plant.u"
-''')
+extrapolate = "hold"'''))
     res = run(Scenario.load(sc, build_dir=BUILD["dir"]), progress=False)
     return np.asarray(res.signals["plant.y"])[:len(u)]
 

@@ -112,3 +112,24 @@ def measure(y_true, seed, noise=NOISE_UM):
     y = y_true + noise * np.random.default_rng(seed).standard_normal(len(y_true))
     counts = np.clip(np.round((y - ADC_RANGE[0]) / ADC_LSB), 0, 2 ** 16 - 1)
     return ADC_RANGE[0] + counts * ADC_LSB
+
+
+def plant_scenario(duration, params, fmu, reference, name=None):
+    """The TOML text of a run of PmpPlant.fmu with the [plant] table of the parameter file
+    `params`, recording plant.u and plant.y; `reference`: the [reference] table's own lines
+    (its `to = "plant.u"` is added). The validation runs of the test and of
+    benchmarks/bench_identify.py."""
+    head = f'name = "{name}"\n' if name else ""
+    return f'''{head}duration = {duration}
+record = ["plant.u", "plant.y"]
+
+[[fmu]]
+name = "plant"
+path = "{fmu}"
+parameter_file = "{params}"
+parameter_prefix = {{ plant = "" }}
+
+[reference]
+{reference.strip()}
+to = "plant.u"
+'''

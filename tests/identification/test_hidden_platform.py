@@ -14,29 +14,12 @@ from fmus.pmp_model.recording import Recording
 from identification.fit import identify
 
 from .excitations import ident_sine, ident_sweep
-from .platform import draw, measure, simulate
+from .platform import draw, measure, plant_scenario, simulate
 
 SEED = 8
 FAST = dict(popsize=12, maxiter=100)
 NAMES = ("d", "alpha", "beta", "gamma", "fn", "zeta")
 VALIDATION = {1: 2.0, 10: 0.3, 50: 0.1, 100: 0.05}  # Hz: s (one period skipped, then >= 1 s / 5)
-
-SCENARIO = '''name = "validation_{wave}_{f}hz"
-duration = {duration}
-record = ["plant.u", "plant.y"]
-
-[[fmu]]
-name = "plant"
-path = "{fmu}"
-parameter_file = "{params}"
-parameter_prefix = {{ plant = "" }}
-
-[reference]
-kind = "{wave}"
-amplitude = 18.0
-frequency = {f}
-to = "plant.u"
-'''
 
 
 def identified_values(model):
@@ -75,8 +58,9 @@ def test_plant_fmu_with_the_identified_table_predicts_unseen_runs(hidden, fmu_di
     params = model.write(tmp_path / "params.toml")
     for f, duration in VALIDATION.items():
         path = tmp_path / f"{wave}_{f}.toml"
-        path.write_text(SCENARIO.format(wave=wave, f=f, duration=duration, params=params,
-                                        fmu=fmu_dir / "PmpPlant.fmu"))
+        path.write_text(plant_scenario(
+            duration, params, fmu_dir / "PmpPlant.fmu", name=f"validation_{wave}_{f}hz",
+            reference=f'kind = "{wave}"\namplitude = 18.0\nfrequency = {f}'))
         res = run(Scenario.load(path), progress=False)
         u, predicted = res.signals["plant.u"], res.signals["plant.y"]
         truth = simulate(platform, u)
