@@ -97,6 +97,17 @@ def plan_of(sc):
     return _plans[key]
 
 
+def _fresh(args):
+    """Memoised kernel arguments (engine.models.model) with their state arrays copied: a run
+    steps its own state."""
+    return [a.copy() if isinstance(a, np.ndarray) else a for a in args]
+
+
+def _noise(seed, n):
+    """The plant's n noise samples (zeros when it has no sensor noise)."""
+    return models.noise(seed, n) if seed is not None else np.zeros(n)
+
+
 class _Fmu:
     """One FMU of the scenario as kernel arguments, initial outputs and its lines of the loop."""
 
@@ -113,10 +124,9 @@ class _Fmu:
             args, self.initial, seed = models.model(self.kind, models.key(params))
         except ValueError as e:
             raise ValueError(f"{sc.source}: {f.name} ({self.kind}): {e}") from None
-        self.args = [a.copy() if isinstance(a, np.ndarray) else a for a in args]  # fresh state
+        self.args = _fresh(args)
         if self.kind == "PmpPlant":
-            n = sc.n_steps + 2
-            self.args.append(models.noise(seed, n) if seed is not None else np.zeros(n))
+            self.args.append(_noise(seed, sc.n_steps + 2))
 
     def lines(self, o, read, write):
         return _lines(self.kind, o, len(self.args), read, write,
@@ -283,8 +293,7 @@ def closed_loop(plant_params, controller_params, r, r_next=None):
         cargs, cinit, _ = models.model("PmpController", models.key(controller_params or {}))
     except ValueError as e:
         raise ValueError(f"closed loop: {e}") from None
-    args = [a.copy() if isinstance(a, np.ndarray) else a for a in cargs + pargs]
-    args.append(models.noise(seed, n + 2) if seed is not None else np.zeros(n + 2))
+    args = _fresh(cargs + pargs) + [_noise(seed, n + 2)]
     col = {name: i for i, name in enumerate(_CL)}
     buf = np.zeros((n + 2, len(_CL)))
     buf[1:n + 1, col["r"]], buf[1:n + 1, col["r_next"]] = r, rn
