@@ -2,11 +2,10 @@
 shared script and run an FMU in it with the environment a C host needs for a pythonfmu FMU
 (README, "Using the FMUs in another FMI tool")."""
 import csv
+import functools
 import os
 import shutil
 import subprocess
-import sys
-import sysconfig
 from pathlib import Path
 
 import numpy as np
@@ -30,12 +29,12 @@ def build(out=CACHE):
     return exe
 
 
+@functools.lru_cache(maxsize=None)
 def host_environment():
-    """The environment lines a C host needs for these FMUs: this interpreter's libpython
-    preloaded, its home, and the site-packages that hold numpy and scipy."""
-    libpython = Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("INSTSONAME")
-    return {"LD_PRELOAD": str(libpython), "PYTHONHOME": sys.base_prefix,
-            "PYTHONPATH": sysconfig.get_paths()["purelib"]}
+    """The environment lines a C host needs for these FMUs, as `pmp doctor` finds them: this
+    interpreter's libpython preloaded, its home, and the site-packages that hold numpy and scipy."""
+    from pmp.doctor import diagnose
+    return dict(diagnose().env)
 
 
 def exit_codes(exe, fmu, folder, stop_time, runs, start_values=None, parallel=4):
