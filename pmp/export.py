@@ -32,6 +32,7 @@ from cosim import ssp
 from cosim.plan import Plan
 from cosim.scenario import Scenario, default_build_dir
 from fmus import pythonfmu_patch
+from fmus.build import _rewrite_zip
 from fmus.pmp_model.files import check_output_file
 
 REFERENCE_INSTANCE = "reference_source"  # "reference" is reserved for the master's own signal
@@ -66,19 +67,10 @@ def build_reference_fmu(sc: Scenario, out_dir: Path) -> Path:
         samples.write_text("\n".join(repr(float(x)) for x in [sc.step_size, *r]) + "\n",
                            encoding="ascii")
         fmu = Path(FmuBuilder.build_FMU(REFERENCE_SCRIPT, dest=out_dir, project_files=[samples]))
-    _patch_binary(fmu, "binaries/linux64/PmpReference.so")
+    # pythonfmu 0.7.0's Linux library patched as the project's FMUs are (fmus.pythonfmu_patch:
+    # no use-after-free at the host's exit), so a C host running the loop exits 0
+    _rewrite_zip(fmu, {"binaries/linux64/PmpReference.so": pythonfmu_patch.patch})
     return fmu
-
-
-def _patch_binary(fmu: Path, member: str):
-    """pythonfmu 0.7.0's Linux library patched as the project's FMUs are (fmus.pythonfmu_patch:
-    no use-after-free at the host's exit), so a C host running the loop exits 0."""
-    part = fmu.with_name(fmu.name + ".part")
-    with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zout:
-        for item in zin.infolist():
-            data = zin.read(item.filename)
-            zout.writestr(item, pythonfmu_patch.patch(data) if item.filename == member else data)
-    os.replace(part, fmu)
 
 
 def loop_of(sc: Scenario, work_dir: Path) -> Loop:
