@@ -49,10 +49,6 @@ IBW_BOUNDS = ((0.3, 2.0), (-2.0, 1.0), (0.0, 10.0), (-10.0, 10.0))
 MAX_CMTPDE_SECONDS = 3.0
 
 
-# ---- metrics (docs/model.md; the core's figures) ----------------------------------------------------
-rms = rms_error
-
-
 def fit_quality(model, measured, skip=0):
     """{'rms_um', 'max_percent'} of model - measured from sample `skip` on (the first period)."""
     e = np.asarray(model, float) - np.asarray(measured, float)
@@ -311,7 +307,7 @@ class RBWIdentification:
         q["inverse_bouc_wen"] = fit_quality(bw_output(self.bw_, bw_output(self.ibw_, r, True)),
                                             r, skip)
         u_model = bw_output(self.ibw_, smooth(sine.y, self.ibw_smooth_hz), True)
-        q["inverse_bouc_wen"]["rms_v"] = rms((u_model - sine.u)[skip:])
+        q["inverse_bouc_wen"]["rms_v"] = rms_error((u_model - sine.u)[skip:])
         pi = play_operators(sine.u, self.pi_thresholds_) @ np.asarray(self.pi_weights_)
         q["prandtl_ishlinskii"] = fit_quality(pi, sine.y, skip)
         return q
