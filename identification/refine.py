@@ -37,7 +37,7 @@ PENALTY = 1e3  # um: the residual of a parameter set the model refuses (beta <= 
 
 
 @numba.njit
-def rbw_output(p, v, b, a, out):
+def _output_kernel(p, v, b, a, out):
     """out[k] = G{d*v + H}[k] for p = [d, alpha, beta, gamma], from rest at v[0] (H = 0, G in the
     steady state of its first input). Not cached: the core's kernels it calls are compiled per
     process, and a cached caller would not see a change to them."""
@@ -68,7 +68,7 @@ class OutputError:
         out = []
         for u in self.u:
             y = np.empty_like(u)
-            rbw_output(p, u, b, a, y)
+            _output_kernel(p, u, b, a, y)
             out.append(y)
         return out
 
