@@ -120,7 +120,11 @@ def read_model_info(path) -> ModelInfo:
     info = _MD_CACHE.get(key)
     if info is not None:
         return info
-    md = read_model_description(str(path), validate=False)
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as e:  # fmpy raises zipfile's, KeyError, lxml's...: one line for any of them
+        raise ValueError(f"{path}: not a readable FMU ({type(e).__name__}: {e}); an FMI 2.0 "
+                         "co-simulation .fmu (a zip with modelDescription.xml) is accepted") from None
     if md.coSimulation is None:
         raise ValueError(f"{path}: the FMU has no CoSimulation interface (model exchange only)")
     variables = {}

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from fmus.pmp_dcp import PMP_RIG_UUID, slave_description
-from fmus.pmp_model.files import write_text_atomic
+from fmus.pmp_model.files import check_output_file, write_text_atomic
 
 from .backends import make_backend
 from .config import BACKENDS, load_config, rig_options
@@ -54,6 +54,7 @@ def describe(args):
     out = Path(args.output)
     if not out.parent.exists():
         raise FileNotFoundError(f"-o {args.output}: folder {out.parent} does not exist")
+    check_output_file(out)  # a folder, under a file, read-only: one line before writing
     write_text_atomic(out, xml.decode("utf-8"))
     print(f"written: {out}")
     return 0

@@ -52,3 +52,11 @@ def test_missing_fmu_is_one_line_exit_2(tmp_path, capsys):
     assert main(["info", str(tmp_path / "none.fmu")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "none.fmu" in err
+
+
+def test_a_file_that_is_not_an_fmu_is_one_line_exit_2(tmp_path, capsys):
+    bad = tmp_path / "notes.fmu"
+    bad.write_text("not a zip")
+    assert main(["info", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"pmp info: error: {bad}: not a readable FMU"), err

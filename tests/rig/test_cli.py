@@ -44,3 +44,10 @@ def test_serve_refuses_a_port_in_use(tmp_path):
         s.bind(("127.0.0.1", free_port()))
         p = run_serve("--port", str(s.getsockname()[1]), "--log-dir", str(tmp_path / "logs"))
     assert p.returncode == 2 and "cannot listen on udp 127.0.0.1" in p.stderr
+
+
+def test_describe_into_a_folder_is_one_line_exit_2(tmp_path, capsys):
+    assert main(["rig", "describe", "-o", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"pmp rig: error: {tmp_path}: is a folder; an output file is expected"]
+    assert not list(tmp_path.iterdir()), "no temp file left behind"
