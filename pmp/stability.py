@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from engine.models import values as _values
 from fmus.pmp_model import BW_DEFAULTS, DT, Controller, RBWPlant, simulate_closed_loop
 
 TEST_SECONDS = 0.1
@@ -23,25 +24,6 @@ PLANT_MODELS = ("PmpPlant",)
 NOMINAL = (*BW_DEFAULTS, "fn", "zeta")  # the plant's model parameters; the rig effects stay off
 _ACCEPTED = set(inspect.signature(Controller.from_parameters).parameters)
 FEEDBACK = ("kp", "ki", "kd", "mu")
-
-
-def _values(f):
-    """The FMU's parameter values as it will run: its model description's start values (the
-    build may bake in the frozen gains), then the scenario's."""
-    start = {n: v.start for n, v in f.model.variables.items()
-             if v.causality == "parameter" and v.start is not None}
-    return {**start, **f.parameters}
-
-
-def _controller_parameters(values):
-    """The core's keyword arguments from the FMU's parameter values (pi_r[i] -> pi_r list)."""
-    out = {k: v for k, v in values.items() if k in _ACCEPTED}
-    for name in ("pi_r", "pi_w"):
-        items = sorted((int(k[len(name) + 1:-1]), v) for k, v in values.items()
-                       if k.startswith(f"{name}[") and k.endswith("]"))
-        if items:
-            out[name] = [v for _, v in items]
-    return out
 
 
 def _error_rms(controller, plant, r):
@@ -63,9 +45,9 @@ def loop_warnings(sc):
     for f in sc.fmus:
         if f.model.model_name not in CONTROLLER_MODELS:
             continue
-        values = _values(f)
-        params = _controller_parameters(values)
         try:
+            values = _values(f)  # the scenario's, else the start values; pi_r[i] -> pi_r list
+            params = {k: v for k, v in values.items() if k in _ACCEPTED}
             own = Controller.from_parameters(**params)
             icc = Controller.from_parameters(**{**params, "mode": 0})
             plant = RBWPlant.from_parameters(**nominal)
