@@ -59,12 +59,13 @@ def check_rig(rig):
         raise ValueError(f"{given}: {exc}") from None
 
 
-def record(out_dir, build_dir, rig):
-    """The excitation recordings from the rig, as CSV files t, u, y; returns their paths."""
+def record(out_dir, build_dir, rig, scenarios=None):
+    """The excitation recordings from the rig (`scenarios`, else recording_scenarios), as CSV
+    files t, u, y; returns their paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for name, sc in recording_scenarios(build_dir, rig).items():
+    for name, sc in (scenarios or recording_scenarios(build_dir, rig)).items():
         res = run_with(sc, "fast")[0]  # the fast engine: the FMU's samples, compiled
         path = out_dir / f"{name}.csv"
         with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
@@ -105,11 +106,11 @@ def pipeline(out_dir="pipeline", build_dir=None, rig=None, as_json=False, stream
     out = Path(out_dir)
     check_outputs(out)
     build_dir = ensure_fmus(FMUS, build_dir)
-    recording_scenarios(build_dir, rig)  # an unknown --rig name fails here, before any run
+    scenarios = recording_scenarios(build_dir, rig)  # an unknown --rig name fails here
     check_rig(rig)  # and a value the platform rejects
     print(f"1/4 recording the rig's excitation responses "
           f"({', '.join(f'{k}={v}' for k, v in rig.items()) or 'default rig'}) ...", file=log)
-    sine, sweep = record(out / "recordings", build_dir, rig)
+    sine, sweep = record(out / "recordings", build_dir, rig, scenarios)
     print("2/4 identifying ...", file=log)
     ident = identify(sine, sweep)
     ident.write(out / "params.toml")
