@@ -13,7 +13,7 @@ malformed reply doStep logs one fmi2Error line naming the bridge and the rig's a
 returns fmi2Discard (pythonfmu's status for False); a failed initialisation is fmi2Fatal after
 the same line. See docs/rig.md.
 """
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu import Fmi2Slave
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
@@ -48,22 +48,7 @@ class PmpBridge(Fmi2Slave):
         super().__init__(**kwargs)
         glue.hold_script_globals(self, kwargs)  # pythonfmu 0.7.0's findClass (docs/fmi-hosts.md)
         self.master = None
-        self._real_attrs, self._int_attrs = {}, {}
-        kinds = {"real": Real, "integer": Integer, "string": String}
-        for spec in SPECS:
-            setattr(self, spec.name, spec.start)
-            causality = getattr(Fmi2Causality, spec.causality)
-            if spec.causality == "parameter":
-                variability = Fmi2Variability.fixed
-            else:
-                variability = Fmi2Variability.continuous
-            var = kinds[spec.kind](spec.name, causality=causality, variability=variability,
-                                   description=spec.description)
-            self.register_variable(var)
-            if spec.kind == "real":
-                self._real_attrs[var.value_reference] = spec.name
-            elif spec.kind == "integer":
-                self._int_attrs[var.value_reference] = spec.name
+        glue.declare(self, SPECS)
 
     get_real, set_real = glue.get_real, glue.set_real
     get_integer, set_integer = glue.get_integer, glue.set_integer

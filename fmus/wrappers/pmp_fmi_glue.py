@@ -20,7 +20,7 @@ import os
 import sys
 from collections import namedtuple
 
-from pythonfmu import Fmi2Causality, Fmi2Variability, Integer, Real
+from pythonfmu import Fmi2Causality, Fmi2Variability, Integer, Real, String
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
@@ -28,6 +28,7 @@ import pmp_model
 
 # kind: "real" or "integer"; causality: "parameter", "input", "output"
 Var = namedtuple("Var", "name causality kind start unit description")
+KINDS = {"real": Real, "integer": Integer, "string": String}  # Var.kind -> pythonfmu's variable
 
 
 
@@ -83,14 +84,14 @@ def declare(slave, specs):
             variability = Fmi2Variability.discrete
         else:
             variability = Fmi2Variability.continuous
-        cls = Real if spec.kind == "real" else Integer
         getter = (lambda a=a: getattr(slave, a))
         setter = (lambda v, a=a: setattr(slave, a, v))
-        var = cls(spec.name, causality=causality, variability=variability,
-                  description=spec.description, getter=getter, setter=setter)
+        var = KINDS[spec.kind](spec.name, causality=causality, variability=variability,
+                               description=spec.description, getter=getter, setter=setter)
         slave.register_variable(var)
-        table = slave._real_attrs if spec.kind == "real" else slave._int_attrs
-        table[var.value_reference] = a
+        if spec.kind != "string":  # strings go through pythonfmu's own getter/setter
+            table = slave._real_attrs if spec.kind == "real" else slave._int_attrs
+            table[var.value_reference] = a
 
 
 def get_real(self, vrs):
