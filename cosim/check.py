@@ -47,6 +47,16 @@ def _kind(p: Path):
     return "scenario" if any(k in data for k in SCENARIO_KEYS) else "parameters"
 
 
+def check_target(directory) -> Path:
+    """The folder or file to check, as a Path; a missing one is bad input (ScenarioError), raised
+    before any scenario is loaded or run, not a shortfall of the check."""
+    target = Path(directory)
+    if not target.exists():
+        raise ScenarioError(target, "", "no such file or folder (expected a scenario file "
+                            "(.toml), a result set (.json) or a folder of them)")
+    return target
+
+
 def files_to_check(target: Path, pattern=None):
     """[(path, kind)] under target (or target itself), filtered by an fnmatch pattern on the path
     relative to target, the file name or its stem."""
@@ -108,14 +118,12 @@ def check(directory, json=False, *, build_dir=None, stream=None, progress=False,
     """Check every scenario (run its [expect]) and result set under `directory` (or the one
     file); print a report (text, or JSON with json=True), write JUnit XML to `junit` if given,
     and return the list of Shortfalls (empty: all met). `workers` > 1 runs scenarios in that many
-    processes; the report keeps the files' order."""
+    processes; the report keeps the files' order. A missing `directory` raises ScenarioError."""
     stream = stream or sys.stdout
     build_dir = default_build_dir(build_dir)
-    target = Path(directory)
+    target = check_target(directory)
     shortfalls, report = [], []
-    if not target.exists():
-        shortfalls.append(Shortfall(str(target), "check", detail="no such file or folder"))
-    files = files_to_check(target, pattern) if target.exists() else []
+    files = files_to_check(target, pattern)
     jobs = [(p, kind, build_dir, progress) for p, kind in files]
     if workers > 1 and len(jobs) > 1:
         # spawn: a fresh interpreter per worker (no FMU library state copied by fork)
@@ -127,7 +135,7 @@ def check(directory, json=False, *, build_dir=None, stream=None, progress=False,
     for entry in report:
         shortfalls.extend(Shortfall(**s) for s in entry["shortfalls"])
     n_checked = sum(1 for e in report if "skipped" not in e)
-    if target.exists() and not n_checked:  # nothing verified is not a pass
+    if not n_checked:  # nothing verified is not a pass
         what = f" matching {pattern!r}" if pattern else ""
         shortfalls.append(Shortfall(str(target), "check", detail=(
             f"no scenario with [expect] or result set{what} found"

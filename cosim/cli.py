@@ -180,8 +180,12 @@ def handle_check(args) -> int:
         except ValueError as e:
             print(f"{args.prog}: error: --junit {e}", file=sys.stderr)
             return 2
-    found = check(args.directory, args.json, build_dir=default_build_dir(args.build_dir),
-                  junit=args.junit, pattern=args.pattern, workers=args.workers)
+    try:
+        found = check(args.directory, args.json, build_dir=default_build_dir(args.build_dir),
+                      junit=args.junit, pattern=args.pattern, workers=args.workers)
+    except ScenarioError as e:  # the folder or file itself is missing: nothing was run
+        print(f"{args.prog}: error: {e}", file=sys.stderr)
+        return 2
     return 1 if found else 0
 
 

@@ -145,6 +145,20 @@ def test_check_skips_parameter_files_and_fails_when_nothing_is_checked(tmp_path,
     assert "no .toml files" in capsys.readouterr().out
 
 
+def test_check_of_a_missing_path_is_bad_input_before_any_run(tmp_path, capsys, monkeypatch):
+    import cosim.check
+    monkeypatch.setattr(cosim.check, "check_one", lambda *a: pytest.fail("checked a file"))
+    missing = tmp_path / "no-such-folder"
+    with pytest.raises(ScenarioError, match="no such file or folder"):
+        check(missing)
+    for extra in ([], ["--json"], ["--junit", str(tmp_path / "r.xml")]):
+        assert main(["check", str(missing), *extra]) == 2
+        out, err = capsys.readouterr()
+        assert out == "" and len(err.strip().splitlines()) == 1, (out, err)
+        assert str(missing) in err and "scenario file" in err and "folder" in err
+    assert not (tmp_path / "r.xml").exists()
+
+
 def test_repo_scenarios_folder_skips_only_its_parameter_files():
     from cosim.check import files_to_check
     root = Path(__file__).resolve().parents[2] / "scenarios"

@@ -52,6 +52,13 @@ def bad_outputs(tmp_path):
             "result file is a folder": (folder_for_csv, "comparison.csv: is a folder")}
 
 
+def test_check_of_a_missing_path_is_one_line_exit_2(tmp_path, capsys):
+    missing = tmp_path / "nonexistent"
+    assert main(["check", str(missing)]) == 2
+    line = _one_error_line(capsys, "check")
+    assert f"{missing}: no such file or folder" in line and "scenario file" in line
+
+
 @pytest.mark.parametrize("command", ["compare", "pipeline"])
 def test_bad_output_folder_is_one_line_exit_2_before_any_run(command, bad_outputs, capsys,
                                                              monkeypatch):
