@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 import tempfile
 import uuid
 import zipfile
@@ -32,7 +33,7 @@ from cosim import ssp
 from cosim.plan import Plan
 from cosim.scenario import Scenario, default_build_dir
 from fmus import pythonfmu_patch
-from fmus.build import _rewrite_zip
+from fmus.build import CORE, GLUE, _rewrite_zip
 from fmus.pmp_model.files import check_output_file
 
 REFERENCE_INSTANCE = "reference_source"  # "reference" is reserved for the master's own signal
@@ -66,7 +67,11 @@ def build_reference_fmu(sc: Scenario, out_dir: Path) -> Path:
         samples = Path(tmp) / "reference.txt"
         samples.write_text("\n".join(repr(float(x)) for x in [sc.step_size, *r]) + "\n",
                            encoding="ascii")
-        fmu = Path(FmuBuilder.build_FMU(REFERENCE_SCRIPT, dest=out_dir, project_files=[samples]))
+        # the script calls the glue (which imports the core): shipped as in fmus/build.py
+        core = shutil.copytree(CORE, Path(tmp) / "pmp_model",
+                               ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        fmu = Path(FmuBuilder.build_FMU(REFERENCE_SCRIPT, dest=out_dir,
+                                        project_files=[samples, core, GLUE]))
     # pythonfmu 0.7.0's Linux library patched as the project's FMUs are (fmus.pythonfmu_patch:
     # no use-after-free at the host's exit), so a C host running the loop exits 0
     _rewrite_zip(fmu, {"binaries/linux64/PmpReference.so": pythonfmu_patch.patch})

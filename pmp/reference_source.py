@@ -12,14 +12,15 @@ differing from dt in the last bit. With every FMU reading the outputs of the pre
 Jacobi order of the container and of SSP hosts), a controller stepped at t[k] thus gets r[k] and
 r[k+1], exactly what the master gives its `to` and `ahead` inputs (docs/export.md).
 
-This file is a pythonfmu script: it imports only pythonfmu and the standard library, because it
-runs inside the FMU in any host's Python.
+This file is a pythonfmu script: it runs inside the FMU in the host's Python, so it imports only
+pythonfmu, the standard library and the FMI glue `pmp_fmi_glue` (fmus/wrappers; shipped in the
+FMU's resources with the model core it imports, as in the project's FMUs: pmp/export.py).
 """
-import ctypes
 import os
-import sys
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+
+from pmp_fmi_glue import hold_script_globals
 
 SAMPLES_FILE = "reference.txt"
 
@@ -30,12 +31,8 @@ class PmpReference(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        if "logger" in kwargs:  # run by the native side (not by pythonfmu's builder)
-            # pythonfmu 0.7.0's findClass releases the borrowed module dict once per instance:
-            # give the reference back, as the project's FMUs do (fmus/wrappers/pmp_fmi_glue.py,
-            # hold_script_globals; not imported: that module needs the model core)
-            module = sys.modules[type(self).__module__]
-            ctypes.pythonapi.Py_IncRef(ctypes.py_object(module.__dict__))
+        # pythonfmu 0.7.0's findClass releases the script module's dict once per instance
+        hold_script_globals(self, kwargs)
         self.samples = self._read_samples()
         self.dt = float(self.samples.pop(0))  # first line: the step size of the samples
         self.r = self.samples[0]
