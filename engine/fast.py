@@ -37,9 +37,10 @@ OUTPUTS = {"PmpPlant": ("y", "w"), "PmpController": ("u", "ym", "kc", "e"),
            "PmpDaq": ("u", "y", "t_data", "end_of_data")}
 
 
-def unsupported(sc):
-    """None if the fast engine runs this scenario, else the reason (one line)."""
-    key = _structure(sc)
+def unsupported(sc, key=None):
+    """None if the fast engine runs this scenario, else the reason (one line); key: its
+    _structure if the caller has it."""
+    key = _structure(sc) if key is None else key
     if key not in _why:
         _why[key] = _unsupported(sc)
     return _why[key]
@@ -114,23 +115,27 @@ class _Fmu:
     def __init__(self, j, f, sc):
         self.j, self.spec, self.kind = j, f, f.model.model_name
         params = models.values(f)
-        self.args, self.initial = [], {}
+        self.args, self.initial, self.mode = [], {}, None
         try:
             if self.kind == "PmpDaq":
                 self.recording = load_recording(
                     params.get("file", ""), columns={c: params.get(f"column_{c}") for c in "tuy"},
                     dt=DT, check_input=False)
                 return
-            args, self.initial, seed = models.model(self.kind, models.key(params))
+            args, initial, seed = models.model(self.kind, models.key(params))
         except ValueError as e:
             raise ValueError(f"{sc.source}: {f.name} ({self.kind}): {e}") from None
         self.args = _fresh(args)
+        self.initial = dict(initial)
         if self.kind == "PmpPlant":
-            self.args.append(_noise(seed, sc.n_steps + 2))
+            noise = _noise(seed, sc.n_steps + 2)
+            self.args.append(noise)
+            self.initial["y"] = models.initial_y(self.args, noise)
+        elif self.kind == "PmpController":
+            self.mode = int(self.args[0])
 
     def lines(self, o, read, write):
-        return _lines(self.kind, o, len(self.args), read, write,
-                      self.args[0] if self.kind == "PmpController" else None)
+        return _lines(self.kind, o, len(self.args), read, write, self.mode)
 
     def prefill(self, buf, plan, n):
         """The DAQ's outputs: after step k it shows sample min(k + 1, last) of its recording."""
@@ -190,58 +195,109 @@ def _fill(buf, sc, plan):
     plan.fill(buf, r)
 
 
-def build(sc, record="all"):
-    """(loop, args, buf, plan, scenario as recorded): everything of a run but the stepping."""
+class _Layout:
+    """What every run of one scenario structure, record mode and set of controller modes shares
+    (memoised on them: a sweep's runs differ in values only): the plan, the compiled loop, the
+    buffer cells of each FMU's initial outputs, the recorded columns and, per reference, the
+    buffer with the reference and the held inputs filled (cosim.Plan.fill)."""
+
+    def __init__(self, sc, rec_sc, fmus):
+        self.plan = plan = plan_of(rec_sc)
+        self.names = rec_sc.recorded_names()
+        self.recorded = [plan.column(name) for name in self.names]
+        self.cells, steps, nargs = [], [], 0
+        for fm in fmus:
+            name = fm.spec.name
+            inputs = {x.var: x for x in plan.inputs[fm.j]}
+
+            def read(var, name=name, inputs=inputs):
+                if var in inputs:
+                    x = inputs[var]
+                    return f"buf[k + {1 + x.offset}, {plan.nodes[x.node].col}]"
+                return f"buf[k + 1, {plan.column(f'{name}.{var}')[0]}]"  # held at its value
+
+            def write(var, expr, name=name):
+                full = f"{name}.{var}"
+                try:
+                    col, _ = plan.column(full)
+                except KeyError:
+                    return []
+                off = plan.node(full).offset
+                return [f"buf[k + {1 + off}, {col}] = {expr}"]
+
+            steps.append(fm.lines(nargs, read, write))
+            nargs += len(fm.args)
+            # the outputs after initialisation: (variable, row, column) of each
+            self.cells.append([(var, 1 if plan.node(f"{name}.{var}").offset else 0,
+                                plan.column(f"{name}.{var}")[0]) for var in fm.initial])
+        self.loop = loopgen.compiled(loopgen.source(steps, nargs))
+        self.warm = False  # the loop has run once in this process (compiled or loaded)
+        self._filled = {}
+
+    def buffer(self, sc):
+        """A fresh run buffer with the reference and the held inputs in it."""
+        try:
+            key = (sc.reference and sc.reference.signal, sc.duration)
+            filled = self._filled.get(key)
+        except TypeError:  # an unhashable reference (a CSV trajectory's arrays)
+            key = filled = None
+        if filled is None:
+            filled = np.zeros((sc.n_steps + 2, self.plan.ncols))
+            _fill(filled, sc, self.plan)
+            if key is not None:
+                if len(self._filled) > 32:
+                    self._filled.clear()
+                filled.flags.writeable = False
+                self._filled[key] = filled
+        return filled.copy()
+
+
+_layouts = {}
+
+
+def _prepare(sc, record):
+    """(layout, kernel arguments, buffer, scenario as recorded) of one run."""
     if record not in ("all", "metrics"):
         raise ValueError(f"record={record!r}: accepted are 'all' and 'metrics'")
-    why = unsupported(sc)
+    key = _structure(sc)
+    why = unsupported(sc, key)
     if why is not None:
         raise ValueError(f"{sc.source}: the fast engine cannot run it: {why}")
     rec_sc = sc if record == "all" else dataclasses.replace(sc, record=())
-    plan = plan_of(rec_sc)
-    N = sc.n_steps
-    buf = np.zeros((N + 2, plan.ncols))
-    _fill(buf, sc, plan)
     fmus = [_Fmu(j, f, sc) for j, f in enumerate(sc.fmus)]
-    steps, args = [], []
-    for fm in fmus:
-        name = fm.spec.name
-        inputs = {x.var: x for x in plan.inputs[fm.j]}
-
-        def read(var, name=name, inputs=inputs):
-            if var in inputs:
-                x = inputs[var]
-                return f"buf[k + {1 + x.offset}, {plan.nodes[x.node].col}]"
-            return f"buf[k + 1, {plan.column(f'{name}.{var}')[0]}]"  # held at its value
-
-        def write(var, expr, name=name):
-            full = f"{name}.{var}"
-            try:
-                col, _ = plan.column(full)
-            except KeyError:
-                return []
-            off = plan.node(full).offset
-            return [f"buf[k + {1 + off}, {col}] = {expr}"]
-
-        steps.append(fm.lines(len(args), read, write))
+    lkey = (key, record, tuple((fm.kind, len(fm.args), fm.mode) for fm in fmus))
+    lay = _layouts.get(lkey)
+    if lay is None:
+        if len(_layouts) > 64:
+            _layouts.clear()
+        lay = _layouts[lkey] = _Layout(sc, rec_sc, fmus)
+    buf = lay.buffer(sc)
+    args = []
+    for fm, cells in zip(fmus, lay.cells):
         args.extend(fm.args)
         if fm.kind == "PmpDaq":
-            fm.prefill(buf, plan, N)
-        for var, value in fm.initial.items():  # the outputs after initialisation
-            col, _ = plan.column(f"{name}.{var}")
-            off = plan.node(f"{name}.{var}").offset
-            buf[1 if off else 0, col] = value
-    loop = loopgen.compiled(loopgen.source(steps, len(args)))
-    return loop, args, buf, plan, rec_sc
+            fm.prefill(buf, lay.plan, sc.n_steps)
+        for var, row, col in cells:
+            buf[row, col] = fm.initial[var]
+    return lay, args, buf, rec_sc
+
+
+def build(sc, record="all"):
+    """(loop, args, buf, plan, scenario as recorded): everything of a run but the stepping."""
+    lay, args, buf, rec_sc = _prepare(sc, record)
+    return lay.loop, args, buf, lay.plan, rec_sc
 
 
 def run(sc, record="all", progress=None, **_):
     """Run the scenario; returns a cosim.Result (metadata engine = "fast"). Ctrl-C between chunks
     stops it with the samples so far in `.result` of the KeyboardInterrupt, marked incomplete."""
     started = time.perf_counter()
-    loop, args, buf, plan, rec_sc = build(sc, record)
+    lay, args, buf, rec_sc = _prepare(sc, record)
+    loop, plan = lay.loop, lay.plan
     N, k = sc.n_steps, 0
-    loop(buf, 0, 0, *args)  # compile (or load) for these argument types outside the timing
+    if not lay.warm:  # compile (or load) for these argument types outside the timing
+        loop(buf, 0, 0, *args)
+        lay.warm = True
     t0 = time.perf_counter()
     stopped = None
     try:
@@ -255,16 +311,14 @@ def run(sc, record="all", progress=None, **_):
         res = Result.from_run(rec_sc, plan, buf, k, complete=stopped is None, stopped=stopped,
                               guids={}, wall=wall, loop_wall=loop_wall, warnings=0)
     else:  # the samples the bounds need and a short metadata (a sweep makes thousands)
-        names = rec_sc.recorded_names()
-        data = np.empty((k, len(names)))
-        for i, name in enumerate(names):
-            col, off = plan.column(name)
+        data = np.empty((k, len(lay.names)))
+        for i, (col, off) in enumerate(lay.recorded):
             data[:, i] = buf[1 + off:1 + off + k, col]
-        res = Result(rec_sc, names, data, {
+        res = Result(rec_sc, lay.names, data, {
             "scenario": sc.name, "scenario_file": sc.source, "complete": stopped is None,
             "stopped": stopped, "samples": k, "samples_planned": N, "wall_time_s": wall,
             "real_time_factor": k * sc.step_size / loop_wall if loop_wall > 0 else None,
-            "signals": names}, complete=stopped is None)
+            "signals": list(lay.names)}, complete=stopped is None)
     res.metadata["engine"] = "fast"
     res.metadata["record"] = record
     if stopped is not None:
@@ -289,7 +343,7 @@ def closed_loop(plant_params, controller_params, r, r_next=None):
     n = len(r)
     rn = np.append(r[1:], r[-1]) if r_next is None else np.asarray(r_next, dtype=np.float64)
     try:
-        pargs, pinit, seed = models.model("PmpPlant", models.key(plant_params or {}))
+        pargs, _, seed = models.model("PmpPlant", models.key(plant_params or {}))
         cargs, cinit, _ = models.model("PmpController", models.key(controller_params or {}))
     except ValueError as e:
         raise ValueError(f"closed loop: {e}") from None
@@ -297,7 +351,7 @@ def closed_loop(plant_params, controller_params, r, r_next=None):
     col = {name: i for i, name in enumerate(_CL)}
     buf = np.zeros((n + 2, len(_CL)))
     buf[1:n + 1, col["r"]], buf[1:n + 1, col["r_next"]] = r, rn
-    buf[1, col["y"]] = pinit["y"]
+    buf[1, col["y"]] = models.initial_y(args[len(cargs):], args[-1])
     # the controller reads y[k] (row k + 1 after the plant's state offset) and r, r[k+1]; the
     # plant reads u[k] written this step: Gauss-Seidel, controller first (simulate_closed_loop)
     reads = {"r": "r", "y": "y", "r_next": "r_next", "u": "u"}

@@ -4,6 +4,7 @@ controller many times, and each construction discretises G by scipy), as kernel 
 numba (states as float64 arrays, parameters as tuples)."""
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
 import re
@@ -11,7 +12,7 @@ import re
 import numpy as np
 
 from fmus.pmp_model import Controller, RBWPlant
-from fmus.pmp_model.plant import noise_samples
+from fmus.pmp_model.plant import PLANT_PARAMETERS, noise_samples, plant_measure
 
 _INDEXED = re.compile(r"^(\w+)\[(\d+)\]$")
 
@@ -84,12 +85,38 @@ def model(kind, values_key):
     arrays before stepping."""
     params = {k: list(v) if isinstance(v, tuple) else v for k, v in values_key}
     if kind == "PmpPlant":
-        m = RBWPlant.from_parameters(**params)
-        seed = m.extras.noise_seed if m.extras.noise_std > 0.0 else None
-        return [array(a) for a in m.kernel_arguments()], {"y": m.output(), "w": 0.0}, seed
+        args, seed = _plant(params)
+        return args, {"w": 0.0}, seed  # y[0] needs the run's noise: initial_y
     m = _controller(params)
     return [array(a) for a in m.kernel_arguments()], \
         {"u": m.u, "e": m.e, "ym": m.ym, "kc": m.kc}, None
+
+
+_NOISE_STD = PLANT_PARAMETERS.index("noise_std")
+
+
+def _plant(params):
+    """(kernel arguments, noise seed or None) of RBWPlant.from_parameters(**params). A plant
+    with sensor noise is made quiet and then given its noise_std (checked by PlatformExtras) in
+    its parameter tuple p: its constructor would draw and list a 10,000-sample noise block for
+    y[0] alone (0.4 ms of a 0.8 ms sweep run); the engine takes y[0] from initial_y instead."""
+    std = params.get("noise_std")
+    if std is None:
+        m = RBWPlant.from_parameters(**params)
+        return [array(a) for a in m.kernel_arguments()], None
+    m = RBWPlant.from_parameters(**{**params, "noise_std": 0.0})
+    std = dataclasses.replace(m.extras, noise_std=std).noise_std
+    args = [array(a) for a in m.kernel_arguments()]
+    p = list(args[-1])  # plant_step's last argument before u: p, in PLANT_PARAMETERS order
+    p[_NOISE_STD] = float(std)
+    args[-1] = tuple(p)
+    return args, (m.extras.noise_seed if std > 0.0 else None)
+
+
+def initial_y(args, noise):
+    """The plant's y[0] (RBWPlant.output() after reset): plant_measure of its state (z, s and p
+    of its kernel arguments) with noise sample 0."""
+    return plant_measure(args[4], args[5], args[6], noise[0])
 
 
 _CONTROLLER_DEFAULTS = {k: v.default for k, v in

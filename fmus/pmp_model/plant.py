@@ -75,15 +75,19 @@ def plant_measure(z, s, p, noise):
     return y
 
 
-def noise_block(seed, b):
-    """Block b of the sensor noise of `seed`: NOISE_BLOCK standard-normal samples, seeded (seed, b)."""
-    return np.random.default_rng([seed, b]).standard_normal(NOISE_BLOCK)
+def noise_block(seed, b, n=NOISE_BLOCK):
+    """Block b of the sensor noise of `seed`: NOISE_BLOCK standard-normal samples, seeded (seed, b);
+    n < NOISE_BLOCK draws only its first n (numpy's Generator fills an array in order)."""
+    return np.random.default_rng([seed, b]).standard_normal(n)
 
 
 def noise_samples(seed, k0, n):
-    """The standard-normal noise samples k0 .. k0+n-1 of `seed`, as RBWPlant draws them."""
+    """The standard-normal noise samples k0 .. k0+n-1 of `seed`, as RBWPlant draws them (the last
+    block only as far as needed: a sweep's 600-step run needs 602 of block 0's 10,000)."""
     b0, b1 = k0 // NOISE_BLOCK, (k0 + n - 1) // NOISE_BLOCK + 1
-    stream = np.concatenate([noise_block(seed, b) for b in range(b0, b1)]) if n > 0 else np.empty(0)
+    end = k0 + n - (b1 - 1) * NOISE_BLOCK  # samples taken from the last block
+    stream = np.concatenate([noise_block(seed, b, NOISE_BLOCK if b < b1 - 1 else end)
+                             for b in range(b0, b1)]) if n > 0 else np.empty(0)
     return stream[k0 - b0 * NOISE_BLOCK:k0 - b0 * NOISE_BLOCK + n]
 
 
