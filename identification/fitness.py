@@ -62,6 +62,29 @@ PARAMETER_NAMES = ("d", "alpha", "beta", "gamma")
 
 
 @numba.njit(cache=True)
+def simulate_into(p, v, sign, b, a, v0, H0, out):
+    """out[k] = G{d*v + sign*H}[k] for p = [d, alpha, beta, gamma]: the one simulation of the
+    static block and G over a record, here and in identification/refine.py.
+
+    H starts at H0 and the first increment is from v0; G (DF2T, b, a normalised to a[0] = 1;
+    b = [1], a = [1] for none) starts in the steady state of its first input d*v0 + sign*H0.
+    """
+    d = p[0]
+    alpha = p[1]
+    beta = p[2]
+    gamma = p[3]
+    z = np.zeros(a.shape[0] - 1)
+    H = H0
+    v_prev = v0
+    df2t_rest(b, a, z, d * v0 + sign * H0)
+    for k in range(v.shape[0]):
+        vk = v[k]
+        H = bw_increment(H, vk - v_prev, alpha, beta, gamma)
+        v_prev = vk
+        out[k] = df2t_step(b, a, z, d * vk + sign * H)
+
+
+@numba.njit(cache=True)
 def _population_rms(P, v, target, sign, b, a, v0, H0, skip):
     """RMS over k >= skip of G{d*v + sign*H} - target, for every row [d, alpha, beta, gamma] of P.
 
@@ -72,43 +95,18 @@ def _population_rms(P, v, target, sign, b, a, v0, H0, skip):
     S = P.shape[0]
     N = v.shape[0]
     out = np.empty(S)
-    z = np.zeros(a.shape[0] - 1)
+    ym = np.empty(N)
     for s in range(S):
-        d = P[s, 0]
-        alpha = P[s, 1]
-        beta = P[s, 2]
-        gamma = P[s, 3]
-        if not beta > abs(gamma):
+        if not P[s, 2] > abs(P[s, 3]):
             out[s] = np.inf  # unbounded loop: check_bw_parameters rejects it, so must the fit
             continue
-        H = H0
-        v_prev = v0
-        # the linear block starts in the steady state of its first input (at rest for v0 = 0)
-        df2t_rest(b, a, z, d * v0 + sign * H0)
+        simulate_into(P[s], v, sign, b, a, v0, H0, ym)
         acc = 0.0
-        for k in range(N):
-            vk = v[k]
-            H = bw_increment(H, vk - v_prev, alpha, beta, gamma)
-            v_prev = vk
-            ym = df2t_step(b, a, z, d * vk + sign * H)
-            if k >= skip:
-                e = ym - target[k]
-                acc += e * e
+        for k in range(skip, N):
+            e = ym[k] - target[k]
+            acc += e * e
         r = math.sqrt(acc / (N - skip))
         out[s] = r if math.isfinite(r) else np.inf
-    return out
-
-
-@numba.njit(cache=True)
-def _simulate_bw(p, v, sign, v0, H0):
-    """Model output d*v + sign*H of one parameter vector (used to check the kernel)."""
-    out = np.empty(v.shape[0])
-    H = H0
-    v_prev = v0
-    for k in range(v.shape[0]):
-        H = bw_increment(H, v[k] - v_prev, p[1], p[2], p[3])
-        v_prev = v[k]
-        out[k] = p[0] * v[k] + sign * H
     return out
 
 
@@ -167,7 +165,10 @@ class BoucWenFitness:
 
     def model_output(self, p):
         """Static-block output for one parameter vector (before the linear block)."""
-        return _simulate_bw(np.asarray(p, dtype=float), self.v, self.sign, self.v0, self.H0)
+        out = np.empty_like(self.v)
+        simulate_into(np.asarray(p, dtype=float), self.v, self.sign, np.ones(1), np.ones(1),
+                      self.v0, self.H0, out)
+        return out
 
     def predict(self, p):
         """Model output compared with the target: G{static output} (or the static output alone)."""

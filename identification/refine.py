@@ -11,7 +11,8 @@ where y_model is the RBW model's simulated output, from rest at the first sample
 starts: the model core's own per-sample functions `bw_increment` and `df2t_step` as engine/jit.py
 compiles them, with G's coefficients from the core's ZOH discretisation of (fn, zeta)
 (`linear.second_order_coefficients`, what PmpPlant.fmu builds). No part of the model is written
-here: the loop below only strings the core's steps together, with the plant's sample timing
+here: the loop (identification/fitness.py's simulate_into, the one the population fitness runs)
+only strings the core's steps together, with the plant's sample timing
 (y[k] from the inputs before k, G being strictly proper; docs/model.md "Timing").
 
 Why (docs/identification.md, "Output-error refinement"): the RLS sees G only through the
@@ -21,12 +22,12 @@ parameter by what it does to the predicted displacement.
 """
 import math
 
-import numba
 import numpy as np
 from scipy.optimize import least_squares
 
-from engine.jit import bw_increment, df2t_rest, df2t_step
 from fmus.pmp_model.linear import DT, second_order_coefficients
+
+from .fitness import simulate_into
 
 RESPONSE_HZ = (10.0, 50.0, 100.0)  # where the parameter file reports G's gain and phase
 NAMES = ("d", "alpha", "beta", "gamma", "fn", "zeta")
@@ -34,21 +35,6 @@ FN_BOUNDS = (20.0, 20000.0)  # Hz: from far below to far above the 10 kHz sample
 ZETA_BOUNDS = (0.02, 5.0)
 METHOD = "output error, scipy.optimize.least_squares (trf), d alpha beta gamma fn zeta jointly"
 PENALTY = 1e3  # um: the residual of a parameter set the model refuses (beta <= |gamma|)
-
-
-@numba.njit
-def _output_kernel(p, v, b, a, out):
-    """out[k] = G{d*v + H}[k] for p = [d, alpha, beta, gamma], from rest at v[0] (H = 0, G in the
-    steady state of its first input). Not cached: the core's kernels it calls are compiled per
-    process, and a cached caller would not see a change to them."""
-    z = np.zeros(a.shape[0] - 1)
-    H = 0.0
-    v_prev = v[0]
-    df2t_rest(b, a, z, p[0] * v[0])
-    for k in range(v.shape[0]):
-        H = bw_increment(H, v[k] - v_prev, p[1], p[2], p[3])
-        v_prev = v[k]
-        out[k] = df2t_step(b, a, z, p[0] * v[k] + H)
 
 
 class OutputError:
@@ -68,7 +54,7 @@ class OutputError:
         out = []
         for u in self.u:
             y = np.empty_like(u)
-            _output_kernel(p, u, b, a, y)
+            simulate_into(p, u, 1.0, b, a, u[0], 0.0, y)  # from rest at the first sample
             out.append(y)
         return out
 
