@@ -265,5 +265,6 @@ class MonteCarlo:
             ax.set_yscale("log")
             ax.set_ylabel("RMS error [µm]")
             ax.set_title(f"{f} Hz sine, {s['plants']} plants", fontsize=9)
-        fig.suptitle("Robustness: RMS error over plants within ±10 % of nominal")
+        fig.suptitle(f"Robustness: RMS error over plants within ±{100 * s['spread']:g} % of "
+                     "nominal")  # the study's own spread (scenarios/robustness/monte_carlo.toml)
         return _save(fig, path, plt)
