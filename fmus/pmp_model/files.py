@@ -7,6 +7,7 @@ import contextlib
 import json
 import os
 import tempfile
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -153,3 +154,37 @@ def check_output_file(path):
             break
     _probe_writable(parent, p)
     return p
+
+
+# ---- parameter files: the one reader of their FMU tables ------------------------------------------
+def read_fmu_tables(path, names=None, require="all"):
+    """{table: {name: value}}: the scalars of a parameter file's tables (the file `pmp identify`
+    writes, whose [plant] and [controller] hold FMU parameter values; a gains file's [<mode>];
+    docs/identification.md "Metrics and the parameter file", docs/master.md "Parameter files").
+    Arrays (ARX coefficients) and
+    nested tables ([plant.fit], [p_only.tuning]: figures) describe, they set nothing: skipped.
+    What a value must be is the caller's to check (it knows the FMU).
+
+    names: the tables to read (None: every top-level table); require: "all" of them must be in
+    the file, or "any" one. ValueError, one line naming the file: no such file, unreadable, not
+    UTF-8 TOML, or lacking a table (the line names the tables the file has)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a folder; a TOML parameter file is expected") from None
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"{path}: not valid TOML ({exc})") from None
+    tables = {k: v for k, v in data.items() if isinstance(v, dict)}
+    wanted = list(tables) if names is None else list(names)
+    missing = [n for n in wanted if n not in tables]
+    if missing and (require == "all" or len(missing) == len(wanted)):
+        which = missing[:1] if require == "all" else missing
+        raise ValueError(f"{path}: has no table {' or '.join(f'[{n}]' for n in which)} "
+                         f"(tables: {', '.join(tables) or 'none'})")
+    return {n: {k: v for k, v in tables[n].items() if not isinstance(v, (list, dict))}
+            for n in wanted if n in tables}
