@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import fnmatch
 import math
-import tomllib
 from pathlib import Path
+
+from fmus.pmp_model.files import read_fmu_tables
 
 from . import references
 from .errors import ScenarioError
@@ -221,12 +222,9 @@ class Parser:
         name must be a parameter or input of the FMU."""
         key = f"{where}.parameter_file"
         try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except OSError as e:
-            raise self.err(key, f"{path}: cannot read ({e.strerror or e})") from None
-        except tomllib.TOMLDecodeError as e:
-            raise self.err(key, f"{path}: not valid TOML: {e}") from None
-        tables = {k: v for k, v in data.items() if isinstance(v, dict)}
+            tables = read_fmu_tables(path)
+        except ValueError as e:
+            raise self.err(key, str(e)) from None
         mapping = prefix if prefix is not None else {fmu_name: ""}
         for tname in mapping:
             if tname not in tables:
@@ -239,9 +237,7 @@ class Parser:
         hint = "" if prefix is not None else "; map tables to prefixes with parameter_prefix"
         out = {}
         for tname, pre in mapping.items():
-            for name, value in tables[tname].items():
-                if isinstance(value, (list, dict)):
-                    continue  # arrays and nested tables describe, they set nothing
+            for name, value in tables[tname].items():  # arrays, nested tables: skipped
                 var = pre + name
                 at = f"{key}: {path}: [{tname}] {name}" + (f" -> {var!r}" if pre else "")
                 out[var] = typed_value(self.source, at, model, var, value, hint)

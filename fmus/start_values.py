@@ -14,8 +14,9 @@ defaults are not touched.
   those. As in the master: scalars must be the FMU's parameters; arrays and nested tables
   ([plant.fit]) are descriptive and skipped.
 """
-import tomllib
 from pathlib import Path
+
+from .pmp_model.files import read_fmu_tables
 
 GAINS_FILE = Path(__file__).resolve().parent.parent / "scenarios" / "gains.toml"
 # FMU -> its table in a parameter file
@@ -25,24 +26,14 @@ FROZEN = {"kp": ("ibw_pid", "kp"), "ki": ("ibw_pid", "ki"), "kd": ("ibw_pid", "k
           "mu": ("ibw_mrac", "mu")}
 
 
-def _read_toml(path):
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not TOML ({exc})") from None
-
-
 def frozen_gains(path=GAINS_FILE):
     """{kp, ki, kd, mu} from the gains file, or {} when it is not there (an installed package)."""
     if not Path(path).exists():
         return {}
-    data = _read_toml(path)
+    data = read_fmu_tables(path, sorted({table for table, _ in FROZEN.values()}))
     out = {}
     for name, (table, key) in FROZEN.items():
-        value = data.get(table, {}).get(key)
+        value = data[table].get(key)
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise ValueError(f"{path}: [{table}] {key} must be a number")
         out[name] = float(value)
@@ -50,29 +41,35 @@ def frozen_gains(path=GAINS_FILE):
 
 
 def from_parameter_file(path, parameters):
-    """{FMU name: {parameter: value}} from a parameter file's FMU tables.
+    """{FMU name: {parameter: value}} from a parameter file's FMU tables (files.read_fmu_tables:
+    the one reader). A file with none of the tables of the FMUs being built is refused: it
+    would set nothing.
 
     parameters: {FMU name: {parameter name: "real" | "integer"}} of the FMUs being built."""
-    data = _read_toml(path)
-    out = {}
-    for fmu, table in TABLES.items():
-        if fmu not in parameters or not isinstance(data.get(table), dict):
-            continue
-        values = {}
-        for key, value in data[table].items():
-            if isinstance(value, (dict, list)):
-                continue
-            kind = parameters[fmu].get(key)
-            if kind is None:
-                raise ValueError(f"{path}: [{table}] {key}: not a parameter of {fmu}; accepted: "
-                                 + ", ".join(parameters[fmu]))
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                    or (kind == "integer" and value != int(value)):
-                raise ValueError(f"{path}: [{table}] {key} = {value!r}: {fmu} takes "
-                                 f"{'an integer' if kind == 'integer' else 'a number'}")
-            values[key] = int(value) if kind == "integer" else float(value)
-        out[fmu] = values
-    return out
+    built = {fmu: table for fmu, table in TABLES.items() if fmu in parameters}
+    if not built:
+        raise ValueError(f"{path}: sets " + ", ".join(f"[{t}] of {f}" for f, t in TABLES.items())
+                         + "; none of these FMUs is being built")
+    data = read_fmu_tables(path, built.values(), require="any")
+    return {fmu: {key: _typed(path, table, fmu, key, value, parameters[fmu])
+                  for key, value in data[table].items()}
+            for fmu, table in built.items() if table in data}
+
+
+def _typed(path, table, fmu, key, value, kinds):
+    """value as `fmu`'s parameter `key`; kinds: {parameter: "real" | "integer"} of the FMU."""
+    kind = kinds.get(key)
+    if kind is None:
+        raise ValueError(f"{path}: [{table}] {key}: not a parameter of {fmu}; accepted: "
+                         + ", ".join(kinds))
+    # as the master types a scenario's value (cosim.spec.typed_value): an Integer takes a TOML
+    # integer in 32 bits (3, not 3.0), a Real any number; a boolean is neither
+    ok = (isinstance(value, int) and -2**31 <= value < 2**31 if kind == "integer"
+          else isinstance(value, (int, float))) and not isinstance(value, bool)
+    if not ok:
+        raise ValueError(f"{path}: [{table}] {key} = {value!r}: {fmu} takes "
+                         f"{'an integer (32-bit, 3 not 3.0)' if kind == 'integer' else 'a number'}")
+    return int(value) if kind == "integer" else float(value)
 
 
 def start_values(names, parameters, parameter_file=None):

@@ -14,10 +14,14 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from fmus.pmp_model import PlatformExtras, RBWPlant
+from fmus.start_values import from_parameter_file
 
 BACKENDS = ("sim", "replay", "nidaqmx")
 SIM_PARAMETERS = tuple([n for n in inspect.signature(RBWPlant.from_parameters).parameters
                         if n not in ("cls", "dt", "extras")] + [f.name for f in fields(PlatformExtras)])
+# PmpPlant.fmu's kinds: the extras' integer fields (noise_seed) are Integer, the rest Real
+SIM_KINDS = {n: "real" for n in SIM_PARAMETERS} | {
+    f.name: "integer" for f in fields(PlatformExtras) if f.type in (int, "int")}
 
 
 @dataclass
@@ -125,17 +129,14 @@ def parse_set(items):
 
 
 def plant_table(path):
-    """The [plant] table of a parameter file (identified.toml): PmpPlant.fmu's parameters."""
+    """The [plant] table of a parameter file (identified.toml) as `pmp build --parameters` bakes
+    it into PmpPlant.fmu (fmus.start_values.from_parameter_file, over the one reader
+    files.read_fmu_tables): PmpPlant's parameters, each of its type; an error names the file.
+    The combination with [sim] and --set is checked by RigConfig.check."""
     try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FileNotFoundError(f"--parameters {path}: no such file") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"--parameters {path}: not a readable TOML file ({exc})") from None
-    table = data.get("plant")
-    if not isinstance(table, dict):
-        raise ValueError(f"--parameters {path}: has no table [plant] (tables: {', '.join(sorted(data))})")
-    return {k: v for k, v in table.items() if not isinstance(v, (list, dict)) and k not in ("rms_um", "max_percent")}
+        return from_parameter_file(path, {"PmpPlant": SIM_KINDS})["PmpPlant"]
+    except ValueError as exc:
+        raise ValueError(f"--parameters {exc}") from None
 
 
 def rig_options(args, cfg):

@@ -203,6 +203,19 @@ def test_parameter_file_without_prefix_map_reads_the_fmus_own_table(tmp_path, fm
         "'plant' (tables: lag; map one with parameter_prefix" in msg
 
 
+def test_unreadable_parameter_file_is_one_line_naming_it(tmp_path, fmu_dir):
+    """The one reader of parameter files (fmus.pmp_model.files.read_fmu_tables), under the key."""
+    base = loop_text().replace('path = "CosimFxPlant.fmu"',
+                               'path = "CosimFxPlant.fmu"\nparameter_file = "ident.toml"')
+    ident = tmp_path / "ident.toml"
+    msg = error(tmp_path, fmu_dir, base)
+    assert msg.endswith(f"fmu[1].parameter_file: {ident}: no such file"), msg
+    ident.write_text("[plant\n")
+    assert f"fmu[1].parameter_file: {ident}: not valid TOML (" in error(tmp_path, fmu_dir, base)
+    ident.write_bytes(b"[plant]\ntau = '\xff'\n")  # not UTF-8: one line too, no traceback
+    assert f"fmu[1].parameter_file: {ident}: not valid TOML (" in error(tmp_path, fmu_dir, base)
+
+
 def test_gains_file_as_a_parameter_file(tmp_path, fmu_dir):
     """The layout of scenarios/gains.toml: gains in [<set>], tuning figures in [<set>.tuning]."""
     (tmp_path / "gains.toml").write_text('# gains\n[p_only]\nkp = 0.4\n'

@@ -59,13 +59,33 @@ def test_build_bakes_a_parameter_files_fmu_tables(tmp_path, open_fmu):
     ("[plant]\nkp = 1.0\n", ["p.toml", "[plant] kp", "not a parameter of PmpPlant"]),
     ("[controller]\nmode = 1.5\n", ["p.toml", "[controller] mode", "an integer"]),
     ("[plant]\nd = 'x'\n", ["p.toml", "[plant] d", "a number"]),
+    # as the master types it: an Integer takes a TOML integer, 1 not 1.0; a boolean is no number
+    ("[controller]\nmode = 1.0\n", ["p.toml", "[controller] mode = 1.0", "an integer"]),
+    ("[plant]\nd = true\n", ["p.toml", "[plant] d = True", "a number"]),
+    ("[plant]\nd = 1.1\nrms_um = 0.2\n", ["p.toml", "[plant] rms_um", "not a parameter of PmpPlant"]),
+    # a file that sets nothing is refused (it used to build with the defaults, silently)
+    ("[bouc_wen]\nd = 1.1\n", ["p.toml: has no table [plant] or [controller] (tables: bouc_wen)"]),
+    ("[plant\n", ["p.toml: not valid TOML"]),
+    (b"\xff[plant]\n", ["p.toml: not valid TOML"]),
+    (None, ["p.toml: no such file"]),
 ])
 def test_a_bad_parameter_file_is_refused_before_any_build(tmp_path, text, words):
     params = tmp_path / "p.toml"
-    params.write_text(text)
+    if text is not None:
+        params.write_bytes(text if isinstance(text, bytes) else text.encode())
     with pytest.raises(ValueError) as exc:
         build_all(tmp_path / "fmus", ["PmpPlant", "PmpController"], parameters=params)
-    assert all(w in str(exc.value) for w in words) and not (tmp_path / "fmus").exists()
+    assert all(w in str(exc.value) for w in words) and "\n" not in str(exc.value), str(exc.value)
+    assert not (tmp_path / "fmus").exists()
+
+
+def test_a_parameter_file_for_no_fmu_being_built_is_refused(tmp_path):
+    params = tmp_path / "p.toml"
+    params.write_text("[plant]\nd = 1.1\n")
+    with pytest.raises(ValueError, match="p.toml: sets \\[plant\\] of PmpPlant, \\[controller\\] of "
+                                         "PmpController; none of these FMUs is being built"):
+        build_all(tmp_path / "fmus", ["PmpDaq"], parameters=params)
+    assert not (tmp_path / "fmus").exists()
 
 
 def test_model_description_gives_the_bounds_the_core_enforces(fmu_dir):

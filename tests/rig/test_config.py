@@ -45,12 +45,33 @@ def test_config_defaults_and_relative_paths(tmp_path):
 
 
 def test_parameter_file_plant_table(tmp_path):
-    p = write(tmp_path, "[plant]\nd = 1.1\nrms_um = 0.2\na = [1.0]\n[other]\nx = 1\n", "identified.toml")
-    assert plant_table(p) == {"d": 1.1}
+    p = write(tmp_path, "[plant]\nd = 1\nnoise_seed = 3\na = [1.0]\n[plant.fit]\nrms_um = 0.2\n"
+              "[other]\nx = 1\n", "identified.toml")
+    table = plant_table(p)
+    assert table == {"d": 1.0, "noise_seed": 3} and isinstance(table["d"], float)
     with pytest.raises(ValueError, match="has no table \\[plant\\]"):
         plant_table(write(tmp_path, "[bouc_wen]\nd = 1.0\n", "bw.toml"))
     backend = SimBackend(plant_table(p))
-    assert backend.plant.bw.d == 1.1
+    assert backend.plant.bw.d == 1.0
+
+
+@pytest.mark.parametrize("text,fragment", [
+    # the rules of `pmp build --parameters` (one reader, fmus.pmp_model.files.read_fmu_tables): a
+    # fit figure in [plant] itself is not a parameter (it belongs in [plant.fit]), as in the master
+    ("[plant]\nd = 1.1\nrms_um = 0.2\n", "[plant] rms_um: not a parameter of PmpPlant; accepted: d, alpha"),
+    ("[plant]\nd = true\n", "[plant] d = True: PmpPlant takes a number"),
+    ("[plant]\nd = '1.1'\n", "[plant] d = '1.1': PmpPlant takes a number"),
+    ("[plant]\nnoise_seed = 1.0\n", "[plant] noise_seed = 1.0: PmpPlant takes an integer"),
+    ("plant = 1.0\n[fit]\nx = 1\n", "has no table [plant] (tables: fit)"),
+    ("[plant\n", "not valid TOML"),
+    (None, "no such file"),
+])
+def test_parameter_file_errors_name_the_file_and_key(tmp_path, text, fragment):
+    p = write(tmp_path, text, "ident.toml") if text is not None else tmp_path / "ident.toml"
+    with pytest.raises(ValueError) as info:
+        plant_table(p)
+    msg = str(info.value)
+    assert msg.startswith(f"--parameters {p}: ") and fragment in msg and "\n" not in msg, msg
 
 
 def test_replay_needs_a_file(tmp_path):
