@@ -8,6 +8,7 @@ HOOKS (a callable `(scenario) -> [message, ...]`, e.g. a loop-stability check on
 from __future__ import annotations
 
 import logging
+import weakref
 
 import numpy as np
 
@@ -61,14 +62,20 @@ def _range(v):
 
 
 _warned: set = set()
+_last = (lambda: None, [])  # (weak reference to the scenario last asked about, its warnings)
 
 
 def warn(sc):
-    """Log every range warning (logger cosim.ranges) not logged before in this process (the CLI
-    and the master both ask; a sweep would repeat them); returns them."""
-    found = range_warnings(sc)
+    """Log every range warning (logger cosim.ranges) not logged before in this process (a sweep
+    would repeat them); returns them. Computed once per scenario object: the CLI asks, then the
+    master it runs asks about the same scenario (the hooks may simulate the loop)."""
+    global _last
+    ref, found = _last
+    if ref() is not sc:
+        found = range_warnings(sc)
+        _last = (weakref.ref(sc), found)
     for w in found:
         if w not in _warned:
             _warned.add(w)
             log.warning("%s", w)
-    return found
+    return list(found)

@@ -42,3 +42,23 @@ def test_a_parameter_and_a_reference_outside_their_ranges_warn(sc, caplog):
 def test_hooks_add_their_warnings(sc, monkeypatch):
     monkeypatch.setattr(ranges, "HOOKS", [lambda s: [f"{s.name}: kp too large"]])
     assert range_warnings(sc) == ["loop: kp too large"]
+
+
+def test_a_cli_run_computes_its_warnings_once(sc, fmus, monkeypatch, caplog):
+    from cosim.cli import run_scenario_cli
+    asked = []
+
+    def hook(s):
+        asked.append(s.name)
+        return [f"{s.source}: {s.name}: kp too large"]
+
+    monkeypatch.setattr(ranges, "HOOKS", [hook])
+    with caplog.at_level(logging.WARNING, logger="cosim.ranges"):
+        res = run_scenario_cli(sc.source, build_dir=fmus["cosim_fx_plant"].parent)  # CLI, master
+    assert asked == ["loop"] and res.n == 100
+    assert [r.getMessage() for r in caplog.records] == [f"{sc.source}: loop: kp too large"]
+    # the same warnings, asked again of the same scenario; another scenario is checked anew
+    assert ranges.warn(res.scenario) == ranges.warn(res.scenario) == range_warnings(res.scenario)
+    assert asked == ["loop", "loop"]
+    ranges.warn(sc.with_parameters({"plant.tau": 5.0}))
+    assert len(asked) == 3
