@@ -75,7 +75,20 @@ _plans = {}
 
 def _structure(sc):
     """What a scenario's plan and the engine's support depend on: its structure, the values of
-    unconnected inputs and the DAQ's file (a sweep's variants differ in other values only)."""
+    unconnected inputs and the DAQ's file (a sweep's variants differ in other values only).
+    The last one is kept (engines.run_with asks `unsupported` before `run` builds)."""
+    last = _last_structure
+    if last[0] is sc:
+        return last[1]
+    key = _structure_of(sc)
+    globals()["_last_structure"] = (sc, key)
+    return key
+
+
+_last_structure = (None, None)
+
+
+def _structure_of(sc):
     inputs = {f.name: tuple(sorted((k, v) for k, v in f.parameters.items()
                                    if k in f.model.variables
                                    and f.model.variables[k].causality == "input"))

@@ -15,6 +15,7 @@ whatever the number of workers or the order they finish in (only the wall time d
 from __future__ import annotations
 
 import contextlib
+import functools
 import itertools
 import logging
 import math
@@ -178,6 +179,8 @@ def run_one(sc, run, engine, metrics):
         res, row["engine"] = run_with(variant, engine, record="metrics")
         if not variant.expect:
             raise ValueError(f"{sc.source}: no [expect]: the sweep's metrics need one")
+        # check() asks for the same figures of each [expect] again: computed once
+        res.metrics = functools.lru_cache(maxsize=None)(res.metrics)
         for x in variant.expect:
             m = res.metrics(x.actual, x.desired, error=x.error, span=x.span,
                             skip=variant.skip_seconds(x))
@@ -212,16 +215,28 @@ def client(workers=None, scheduler=None):
                                    f"{WORKER_WAIT:g} s (start one: dask worker {scheduler})") from None
             yield c
         return
+    import dask  # why: as above
     kw = {"n_workers": workers} if workers else {}
-    # dashboard_address ":0": the scheduler's HTTP server (health, metrics) takes a free port
-    with LocalCluster(threads_per_worker=1, processes=True, dashboard_address=":0",
-                      worker_dashboard_address=None, silence_logs=logging.ERROR, **kw) as lc, \
+    # dashboard_address ":0": the scheduler's HTTP server (health, metrics) takes a free port;
+    # no worker profiler: its stack sampling every 10 ms costs a fast sweep run a quarter of its
+    # time (0.40 -> 0.30 ms), for a dashboard view this cluster does not serve
+    with dask.config.set({"distributed.worker.profile.enabled": False}), \
+            LocalCluster(threads_per_worker=1, processes=True, dashboard_address=":0",
+                         worker_dashboard_address=None, silence_logs=logging.ERROR, **kw) as lc, \
             Client(lc) as c:
         yield c
 
 
-def batches(runs, workers, max_size=25):
-    size = max(1, min(max_size, math.ceil(len(runs) / max(1, 8 * workers))))
+# runs a task at most, by engine: a fast run is about 0.3 ms and a task's round trip through the
+# scheduler a few, so fast tasks are large; an FMU run is 0.1-1 s, and a task in flight when
+# Ctrl-C comes is lost, so those stay small
+MAX_BATCH = {"fast": 250, "fmu": 25}
+
+
+def batches(runs, workers, engine="fast"):
+    """The runs cut into tasks: about 4 per worker (so that they finish close together), at most
+    MAX_BATCH[engine] runs each (the progress bar moves and an interruption loses little)."""
+    size = max(1, min(MAX_BATCH.get(engine, 25), math.ceil(len(runs) / max(1, 4 * workers))))
     return [runs[i:i + size] for i in range(0, len(runs), size)]
 
 
@@ -237,7 +252,7 @@ def execute(client, sc, runs, engine="fast", metrics=DEFAULT_METRICS, progress=N
     # scheduler dropped the data under the new tasks ("lost dependencies")
     base = client.scatter(sc, broadcast=True, hash=False)
     futures = [client.submit(run_batch, base, b, engine, tuple(metrics), pure=False)
-               for b in batches(runs, nworkers)]
+               for b in batches(runs, nworkers, engine)]
     rows, failed, reason = [], 0, None
     try:
         for fut in as_completed(futures):
