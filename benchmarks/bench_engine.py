@@ -14,12 +14,15 @@ Dask workers: ratios measured side by side in one run (docs/scale.md).
    and the compiled loop alone on --loop-duration (CPU ns a step, both record modes).
    CPU time of this process (time.process_time) as well as wall time: the machine may be shared.
 2. A --runs sweep of the same scenario (Monte Carlo on plant.d, seed 1, the fast engine, metrics
-   only) on a LocalCluster with 1 and with 2 workers: wall time and the speed-up (cluster start
-   excluded; each cluster warms up on a few runs first, so numba's cached loop is loaded).
+   only) in this process without Dask, and on LocalClusters of 1 and of 2 workers (both started
+   first and timed in turns, best of --repeat): wall time, the workers' CPU time and the
+   speed-up (cluster start excluded; each cluster warms up on a few runs first, so numba's
+   cached loop is loaded). It checks that all three give the same table.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -95,21 +98,56 @@ def loop_costs(sc, repeat):
         print(f"   record={record:8s} {ns:6.1f} ns a step = {sc.step_size / ns * 1e9:6.0f}x real time")
 
 
-def sweep_speedup(runs, repeat_warm=8):
+def _table(rows):
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+
+
+def _cpu(client):
+    """{worker: CPU seconds of its process so far}."""
+    return client.run(time.process_time)
+
+
+def sweep_speedup(runs, repeat=3, warm=8):
+    """The sweep on LocalClusters of 1 and 2 workers, both up at once and timed in turns (the
+    machine's other load falls on both alike), best of `repeat`; beside it the same runs in this
+    process without Dask (run_batch: the per-run cost Dask adds to)."""
     sc = Scenario.load(SCENARIO, build_dir=ensure_fmus(("PmpPlant", "PmpController")))
     plan = sw.plan(sc, (), runs, [sw.parse_vary("plant.d=normal(1.0988,0.02)")], seed=1)
-    times = {}
-    for workers in (1, 2):
-        with sw.client(workers) as c:
-            sw.execute(c, sc, plan[:repeat_warm * workers], "fast")  # warm: load numba's cache
-            t = time.perf_counter()
-            rows, complete, _ = sw.execute(c, sc, plan, "fast")
-            times[workers] = time.perf_counter() - t
-            assert complete and not any(r["error"] for r in rows), rows[0]["error"]
-    print(f"2. a {runs}-run sweep of {SCENARIO.name} (fast engine, metrics only) on a LocalCluster")
-    for w, t in times.items():
-        print(f"   {w} worker(s): {t:7.2f} s  ({runs / t:7.1f} runs/s)")
-    print(f"   speed-up 1 -> 2 workers: {times[1] / times[2]:.2f}x")
+    sw.run_batch(sc, plan[:warm], "fast", sw.DEFAULT_METRICS)  # load numba's cached loop
+    local = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        ref = sw.run_batch(sc, plan, "fast", sw.DEFAULT_METRICS)
+        local.append(time.perf_counter() - t)
+    times, cpus = {1: [], 2: []}, {}
+    with sw.client(1) as c1, sw.client(2) as c2:
+        clients = {1: c1, 2: c2}
+        for w, c in clients.items():
+            sw.execute(c, sc, plan[:warm * w], "fast")  # warm: each worker loads the loop
+        for _ in range(repeat):
+            for w, c in clients.items():
+                before, t = _cpu(c), time.perf_counter()
+                rows, complete, _ = sw.execute(c, sc, plan, "fast")
+                times[w].append(time.perf_counter() - t)
+                after = _cpu(c)
+                used = sorted(after[k] - before[k] for k in after)
+                if times[w][-1] == min(times[w]):
+                    cpus[w] = used
+                assert complete and not any(r["error"] for r in rows), rows[0]["error"]
+                assert _table(rows) == _table(ref), "the table depends on the worker count"
+    load = os.getloadavg()[0]
+    print(f"2. a {runs}-run sweep of {SCENARIO.name} (fast engine, metrics only), best of "
+          f"{repeat}, clusters timed in turns (load average {load:.1f})")
+    t = min(local)
+    print(f"   in this process, no Dask: {t:6.3f} s  ({runs / t:6.0f} runs/s, "
+          f"{t / runs * 1e3:.3f} ms a run)")
+    for w, ts in times.items():
+        t = min(ts)
+        print(f"   LocalCluster, {w} worker(s): {t:6.3f} s  ({runs / t:6.0f} runs/s; worker CPU "
+              + " + ".join(f"{c:.3f}" for c in cpus[w]) + " s)")
+    print(f"   speed-up 1 -> 2 workers: {min(times[1]) / min(times[2]):.2f}x (best against "
+          f"best; medians {np.median(times[1]) / np.median(times[2]):.2f}x); the same table "
+          "for 0, 1 and 2 workers")
 
 
 def main(argv=None):
@@ -125,8 +163,8 @@ def main(argv=None):
     one_core(sc.with_duration(a.duration), a.repeat)
     loop_costs(sc.with_duration(a.loop_duration), 2 * a.repeat)
     if not a.skip_sweep:
-        sweep_speedup(a.runs)
+        sweep_speedup(a.runs, a.repeat)
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # LocalCluster's worker processes re-import this module
     main()

@@ -1,0 +1,42 @@
+"""A sweep's tasks on Dask: the batches cover every run once and in order, and a LocalCluster of
+two workers (no stack profiler in them) gives the table of the runs done in this process."""
+import pytest
+
+from cosim import Scenario
+from engine import sweep as sw
+
+from .test_fast import SCENARIOS
+
+
+@pytest.mark.parametrize("n,workers,engine", [(1000, 1, "fast"), (1000, 2, "fast"), (7, 2, "fast"),
+                                              (100000, 2, "fast"), (1000, 2, "fmu"), (0, 1, "fast")])
+def test_batches_cover_every_run_once_in_order(n, workers, engine):
+    runs = list(range(n))
+    got = sw.batches(runs, workers, engine)
+    assert [r for b in got for r in b] == runs
+    assert all(0 < len(b) <= sw.MAX_BATCH[engine] for b in got)
+    if n >= 4 * workers * sw.MAX_BATCH[engine]:
+        assert len(got) == -(-n // sw.MAX_BATCH[engine])
+    elif n >= 4 * workers:
+        assert 4 * workers <= len(got) < 5 * workers  # about 4 tasks a worker
+
+
+def _table(rows):
+    """The rows without wall_s, NaN as None (a NaN that crossed a pickle is another object, and
+    NaN != NaN)."""
+    return [{k: None if v != v else v for k, v in r.items() if k != "wall_s"} for r in rows]
+
+
+def test_two_workers_give_the_table_of_this_process(fmu_dir):
+    import dask  # why: as in engine.sweep
+    sc = Scenario.load(SCENARIOS / "tracking" / "sine_100hz_ibw_mrac.toml", build_dir=fmu_dir)
+    runs = sw.plan(sc, [sw.parse_grid("plant.beta=0.1:1.0185:2")], 20,
+                   [sw.parse_vary("plant.d=normal(1.0988,0.02)")], seed=3)
+    here = sw.run_batch(sc, runs, "fast", sw.METRICS)
+    with sw.client(2) as c:
+        assert set(c.run(dask.config.get, "distributed.worker.profile.enabled").values()) == {False}
+        rows, complete, reason = sw.execute(c, sc, runs, "fast", sw.METRICS)
+    assert complete and reason is None and len(rows) == 40
+    assert _table(rows) == _table(here)
+    failed = [r for r in rows if r["error"]]
+    assert len(failed) == 20 and all("beta" in r["error"] for r in failed)  # beta < |gamma|
