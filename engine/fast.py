@@ -127,15 +127,15 @@ class _Fmu:
 
     def __init__(self, j, f, sc):
         self.j, self.spec, self.kind = j, f, f.model.model_name
-        params = models.values(f)
         self.args, self.initial, self.mode = [], {}, None
         try:
             if self.kind == "PmpDaq":
+                params = models.values(f)
                 self.recording = load_recording(
                     params.get("file", ""), columns={c: params.get(f"column_{c}") for c in "tuy"},
                     dt=DT, check_input=False)
                 return
-            args, initial, seed = models.model(self.kind, models.key(params))
+            args, initial, seed = models.model_of(f)
         except ValueError as e:
             raise ValueError(f"{sc.source}: {f.name} ({self.kind}): {e}") from None
         self.args = _fresh(args)

@@ -77,6 +77,24 @@ def key(params):
     return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in params.items()))
 
 
+def model_of(f):
+    """model(kind, key(values(f))) of an FMU of the scenario, memoised on its model description
+    and given values (as `values` is): an FMU a sweep does not vary costs one lookup."""
+    try:
+        memo = (id(f.model), tuple(sorted(f.parameters.items())))
+        hit = _model_memo.get(memo)
+    except TypeError:  # an unhashable given value: no memo
+        return model(f.model.model_name, key(values(f)))
+    if hit is None or hit[0] is not f.model:
+        if len(_model_memo) > 256:
+            _model_memo.clear()
+        hit = _model_memo[memo] = (f.model, model(f.model.model_name, key(values(f))))
+    return hit[1]
+
+
+_model_memo = {}
+
+
 @functools.lru_cache(maxsize=256)
 def model(kind, values_key):
     """(kernel arguments, initial outputs, noise seed or None) of a model made by the core's own
