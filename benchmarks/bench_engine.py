@@ -17,7 +17,9 @@ Dask workers: ratios measured side by side in one run (docs/scale.md).
    only) in this process without Dask, and on LocalClusters of 1 and of 2 workers (both started
    first and timed in turns, best of --repeat): wall time, the workers' CPU time and the
    speed-up (cluster start excluded; each cluster warms up on a few runs first, so numba's
-   cached loop is loaded). It checks that all three give the same table.
+   cached loop is loaded). It checks that all three give the same table. Beside them the
+   machine's own ceiling: the runs in one plain process against two with half each (the machine
+   is shared; when another job holds a core, no second worker can gain).
 """
 from __future__ import annotations
 
@@ -102,52 +104,73 @@ def _table(rows):
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
 
 
-def _cpu(client):
-    """{worker: CPU seconds of its process so far}."""
-    return client.run(time.process_time)
+def _share(job):
+    """A pool process's share of the runs (run_batch, no Dask)."""
+    sc, runs = job
+    sw.run_batch(sc, runs, "fast", sw.DEFAULT_METRICS)
 
 
-def sweep_speedup(runs, repeat=3, warm=8):
-    """The sweep on LocalClusters of 1 and 2 workers, both up at once and timed in turns (the
-    machine's other load falls on both alike), best of `repeat`; beside it the same runs in this
-    process without Dask (run_batch: the per-run cost Dask adds to)."""
+def _ways(sc, plan, c1, c2, pool):
+    """{label: (call, Dask client or None)}: the same runs in this process, on a LocalCluster of
+    1 and of 2 workers, and in 1 and 2 plain processes (the machine's ceiling, no Dask)."""
+    half = len(plan) // 2
+    return {
+        "in this process, no Dask": (lambda: sw.run_batch(sc, plan, "fast", sw.DEFAULT_METRICS),
+                                     None),
+        "LocalCluster, 1 worker": (lambda: sw.execute(c1, sc, plan, "fast")[0], c1),
+        "LocalCluster, 2 workers": (lambda: sw.execute(c2, sc, plan, "fast")[0], c2),
+        "1 plain process, all runs": (lambda: pool.map(_share, [(sc, plan)], chunksize=1), None),
+        "2 plain processes, half each": (lambda: pool.map(
+            _share, [(sc, plan[:half]), (sc, plan[half:])], chunksize=1), None),
+    }
+
+
+def _timed_in_turns(ways, repeat):
+    """({label: [wall s]}, {label: [worker CPU s] of the best}): every way once a round, so the
+    machine's other load falls on all alike; each table checked against the first."""
+    times, cpus, ref = {k: [] for k in ways}, {}, None
+    for _ in range(repeat):
+        for label, (call, client) in ways.items():
+            before = client.run(time.process_time) if client else {}
+            t = time.perf_counter()
+            rows = call()
+            times[label].append(time.perf_counter() - t)
+            if client and times[label][-1] == min(times[label]):
+                after = client.run(time.process_time)
+                cpus[label] = sorted(after[k] - before[k] for k in after)
+            if label.startswith(("in this", "LocalCluster")):
+                ref = rows if ref is None else ref
+                assert not any(r["error"] for r in rows), rows[0]["error"]
+                assert _table(rows) == _table(ref), "the table depends on the worker count"
+    return times, cpus
+
+
+def sweep_speedup(runs, repeat=5, warm=8):
+    import multiprocessing  # why: the ceiling's plain processes only
     sc = Scenario.load(SCENARIO, build_dir=ensure_fmus(("PmpPlant", "PmpController")))
     plan = sw.plan(sc, (), runs, [sw.parse_vary("plant.d=normal(1.0988,0.02)")], seed=1)
-    sw.run_batch(sc, plan[:warm], "fast", sw.DEFAULT_METRICS)  # load numba's cached loop
-    local = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        ref = sw.run_batch(sc, plan, "fast", sw.DEFAULT_METRICS)
-        local.append(time.perf_counter() - t)
-    times, cpus = {1: [], 2: []}, {}
-    with sw.client(1) as c1, sw.client(2) as c2:
-        clients = {1: c1, 2: c2}
-        for w, c in clients.items():
-            sw.execute(c, sc, plan[:warm * w], "fast")  # warm: each worker loads the loop
-        for _ in range(repeat):
-            for w, c in clients.items():
-                before, t = _cpu(c), time.perf_counter()
-                rows, complete, _ = sw.execute(c, sc, plan, "fast")
-                times[w].append(time.perf_counter() - t)
-                after = _cpu(c)
-                used = sorted(after[k] - before[k] for k in after)
-                if times[w][-1] == min(times[w]):
-                    cpus[w] = used
-                assert complete and not any(r["error"] for r in rows), rows[0]["error"]
-                assert _table(rows) == _table(ref), "the table depends on the worker count"
-    load = os.getloadavg()[0]
+    with sw.client(1) as c1, sw.client(2) as c2, \
+            multiprocessing.get_context("spawn").Pool(2) as pool:
+        sw.run_batch(sc, plan[:warm], "fast", sw.DEFAULT_METRICS)  # each loads numba's loop
+        for c, w in ((c1, 1), (c2, 2)):
+            sw.execute(c, sc, plan[:warm * w], "fast")
+        pool.map(_share, [(sc, plan[:warm])] * 2, chunksize=1)
+        times, cpus = _timed_in_turns(_ways(sc, plan, c1, c2, pool), repeat)
     print(f"2. a {runs}-run sweep of {SCENARIO.name} (fast engine, metrics only), best of "
-          f"{repeat}, clusters timed in turns (load average {load:.1f})")
-    t = min(local)
-    print(f"   in this process, no Dask: {t:6.3f} s  ({runs / t:6.0f} runs/s, "
-          f"{t / runs * 1e3:.3f} ms a run)")
-    for w, ts in times.items():
+          f"{repeat}, all ways timed in turns (load average {os.getloadavg()[0]:.1f})")
+    for label, ts in times.items():
         t = min(ts)
-        print(f"   LocalCluster, {w} worker(s): {t:6.3f} s  ({runs / t:6.0f} runs/s; worker CPU "
-              + " + ".join(f"{c:.3f}" for c in cpus[w]) + " s)")
-    print(f"   speed-up 1 -> 2 workers: {min(times[1]) / min(times[2]):.2f}x (best against "
-          f"best; medians {np.median(times[1]) / np.median(times[2]):.2f}x); the same table "
-          "for 0, 1 and 2 workers")
+        print(f"   {label:29s} {t:6.3f} s ({runs / t:6.0f} runs/s, {t / runs * 1e3:.3f} ms a run)"
+              + (f"; worker CPU {' + '.join(f'{c:.3f}' for c in cpus[label])} s"
+                 if label in cpus else ""))
+    best = {k: min(v) for k, v in times.items()}
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    d1, d2, p1, p2 = "LocalCluster, 1 worker", "LocalCluster, 2 workers", \
+        "1 plain process, all runs", "2 plain processes, half each"
+    print(f"   speed-up 1 -> 2 workers: {best[d1] / best[d2]:.2f}x (best against best; medians "
+          f"{med[d1] / med[d2]:.2f}x); the same table in this process and on 1 and 2 workers")
+    print(f"   the machine's ceiling, 1 -> 2 plain processes: {best[p1] / best[p2]:.2f}x "
+          f"(medians {med[p1] / med[p2]:.2f}x)")
 
 
 def main(argv=None):
@@ -163,7 +186,7 @@ def main(argv=None):
     one_core(sc.with_duration(a.duration), a.repeat)
     loop_costs(sc.with_duration(a.loop_duration), 2 * a.repeat)
     if not a.skip_sweep:
-        sweep_speedup(a.runs, a.repeat)
+        sweep_speedup(a.runs, max(5, a.repeat))
 
 
 if __name__ == "__main__":  # LocalCluster's worker processes re-import this module
