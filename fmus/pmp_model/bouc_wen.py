@@ -61,18 +61,19 @@ def bw_increment(H, dv, alpha, beta, gamma):
     of an increment gives the same H to rounding, and stable for any |dv| (docs/model.md).
     """
     # x = |dv|, sa = s*alpha, g = gamma*s*sigma, with sigma the sign H has while it moves: its own,
-    # or at H = 0 the way it leaves zero (that of s*alpha)
+    # or at H = 0 the way it leaves zero (that of s*alpha). Each sign of dv is its own branch, g
+    # included: compiled, a select on dv's sign would put the division for H* on the closed loop's
+    # serial chain (dv -> g -> c -> H*); behind a predicted branch it runs beside it (docs/scale.md)
     if dv > 0.0:
         x = dv
         sa = alpha
+        g = gamma if H > 0.0 or (H == 0.0 and alpha > 0.0) else -gamma
     elif dv < 0.0:
         x = -dv
         sa = -alpha
+        g = -gamma if H > 0.0 or (H == 0.0 and alpha < 0.0) else gamma
     else:
         return H if dv == 0.0 else dv  # dv is NaN: H becomes NaN, as the recursion makes it
-    g = gamma if H > 0.0 or (H == 0.0 and sa > 0.0) else -gamma
-    if dv < 0.0:
-        g = -g
     c = beta + g
     H_inf = sa / c
     if H < 0.0 < H_inf or H_inf < 0.0 < H:  # H* beyond zero: H crosses it once
@@ -97,7 +98,9 @@ def bw_step(s, p, v):
         H = bw_increment_n(s[0], v - s[1], alpha, beta, gamma, n)
     s[0] = H
     s[1] = v
-    return d * v + sign * H
+    # sign is +1 or -1: adding or subtracting H is sign*H's value exactly, one multiply less on the
+    # closed loop's chain
+    return d * v + H if sign > 0.0 else d * v - H
 
 
 def check_bw_parameters(d, alpha, beta, gamma, n=1.0, prefix=""):

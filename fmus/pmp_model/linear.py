@@ -39,7 +39,9 @@ def df2t_step(b, a, z, x):
     n = len(z)
     if n == 0:
         return b[0] * x
-    y = b[0] * x + z[0]
+    # b[0] = 0 (a strictly proper block: every ZOH discretisation): y is z[0], known before x, which
+    # keeps the multiply and add off the chain from x (0*x + z[0] is z[0] for any finite x)
+    y = b[0] * x + z[0] if b[0] != 0.0 else z[0]
     for i in range(n - 1):
         z[i] = b[i + 1] * x - a[i + 1] * y + z[i + 1]
     z[n - 1] = b[n] * x - a[n] * y
