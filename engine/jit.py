@@ -4,9 +4,10 @@ No equation is written here. Each kernel is the core's own function object rebui
 `types.FunctionType(f.__code__, globals, ...)`, where `globals` is the function's module namespace
 with every other kernel it calls replaced by that kernel's compiled dispatcher, and then given to
 `numba.njit` (numba resolves a function's globals from `func.__globals__`), inlined into its callers
-except the float-only Bouc-Wen increments (CALLED). The kernels are
-rebuilt in dependency order (a callee before its callers), found from the names each function's
-code reads.
+except the float-only Bouc-Wen increments (CALLED). The kernels are rebuilt in dependency order
+(a callee before its callers), found from the names each function's code reads. The one other name
+swapped is libm's `expm1`, for engine/elementary.py's (ELEMENTARY: the same function to 2 ulp, at
+half the latency).
 
     jit = compiled()          # one namespace per process; compiling happens at the first call
     H = jit.bw_increment(H, dv, alpha, beta, gamma)
@@ -25,6 +26,8 @@ import numba
 
 from fmus.pmp_model import bouc_wen, controllers, linear, plant, prandtl_ishlinskii
 
+from . import elementary
+
 # every per-sample function of the core, by module (order does not matter: sorted by calls below)
 KERNELS = {
     bouc_wen: ("bw_increment", "bw_increment_n", "bw_step"),
@@ -40,6 +43,10 @@ KERNELS = {
 # two take floats only (no reference counting), and inlining them at each of their call sites
 # multiplies the IR: a closed loop then compiles in 18 s instead of 5 s.
 CALLED = ("bw_increment", "bw_increment_n")
+
+# libm functions the kernels call that compiled code takes from engine/elementary.py instead (the
+# closed loop's chain holds two expm1 a sample: glibc's costs ~50 cycles of latency, this one ~24)
+ELEMENTARY = {"expm1": elementary.expm1}
 
 
 def originals():
@@ -78,22 +85,24 @@ def rebuild(f, replaced):
 
 
 @functools.lru_cache(maxsize=None)
-def compiled():
+def compiled(elementary=True):
     """A namespace of numba dispatchers, one per kernel, and `names` (the compiled kernels in
-    dependency order). The same namespace for every call in a process."""
+    dependency order). The same namespace for every call in a process. elementary=False keeps
+    libm's functions: the kernels then equal the core's Python to the bit (tests/engine/test_jit.py)."""
     functions = originals()
     done = {}
     for name in dependency_order(functions):
         inline = "never" if name in CALLED else "always"
-        done[name] = numba.njit(inline=inline)(rebuild(functions[name], done))
+        swapped = {**ELEMENTARY, **done} if elementary else done
+        done[name] = numba.njit(inline=inline)(rebuild(functions[name], swapped))
     return types.SimpleNamespace(names=tuple(done), **done)
 
 
 def sources_digest():
-    """sha256 of the sources the kernels are compiled from (the core's modules and this file):
-    a cache of compiled code that calls them is stale when it changes."""
+    """sha256 of the sources the kernels are compiled from (the core's modules, this file and
+    elementary.py): a cache of compiled code that calls them is stale when it changes."""
     h = hashlib.sha256()
-    for module in sorted({*KERNELS, inspect.getmodule(compiled)}, key=lambda m: m.__name__):
+    for module in sorted({*KERNELS, inspect.getmodule(compiled), elementary}, key=lambda m: m.__name__):
         with open(inspect.getsourcefile(module), "rb") as fh:
             h.update(module.__name__.encode() + b"\0" + fh.read())
     return h.hexdigest()

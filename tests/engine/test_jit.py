@@ -1,4 +1,6 @@
-"""engine.jit: every compiled kernel equals the model core's Python function bit for bit.
+"""engine.jit: every compiled kernel equals the model core's Python function bit for bit, where
+it keeps libm's functions (jit.compiled(elementary=False)); with engine/elementary.py's expm1 (the
+namespace the engine uses) the Bouc-Wen step stays within a few ulp of it.
 
 Each kernel runs on random inputs twice, as the FMUs run it (lists, plain floats) and compiled
 (float64 arrays), and the outputs and the states it leaves must be equal to the last bit.
@@ -10,7 +12,7 @@ from engine import jit
 from fmus.pmp_model import Controller, RBWPlant
 from fmus.pmp_model.plant import noise_samples
 
-J = jit.compiled()
+J = jit.compiled(elementary=False)  # libm's expm1: the core's Python to the bit
 RNG_SEED = 20261214
 
 
@@ -44,6 +46,25 @@ def test_bw_increment_and_bw_increment_n(scale):
         n = rng.uniform(1.0, 3.0)
         assert (J.bw_increment_n(H, dv, alpha, beta, gamma, n)
                 == py["bw_increment_n"](H, dv, alpha, beta, gamma, n))
+
+
+@pytest.mark.parametrize("scale", [0.01, 1.0, 50.0])
+def test_the_engines_bw_increment_is_the_cores_within_a_few_ulp(scale):
+    fast, py = jit.compiled().bw_increment, jit.originals()["bw_increment"]
+    rng = np.random.default_rng(RNG_SEED + 1)
+    worst, differ = 0.0, 0
+    for _ in range(2000):
+        H, dv = rng.normal(0, 1), rng.normal(0, scale)
+        beta = rng.uniform(0.2, 2.0)
+        alpha, gamma = rng.uniform(-1, 1), rng.uniform(-0.99, 0.99) * beta
+        got, want = fast(H, dv, alpha, beta, gamma), py(H, dv, alpha, beta, gamma)
+        # H's rounding unit: the output's, or its inputs' where H - (H* - H)*expm1 cancels
+        unit = np.spacing(max(abs(want), abs(H), abs(alpha / (beta - abs(gamma)))))
+        worst = max(worst, abs(got - want) / unit)
+        differ += got != want
+    assert worst <= 4.0
+    if scale < 50.0:  # (steps of 50 V put c*|dv| beyond the table: math.expm1 there)
+        assert differ > 0  # it is engine.elementary's expm1 that runs
 
 
 @pytest.mark.parametrize("order", [0, 1, 2, 3])
