@@ -68,11 +68,12 @@ def run_plants(scs, runs, metrics):
     """One Dask task: every scenario on each of these plants; rows of plant, controller,
     frequency, the metrics and the error (if any)."""
     rows = []
-    for run in runs:
-        for (c, f), sc in scs.items():
-            row = sw.run_one(sc, run, "fast", metrics)
-            rows.append({"plant": run.index, "controller": c, "frequency_hz": f,
-                         **{m: row[m] for m in metrics}, "error": row["error"]})
+    with sw.no_cyclic_gc():
+        for run in runs:
+            for (c, f), sc in scs.items():
+                row = sw.run_one(sc, run, "fast", metrics)
+                rows.append({"plant": run.index, "controller": c, "frequency_hz": f,
+                             **{m: row[m] for m in metrics}, "error": row["error"]})
     return rows
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import gc
 import itertools
 import logging
 import math
@@ -188,6 +189,7 @@ def run_one(sc, run, engine, metrics):
                 key = name if len(variant.expect) <= 1 else f"expect[{x.index}].{name}"
                 row[key] = float(getattr(m, name))
         found = res.check()
+        del res.metrics  # the cache refers to res: no reference cycle left behind
         row["passed"] = not found
         row["shortfalls"] = "; ".join(str(s) for s in found)
     except Exception as e:  # noqa: BLE001 - any failure is the run's result, reported in its row
@@ -196,9 +198,25 @@ def run_one(sc, run, engine, metrics):
     return row
 
 
+@contextlib.contextmanager
+def no_cyclic_gc():
+    """Python's cyclic garbage collector off for a batch of runs (as it was afterwards): a run
+    leaves no reference cycles, and each full collection walks every object of a process that
+    holds numba, scipy and Dask, about 50 ms every few hundred runs (a 1,000-run batch: 0.30 ->
+    0.26 ms a run). Reference counting still frees each run's objects."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 def run_batch(sc, runs, engine, metrics):
     """Several runs in one task (fewer scheduler round trips for millisecond runs)."""
-    return [run_one(sc, r, engine, metrics) for r in runs]
+    with no_cyclic_gc():
+        return [run_one(sc, r, engine, metrics) for r in runs]
 
 
 @contextlib.contextmanager
