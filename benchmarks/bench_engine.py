@@ -79,6 +79,10 @@ def one_core(sc, repeat):
     for label, _, rt, _, lrt in rows[:2]:
         print(f"   {label}: {rt / fmu:.4g}x the FMU master, {rt / core:.4g}x simulate_closed_loop "
               f"(whole call); loop alone {lrt:.4g}x real time")
+        # the whole call's time = the loop's + the run's build and its Result (best calls)
+        whole, loop = sim / rt * 1e3, sim / lrt * 1e3
+        print(f"     whole call {whole:.3f} ms = loop {loop:.3f} ms + build and Result "
+              f"{whole - loop:.3f} ms")
 
 
 def loop_cost(sc, record, repeat):
