@@ -200,8 +200,8 @@ def run_one(sc, run, engine, metrics):
 
 @contextlib.contextmanager
 def no_cyclic_gc():
-    """Python's cyclic garbage collector off for a batch of runs (as it was afterwards): a run
-    leaves no reference cycles, and each full collection walks every object of a process that
+    """Python's cyclic garbage collector off for a batch of runs (as it was afterwards): a fast
+    run leaves no reference cycles, and each full collection walks every object of a process that
     holds numba, scipy and Dask, about 50 ms every few hundred runs (a 1,000-run batch: 0.30 ->
     0.26 ms a run). Reference counting still frees each run's objects."""
     enabled = gc.isenabled()
@@ -213,9 +213,21 @@ def no_cyclic_gc():
             gc.enable()
 
 
+def engine_used(sc, engine):
+    """The engine a sweep's runs use: "fast" is "fmu" for a scenario the fast engine does not run
+    (engines.run_with falls back, with its notice)."""
+    if engine == "fast":
+        from engine import fast  # why: as in engines.run_with (numba loads only to run a loop)
+        if fast.unsupported(sc) is not None:
+            return "fmu"
+    return engine
+
+
 def run_batch(sc, runs, engine, metrics):
-    """Several runs in one task (fewer scheduler round trips for millisecond runs)."""
-    with no_cyclic_gc():
+    """Several runs in one task (fewer scheduler round trips for millisecond runs); fast runs
+    without the cyclic GC (the master's FMU instances may leave cycles to collect)."""
+    fast = engine_used(sc, engine) == "fast"
+    with no_cyclic_gc() if fast else contextlib.nullcontext():
         return [run_one(sc, r, engine, metrics) for r in runs]
 
 
@@ -270,7 +282,7 @@ def execute(client, sc, runs, engine="fast", metrics=DEFAULT_METRICS, progress=N
     # scheduler dropped the data under the new tasks ("lost dependencies")
     base = client.scatter(sc, broadcast=True, hash=False)
     futures = [client.submit(run_batch, base, b, engine, tuple(metrics), pure=False)
-               for b in batches(runs, nworkers, engine)]
+               for b in batches(runs, nworkers, engine_used(sc, engine))]
     rows, failed, reason = [], 0, None
     try:
         for fut in as_completed(futures):

@@ -40,3 +40,13 @@ def test_two_workers_give_the_table_of_this_process(fmu_dir):
     assert _table(rows) == _table(here)
     failed = [r for r in rows if r["error"]]
     assert len(failed) == 20 and all("beta" in r["error"] for r in failed)  # beta < |gamma|
+
+
+def test_a_scenario_the_fast_engine_does_not_run_is_batched_as_fmu_runs(fmu_dir):
+    from engine import fast
+    sc = Scenario.load(SCENARIOS / "tracking" / "sine_100hz_ibw_mrac.toml", build_dir=fmu_dir)
+    rig = Scenario.load(SCENARIOS / "rig" / "sine_100hz_icc.toml", build_dir=fmu_dir)
+    assert fast.unsupported(rig) is not None  # the rig bridge
+    assert (sw.engine_used(sc, "fast"), sw.engine_used(sc, "fmu")) == ("fast", "fmu")
+    assert sw.engine_used(rig, "fast") == "fmu"
+    assert max(map(len, sw.batches(list(range(1000)), 1, sw.engine_used(rig, "fast")))) == 25
