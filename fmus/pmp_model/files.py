@@ -1,5 +1,7 @@
-"""Writing files so that a reader never sees half of one: the one atomic-write idiom and the one
-TOML writer of the project (tomllib only reads).
+"""Files of the project: writing them so that a reader never sees half of one (the one
+atomic-write idiom, atomic_open, and the one TOML writer, dumps_toml), and the one reader of a
+parameter file's FMU tables (read_fmu_tables: the master's parameter_file, `pmp build
+--parameters`, `pmp rig serve --parameters`; tomllib parses, one-line errors name the file).
 
 Stdlib and numpy only, like the rest of the model core, so that every floor above may use it.
 """
