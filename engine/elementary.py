@@ -13,10 +13,13 @@ table-driven expm1 of about 24 cycles:
 with both 2^(k/N) and 2^(k/N) - 1 tabulated correctly rounded for |x| < XMAX (so that the sum
 does not cancel for small x: for k = 0 it is expm1(r) itself), expm1(r) a degree-5 Taylor
 polynomial (remainder below 1e-17 relative), the reduction and the polynomial in fused
-multiply-adds. Error: at most 2 ulp (tests/engine/test_elementary.py measures it against
-math.expm1 on a million points). Outside |x| < XMAX (|x| >= 2: inputs stepping a volt or more
-per sample) it is math.expm1. The samples of the compiled engine then differ from the FMU path's in
-the last bits only; tests/engine checks every scenario to 1e-12.
+multiply-adds. Error: within 2 ulp of math.expm1 (tests/engine/test_elementary.py, on a million
+points, the reduction's edges and results just inside a power of two, where 2 ulp is reached);
+against exp(x) - 1 itself up to about 2.2 ulp (e.g. x = -0.0317485, a result just inside -2^-5:
+2^(k/N) - 1 and the partial sum lie in the binade above, so their roundings count double).
+Outside |x| < XMAX (|x| >= 2: inputs stepping a volt or more per sample) it is math.expm1. The
+samples of the compiled engine then differ from the FMU path's in the last bits only; tests/engine
+checks every scenario to 1e-12.
 """
 import math
 from decimal import Decimal, localcontext
@@ -71,8 +74,9 @@ _C2, _C3, _C4, _C5 = 1.0 / 2.0, 1.0 / 6.0, 1.0 / 24.0, 1.0 / 120.0  # expm1(r) =
 
 @numba.njit(inline="always")
 def expm1(x):
-    """exp(x) - 1 within 2 ulp (see the module's docstring); NaN, inf and |x| >= XMAX as math.expm1."""
-    if -XMAX < x < XMAX:
+    """exp(x) - 1 within 2 ulp of libm's (the module's docstring); NaN, inf, +-0 and |x| >= XMAX as
+    math.expm1 (the table's sum turns -0.0 into +0.0; C99 F.9.3.6 wants expm1(-0) = -0)."""
+    if -XMAX < x < XMAX and x != 0.0:
         kf = fma(x, N_LN2, _SHIFT) - _SHIFT
         r = fma(kf, -LN2N_HI, x)
         i = 2 * (int(kf) + _K0)

@@ -52,10 +52,22 @@ def test_the_reduction_boundaries_and_the_table_ends():
     assert ulps(np.array(ends)).max() <= 2.0
 
 
-@pytest.mark.parametrize("x, want", [(0.0, 0.0), (1e-300, 1e-300), (-1e-300, -1e-300),
-                                     (-math.inf, -1.0), (math.inf, math.inf), (1e-17, 1e-17)])
+def test_results_just_inside_a_power_of_two():
+    # |expm1(x)| just below 2^-j with 2^(k/N) - 1 above it: the worst points (2 ulp of libm's)
+    rng = np.random.default_rng(8)
+    xs = np.concatenate([math.log1p(s * 2.0 ** -j) - s * rng.uniform(0, 2e-4, 20_000) * 2.0 ** -j
+                         for j in range(1, 12) for s in (1.0, -1.0)])
+    u = ulps(xs)
+    assert u.max() <= 2.0
+    assert u.max() == 2.0  # the bound is reached: these points test it
+
+
+@pytest.mark.parametrize("x, want", [(0.0, 0.0), (-0.0, -0.0), (1e-300, 1e-300), (-1e-300, -1e-300),
+                                     (5e-324, 5e-324), (-5e-324, -5e-324), (-math.inf, -1.0),
+                                     (math.inf, math.inf), (1e-17, 1e-17)])
 def test_special_values(x, want):
-    assert expm1([x])[0] == want
+    got = expm1([x])[0]
+    assert got == want and math.copysign(1.0, got) == math.copysign(1.0, want)
 
 
 def test_nan_stays_nan():
