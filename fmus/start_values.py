@@ -63,12 +63,13 @@ def _typed(path, table, fmu, key, value, kinds):
         raise ValueError(f"{path}: [{table}] {key}: not a parameter of {fmu}; accepted: "
                          + ", ".join(kinds))
     # as the master types a scenario's value (cosim.spec.typed_value): an Integer takes a TOML
-    # integer in 32 bits (3, not 3.0), a Real any number; a boolean is neither
+    # integer in 32 bits (3, not 3.0), a Real any number but NaN (the core refuses NaN for every
+    # parameter: a baked start="nan" gives an FMU that cannot instantiate); a boolean is neither
     ok = (isinstance(value, int) and -2**31 <= value < 2**31 if kind == "integer"
-          else isinstance(value, (int, float))) and not isinstance(value, bool)
+          else isinstance(value, (int, float)) and value == value) and not isinstance(value, bool)
     if not ok:
-        raise ValueError(f"{path}: [{table}] {key} = {value!r}: {fmu} takes "
-                         f"{'an integer (32-bit, 3 not 3.0)' if kind == 'integer' else 'a number'}")
+        what = "an integer (32-bit, 3 not 3.0)" if kind == "integer" else "a number, not NaN"
+        raise ValueError(f"{path}: [{table}] {key} = {value!r}: {fmu} takes {what}")
     return int(value) if kind == "integer" else float(value)
 
 

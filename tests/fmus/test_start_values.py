@@ -62,6 +62,8 @@ def test_build_bakes_a_parameter_files_fmu_tables(tmp_path, open_fmu):
     # as the master types it: an Integer takes a TOML integer, 1 not 1.0; a boolean is no number
     ("[controller]\nmode = 1.0\n", ["p.toml", "[controller] mode = 1.0", "an integer"]),
     ("[plant]\nd = true\n", ["p.toml", "[plant] d = True", "a number"]),
+    # NaN: the core refuses it for every parameter; baked, start="nan" would never instantiate
+    ("[controller]\nkp = nan\n", ["p.toml", "[controller] kp = nan", "a number, not NaN"]),
     ("[plant]\nd = 1.1\nrms_um = 0.2\n", ["p.toml", "[plant] rms_um", "not a parameter of PmpPlant"]),
     # a file that sets nothing is refused (it used to build with the defaults, silently)
     ("[bouc_wen]\nd = 1.1\n", ["p.toml: has no table [plant] or [controller] (tables: bouc_wen)"]),

@@ -61,6 +61,8 @@ def test_parameter_file_plant_table(tmp_path):
     ("[plant]\nd = 1.1\nrms_um = 0.2\n", "[plant] rms_um: not a parameter of PmpPlant; accepted: d, alpha"),
     ("[plant]\nd = true\n", "[plant] d = True: PmpPlant takes a number"),
     ("[plant]\nd = '1.1'\n", "[plant] d = '1.1': PmpPlant takes a number"),
+    # refused when the file is read, so the line names it (not "command line: sim parameters")
+    ("[plant]\nd = nan\n", "[plant] d = nan: PmpPlant takes a number, not NaN"),
     ("[plant]\nnoise_seed = 1.0\n", "[plant] noise_seed = 1.0: PmpPlant takes an integer"),
     ("plant = 1.0\n[fit]\nx = 1\n", "has no table [plant] (tables: fit)"),
     ("[plant\n", "not valid TOML"),
