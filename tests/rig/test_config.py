@@ -4,8 +4,9 @@ import types
 
 import pytest
 
+from cosim.fmu import read_model_info
 from rig.backends import ReplayBackend, SimBackend, make_backend
-from rig.config import RigConfig, load_config, parse_set, plant_table
+from rig.config import SIM_KINDS, RigConfig, load_config, parse_set, plant_table
 from rig.nidaqmx_backend import NidaqmxBackend, check_nidaqmx_config
 
 
@@ -53,6 +54,14 @@ def test_parameter_file_plant_table(tmp_path):
         plant_table(write(tmp_path, "[bouc_wen]\nd = 1.0\n", "bw.toml"))
     backend = SimBackend(plant_table(p))
     assert backend.plant.bw.d == 1.0
+
+
+def test_parameter_kinds_are_pmpplant_fmus(fmu_dir):
+    """--parameters is typed as `pmp build --parameters` and the master type [plant]: by
+    PmpPlant.fmu's model description (SIM_KINDS is derived from the core, as the wrapper is)."""
+    variables = read_model_info(fmu_dir / "PmpPlant.fmu").variables.values()
+    assert SIM_KINDS == {v.name: v.type.lower() for v in variables if v.causality == "parameter"}
+    assert SIM_KINDS["noise_seed"] == "integer" and SIM_KINDS["d"] == "real"
 
 
 @pytest.mark.parametrize("text,fragment", [
