@@ -35,7 +35,8 @@ def _drop_stale_cache():
 
     numba checks only the cached function's own source file for changes, not the functions it
     calls (nor the globals they read); without this an edited core equation would keep running
-    in its old, cached form. engine.jit.sources_digest() covers the core's modules and jit.py.
+    in its old, cached form. engine.jit.sources_digest() covers the core's modules, jit.py and
+    elementary.py (the expm1 the kernels are compiled with).
     """
     digest = jit.sources_digest()
     cache = os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")
