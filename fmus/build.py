@@ -73,6 +73,14 @@ def _wrapper_module(script):
     return importlib.import_module(Path(script).stem)
 
 
+def xs_double(value):
+    """A number as an FMI 2.0 attribute (xs:double): repr, but INF/-INF for the infinities (XML
+    Schema's spelling: repr's 'inf' is not a valid xs:double, and fmpy's validation refuses it)."""
+    if isinstance(value, float) and value in (float("inf"), float("-inf")):
+        return "INF" if value > 0 else "-INF"
+    return repr(value)
+
+
 def complete_model_description(xml_bytes, specs, dependencies, starts=None, ranges=None):
     """Units, UnitDefinitions, ModelStructure/Outputs dependencies and InitialUnknowns; `starts`
     ({name: value}, fmus/start_values.py) replace the start values pythonfmu read; `ranges`
@@ -80,10 +88,10 @@ def complete_model_description(xml_bytes, specs, dependencies, starts=None, rang
     root = ET.fromstring(xml_bytes)
     for sv in root.find("ModelVariables").findall("ScalarVariable"):
         if sv.get("name") in (starts or {}):
-            sv[0].set("start", repr(starts[sv.get("name")]))
+            sv[0].set("start", xs_double(starts[sv.get("name")]))
         for attr, bound in zip(("min", "max"), (ranges or {}).get(sv.get("name"), ())):
             if bound is not None:
-                sv[0].set(attr, repr(bound))
+                sv[0].set(attr, xs_double(bound))
     spec_by_name = {s.name: s for s in specs}
     variables = root.find("ModelVariables")
     index = {}

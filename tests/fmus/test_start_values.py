@@ -55,6 +55,17 @@ def test_build_bakes_a_parameter_files_fmu_tables(tmp_path, open_fmu):
     assert f.get("d", "fn") == [1.25, 1400.0]
 
 
+def test_an_unlimited_travel_bakes_a_valid_model_description(tmp_path, open_fmu):
+    from fmpy.validation import validate_fmu  # why: only this test validates against the schema
+    params = tmp_path / "p.toml"
+    params.write_text("[plant]\ny_min = -inf\ny_max = inf\n")
+    out = build_all(tmp_path / "fmus", ["PmpPlant"], parameters=params)
+    assert validate_fmu(str(out["PmpPlant"])) == []  # repr's 'inf' is no xs:double; INF is
+    assert (starts(out["PmpPlant"])["y_min"], starts(out["PmpPlant"])["y_max"]) == ("-INF", "INF")
+    f = open_fmu(out["PmpPlant"]).init()
+    assert f.get("y_min", "y_max") == [float("-inf"), float("inf")]
+
+
 @pytest.mark.parametrize("text,words", [
     ("[plant]\nkp = 1.0\n", ["p.toml", "[plant] kp", "not a parameter of PmpPlant"]),
     ("[controller]\nmode = 1.5\n", ["p.toml", "[controller] mode", "an integer"]),
