@@ -8,8 +8,9 @@ from engine import sweep as sw
 from .test_fast import SCENARIOS
 
 
-@pytest.mark.parametrize("n,workers,engine", [(1000, 1, "fast"), (1000, 2, "fast"), (7, 2, "fast"),
-                                              (100000, 2, "fast"), (1000, 2, "fmu"), (0, 1, "fast")])
+@pytest.mark.parametrize("n,workers,engine", [
+    (1000, 1, "fast"), (1000, 2, "fast"), (7, 2, "fast"), (100000, 2, "fast"), (1000, 2, "fmu"),
+    (0, 1, "fast")])
 def test_batches_cover_every_run_once_in_order(n, workers, engine):
     runs = list(range(n))
     got = sw.batches(runs, workers, engine)
