@@ -201,9 +201,10 @@ def run_one(sc, run, engine, metrics):
 @contextlib.contextmanager
 def no_cyclic_gc():
     """Python's cyclic garbage collector off for a batch of runs (as it was afterwards): a fast
-    run leaves no reference cycles, and each full collection walks every object of a process that
-    holds numba, scipy and Dask, about 50 ms every few hundred runs (a 1,000-run batch: 0.30 ->
-    0.26 ms a run). Reference counting still frees each run's objects."""
+    run leaves no reference cycles (a failed one's exception may: collected after the batch), and
+    each full collection walks every object of a process that holds numba, scipy and Dask, about
+    50 ms every few hundred runs (a 1,000-run batch: 0.30 -> 0.26 ms a run). Reference counting
+    still frees each run's objects."""
     enabled = gc.isenabled()
     gc.disable()
     try:
