@@ -16,11 +16,14 @@ defaults are not touched.
 """
 from pathlib import Path
 
+from .pmp_model import Controller, RBWPlant
 from .pmp_model.files import read_fmu_tables
 
 GAINS_FILE = Path(__file__).resolve().parent.parent / "scenarios" / "gains.toml"
 # FMU -> its table in a parameter file
 TABLES = {"PmpPlant": "plant", "PmpController": "controller"}
+# FMU -> the core's constructor its script calls: what it refuses, the FMU could not instantiate
+CORE = {"PmpPlant": RBWPlant.from_parameters, "PmpController": Controller.from_parameters}
 # PmpController parameter -> (gains.toml table, key)
 FROZEN = {"kp": ("ibw_pid", "kp"), "ki": ("ibw_pid", "ki"), "kd": ("ibw_pid", "kd"),
           "mu": ("ibw_mrac", "mu")}
@@ -81,4 +84,9 @@ def start_values(names, parameters, parameter_file=None):
     if parameter_file is not None:
         for fmu, values in from_parameter_file(parameter_file, parameters).items():
             out[fmu].update(values)
+            # the values together, as the FMU's script will make its model (beta > |gamma|, ...)
+            try:
+                CORE[fmu](**out[fmu])
+            except ValueError as e:
+                raise ValueError(f"{parameter_file}: [{TABLES[fmu]}] {e}") from None
     return out

@@ -76,6 +76,9 @@ def test_an_unlimited_travel_bakes_a_valid_model_description(tmp_path, open_fmu)
     # NaN: the core refuses it for every parameter; baked, start="nan" would never instantiate
     ("[controller]\nkp = nan\n", ["p.toml", "[controller] kp = nan", "a number, not NaN"]),
     ("[plant]\nd = 1.1\nrms_um = 0.2\n", ["p.toml", "[plant] rms_um", "not a parameter of PmpPlant"]),
+    # each value fine, together not: the core's own check, before anything is built
+    ("[plant]\nbeta = 0.1\n", ["p.toml: [plant] parameter beta = 0.1", "must be > |gamma|"]),
+    ("[controller]\nkc_min = 2.0\nkc_max = 1.0\n", ["p.toml: [controller]", "kc_min"]),
     # a file that sets nothing is refused (it used to build with the defaults, silently)
     ("[bouc_wen]\nd = 1.1\n", ["p.toml: has no table [plant] or [controller] (tables: bouc_wen)"]),
     ("[plant\n", ["p.toml: not valid TOML"]),
