@@ -11,7 +11,8 @@ Dask workers: ratios measured side by side in one run (docs/scale.md).
      recording);
    - the FMU master (cosim.run: its stepping loop, metadata real_time_factor, and the whole run);
    - simulate_closed_loop (the core's Python loop over the same plant and controller);
-   and the compiled loop alone on --loop-duration (CPU ns a step, both record modes).
+   and the compiled loop alone on --loop-duration (CPU ns a step, both record modes), in turns
+   with the same loop over libm's expm1 (engine.jit.compiled(elementary=False)).
    CPU time of this process (time.process_time) as well as wall time: the machine may be shared.
 2. A --runs sweep of the same scenario (Monte Carlo on plant.d, seed 1, the fast engine, metrics
    only) in this process without Dask, and on LocalClusters of 1 and of 2 workers (both started
@@ -28,10 +29,11 @@ import os
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from cosim import Scenario, run
-from engine import fast, models
+from engine import fast, jit, models
 from engine import sweep as sw
 from fmus.build import ensure_fmus
 from fmus.pmp_model import Controller, RBWPlant, simulate_closed_loop
@@ -85,23 +87,39 @@ def one_core(sc, repeat):
               f"{whole - loop:.3f} ms")
 
 
+def libm_twin(loop):
+    """The same generated loop over the kernels that keep libm's expm1
+    (engine.jit.compiled(elementary=False)): what engine/elementary.py's expm1 gains."""
+    lib = jit.compiled(elementary=False)
+    kernels = {name: getattr(lib, name) for name in lib.names}
+    return numba.njit(nogil=True, _nrt=False)(jit.rebuild(loop.py_func, kernels))
+
+
 def loop_cost(sc, record, repeat):
-    """CPU ns a step of the compiled loop alone (fast.build outside the timing), best of repeat."""
-    times = []
-    for _ in range(repeat + 1):  # the first call loads the cached loop
-        loop, args, buf, _, _ = fast.build(sc, record)
-        c, k = time.process_time(), 0
-        while k < sc.n_steps:
-            k = loop(buf, k, min(sc.n_steps, k + fast.loopgen.CHUNK), *args)
-        times.append(time.process_time() - c)
-    return min(times[1:]) / sc.n_steps * 1e9
+    """CPU ns a step of the compiled loop alone (fast.build outside the timing) and of its libm
+    twin, timed in turns, best of repeat."""
+    loops = {"elementary": fast.build(sc, record)[0]}
+    loops["libm"] = libm_twin(loops["elementary"])
+    times = {name: [] for name in loops}
+    for _ in range(repeat + 1):  # the first round loads the cached loop and compiles the twin
+        for name, loop in loops.items():
+            _, args, buf, _, _ = fast.build(sc, record)
+            c, k = time.process_time(), 0
+            while k < sc.n_steps:
+                k = loop(buf, k, min(sc.n_steps, k + fast.loopgen.CHUNK), *args)
+            times[name].append(time.process_time() - c)
+    return {name: min(t[1:]) / sc.n_steps * 1e9 for name, t in times.items()}
 
 
 def loop_costs(sc, repeat):
-    print(f"   compiled loop alone on {sc.duration:g} s (CPU time, best of {repeat}):")
+    print(f"   compiled loop alone on {sc.duration:g} s (CPU time, best of {repeat}, in turns with "
+          "the same loop over libm's expm1):")
     for record in ("all", "metrics"):
         ns = loop_cost(sc, record, repeat)
-        print(f"   record={record:8s} {ns:6.1f} ns a step = {sc.step_size / ns * 1e9:6.0f}x real time")
+        rt = {name: sc.step_size / v * 1e9 for name, v in ns.items()}
+        print(f"   record={record:8s} {ns['elementary']:6.1f} ns a step = {rt['elementary']:6.0f}x "
+              f"real time (libm's expm1: {ns['libm']:6.1f} ns = {rt['libm']:6.0f}x; "
+              f"{ns['libm'] / ns['elementary']:.2f}x faster)")
 
 
 def _table(rows):
