@@ -88,7 +88,8 @@ class Result:
     def from_run(cls, sc, plan, buf, n, *, complete, stopped, guids, wall, loop_wall, warnings):
         """Copy the n recorded samples out of the master's buffer (row 1 + k = sample k)."""
         names = sc.recorded_names()
-        data = np.empty((n, len(names)))
+        # column-major: each signal (a column, `signals[name]`) is copied and read contiguously
+        data = np.empty((n, len(names)), order="F")
         for i, name in enumerate(names):
             col, offset = plan.column(name)
             data[:, i] = buf[1 + offset:1 + offset + n, col]
