@@ -1,6 +1,7 @@
 """The fast engine gives the FMU path's samples: every scenario in scenarios/, every rig effect,
 every controller mode, Jacobi order, output timing overrides, a DAQ recording as the source; and it
 falls back to the master for FMUs that are not the project's."""
+import os
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +18,8 @@ TOL = 1e-12
 # The FMU side of the all-scenarios check costs about 0.2 s of wall time per simulated second:
 # runs are cut to this length (it still covers the disturbance step at 0.25 s, the drift ramp,
 # the first period of every 10-100 Hz reference and all of Table 1's 100 Hz run). The full
-# durations agree as well (docs/scale.md gives the figure from `benchmarks/bench_engine.py`).
-CUT = 0.3
+# durations agree as well: PMP_FULL_DURATIONS=1 runs them whole (docs/scale.md gives the figure).
+CUT = float("inf") if os.environ.get("PMP_FULL_DURATIONS") == "1" else 0.3
 
 
 def _same(a, b):
@@ -42,6 +43,7 @@ def test_every_scenario_gives_the_fmu_samples(fmu_dir):
         worst = max(worst, d)
         assert d <= TOL, f"{path}: max |fast - fmu| = {d:g}"
         checked.append(path)
+    print(f"{len(checked)} scenarios (runs cut to {CUT:g} s): max |fast - fmu| = {worst:.3g}")
     assert len(checked) >= 82 and worst <= TOL
     assert all("PmpBridge" in why or "recording" in why for _, why in skipped), skipped
 
