@@ -81,6 +81,20 @@ def xs_double(value):
     return repr(value)
 
 
+def _add_unit_definitions(root, used_units):
+    """UnitDefinitions for the units used, right after CoSimulation (the schema fixes the order of
+    elements)."""
+    units_el = ET.Element("UnitDefinitions")
+    for u in used_units:
+        unit_el = ET.SubElement(units_el, "Unit", name=u)
+        base = UNITS[u]
+        if base:
+            ET.SubElement(unit_el, "BaseUnit", {k: repr(v) if k == "factor" else str(v)
+                                                for k, v in base.items()})
+    cs_pos = [i for i, c in enumerate(root) if c.tag == "CoSimulation"][0]
+    root.insert(cs_pos + 1, units_el)
+
+
 def complete_model_description(xml_bytes, specs, dependencies, starts=None, ranges=None):
     """Units, UnitDefinitions, ModelStructure/Outputs dependencies and InitialUnknowns; `starts`
     ({name: value}, fmus/start_values.py) replace the start values pythonfmu read; `ranges`
@@ -109,18 +123,7 @@ def complete_model_description(xml_bytes, specs, dependencies, starts=None, rang
     if unknown:
         raise ValueError(f"units without a definition in fmus/build.py UNITS: {unknown}")
 
-    # UnitDefinitions go right after CoSimulation (the schema fixes the order of elements)
-    units_el = ET.Element("UnitDefinitions")
-    for u in used_units:
-        unit_el = ET.SubElement(units_el, "Unit", name=u)
-        base = UNITS[u]
-        if base:
-            ET.SubElement(unit_el, "BaseUnit", {k: repr(v) if k == "factor" else str(v)
-                                                for k, v in base.items()})
-    children = list(root)
-    cs_pos = [i for i, c in enumerate(children) if c.tag == "CoSimulation"][0]
-    root.insert(cs_pos + 1, units_el)
-
+    _add_unit_definitions(root, used_units)
     old = root.find("ModelStructure")
     if old is not None:
         root.remove(old)
