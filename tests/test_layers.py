@@ -117,8 +117,8 @@ def test_nothing_imports_the_scenarios_folder():
     assert not out, "\n".join(out)
 
 
-def test_no_import_cycles():
-    edges = {m: sorted({t for t, *_ in e}) for m, e in GRAPH.items()}
+def _cycles(edges):
+    """The import cycles of a graph {module: [imported modules]}, each as "a -> b -> a"."""
     state, stack, cycles = {}, [], []
 
     def visit(m):  # depth-first search; a grey node met again closes a cycle
@@ -135,26 +135,27 @@ def test_no_import_cycles():
     for m in sorted(edges):
         if m not in state:
             visit(m)
+    return cycles
+
+
+def test_no_import_cycles():
+    cycles = _cycles({m: sorted({t for t, *_ in e}) for m, e in GRAPH.items()})
     assert not cycles, "\n".join(cycles)
 
 
-# Files whose owners are adding the comments (team NOTES, issue 7); empty this set as they land.
-PENDING = set()
-
-
-def _hidden():
-    return {f"{MODULES[m]}:{line}: import of {t} inside a function without a comment"
-            for m, edges in IMPORTS.items() if not m.startswith("tests")
-            for t, line, in_function, commented in edges if in_function and not commented}
-
-
 def test_every_import_inside_a_function_says_why():
-    hidden = sorted(h for h in _hidden() if h.split(":")[0] not in PENDING)
+    hidden = sorted({f"{MODULES[m]}:{line}: import of {t} inside a function without a comment"
+                     for m, edges in IMPORTS.items() if not m.startswith("tests")
+                     for t, line, in_function, commented in edges if in_function and not commented})
     assert not hidden, "\n".join(hidden)
 
 
 def test_the_checker_finds_a_cycle_and_an_upward_import():
     # the checks above would pass on a checker that sees nothing: show they can fail
+    assert _cycles({"a": ["b"], "b": ["c"], "c": ["a"], "d": ["a"]}) == ["a -> b -> c -> a"]
+    assert _cycles({"a": ["b", "c"], "b": ["c"], "c": []}) == []
     assert any(t == "cosim.errors" for t, *_ in GRAPH["cosim.cli"])
-    assert _floor("identification.cli") > _floor("cosim.cli")
+    assert _floor("identification.cli") > _floor("cosim.cli") > _floor("fmus.build")
+    assert _floor("fmus.pmp_model.plant") == 0 and _floor("fmus.wrappers.pmp_fmi_glue") == 1
     assert _known("pmp_model.bouc_wen") == "fmus.pmp_model.bouc_wen"
+    assert _known("numpy") is None
