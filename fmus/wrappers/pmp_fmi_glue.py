@@ -16,6 +16,7 @@ What this adds to pythonfmu:
 import ctypes
 import hashlib
 import json
+import math
 import os
 import sys
 from collections import namedtuple
@@ -26,10 +27,10 @@ from pythonfmu.enums import Fmi2Status
 
 import pmp_model
 
-# kind: "real" or "integer"; causality: "parameter", "input", "output"
+# kind: "real", "integer" or "string" ("boolean" too in PmpDaq, which declares its own);
+# causality: "parameter", "input", "output"
 Var = namedtuple("Var", "name causality kind start unit description")
 KINDS = {"real": Real, "integer": Integer, "string": String}  # Var.kind -> pythonfmu's variable
-
 
 
 def hold_script_globals(slave, kwargs):
@@ -176,7 +177,8 @@ def substeps(self, step_size, dt):
     """The model is discrete at dt: a communication step must be a whole number n of samples,
     within STEP_TOLERANCE of n*dt relative (FMI 2.0 4.2.2: the host picks the step; hosts such as
     fmpy's simulate_fmu and fmusim compute it as t_next - t). Returns n, or None (logged)."""
-    n = round(step_size / dt)
+    ratio = step_size / dt
+    n = round(ratio) if math.isfinite(ratio) else 0  # a NaN or infinite step: refused below
     if n < 1 or abs(n * dt - step_size) > STEP_TOLERANCE * n * dt:
         self.log(f"{self.modelName} '{self.instance_name}': communication step {step_size!r} s is "
                  f"not a whole number of the model's {dt!r} s samples", Fmi2Status.error)
@@ -218,7 +220,7 @@ def pmp_slave(cls):
     cls.__init__ = __init__
     cls.author = "pmp-cosim"
     cls.version = pmp_model.__version__
-    cls.default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=1e-4)
+    cls.default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=pmp_model.DT)
     cls.get_real, cls.set_real = get_real, set_real
     cls.get_integer, cls.set_integer = get_integer, set_integer
     cls.exit_initialization_mode = exit_initialization_mode

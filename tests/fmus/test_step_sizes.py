@@ -41,7 +41,8 @@ def test_controller_refuses_two_samples_per_step_and_says_why(fmu_dir, open_fmu)
     assert "2 samples" in text and "exactly one sample" in text
 
 
-@pytest.mark.parametrize("h", [DT * (1 + 2e-9), DT * 0.5, DT * 1.5])
+@pytest.mark.parametrize("h", [DT * (1 + 2e-9), DT * 0.5, DT * 1.5, 0.0, -DT, float("nan"),
+                               float("inf"), 1e308])
 def test_steps_off_a_whole_number_of_samples_are_refused(fmu_dir, open_fmu, h):
     f = open_fmu(fmu_dir / "PmpPlant.fmu").init()
     with pytest.raises(FMICallException):
