@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import ScenarioError
 from .scenario import Scenario
 
 MAX_PERMUTED_BLOCKS = 7
@@ -230,14 +231,18 @@ class Plan:
     # --- the columns nothing steps ------------------------------------------------------------
     def reference_samples(self):
         """r[k] for k = 0..N (N + 1 values: the last feeds r[k+1] at k = N-1), or None; a
-        ValueError naming the time of the first value that is not finite."""
+        ScenarioError naming the time of the first value that is not finite (an overflow of
+        finite parameters, e.g. offset = amplitude = 1e308: reported here, not warned about)."""
         sc = self.sc
         if sc.reference is None:
             return None
-        r = sc.reference.signal.sample(sc.n_steps + 1, sc.step_size, sc.duration)
+        with np.errstate(over="ignore", invalid="ignore"):
+            r = sc.reference.signal.sample(sc.n_steps + 1, sc.step_size, sc.duration)
         if not np.all(np.isfinite(r)):
             bad = int(np.argmax(~np.isfinite(r)))
-            raise ValueError(f"{sc.source}: reference: not finite at t = {bad * sc.step_size:g} s")
+            raise ScenarioError(sc.source, "reference", f"not finite at t = "
+                                f"{bad * sc.step_size:g} s (expected finite values: lower the "
+                                "amplitude or offset)")
         return r
 
     def fill(self, buf, r):

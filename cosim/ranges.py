@@ -46,7 +46,8 @@ def _reference_warnings(sc):
             declared.append((target, v))
     if not declared:
         return []
-    r = ref.signal.sample(sc.n_steps + 1, sc.step_size, sc.duration)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow: the plan refuses it
+        r = ref.signal.sample(sc.n_steps + 1, sc.step_size, sc.duration)
     lo, hi = float(np.nanmin(r)), float(np.nanmax(r))
     return [f"{sc.source}: reference {ref.name} spans {lo:g}..{hi:g}, outside the range "
             f"{_range(v)} of {target}" for target, v in declared if _outside(lo, hi, v)]

@@ -71,6 +71,11 @@ def test_main_run_errors(scenarios, capsys):
     assert main(["run", str(scenarios / "good.toml"), "--no-write", "--set",
                  "plant.fail_at=0.0105"]) == 1
     assert "fmi2Fatal at t = 0.0105 s" in capsys.readouterr().err
+    # finite parameters whose reference overflows: one line naming the file, exit 2
+    assert main(["run", str(scenarios / "good.toml"), "--no-write", "-q", "--set",
+                 "reference.amplitude=1e308", "--set", "reference.offset=1e308"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "good.toml: reference: not finite at t = " in err
 
 
 def test_check_lists_each_shortfall(scenarios, capsys):
