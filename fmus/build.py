@@ -36,6 +36,8 @@ FMUS = {
                                                    "canGetAndSetFMUstate": False,
                                                    "canSerializeFMUstate": False}),
 }
+# packages an FMU ships beside the model core: the DCP codec is the bridge's alone (docs/rig.md)
+EXTRA_PACKAGES = {"PmpBridge": ("pmp_dcp",)}
 
 # Unit definitions in SI base-unit exponents (FMI 2.0 section 2.2.2). "um" is the ASCII spelling
 # Modelica and most FMI tools use for micrometre.
@@ -178,14 +180,15 @@ def build_fmu(name, out_dir=None, starts=None):
     out_dir = Path(out_dir) if out_dir else default_build_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="pmp_build_") as tmp:
-        # copy the core (and the DCP codec, RIG's, for PmpBridge) without caches: sources only
-        core, dcp = Path(tmp) / "pmp_model", Path(tmp) / "pmp_dcp"
-        shutil.copytree(CORE, core, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-        shutil.copytree(HERE / "pmp_dcp", dcp, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        # copy the core (and the DCP codec, only PmpBridge's) without caches: sources only
+        packages = [Path(tmp) / p for p in ("pmp_model",) + EXTRA_PACKAGES.get(name, ())]
+        for package in packages:
+            shutil.copytree(HERE / package.name, package,
+                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         baked = Path(tmp) / _wrapper_module(GLUE).START_VALUES_FILE
         baked.write_text(json.dumps(starts or {}), encoding="utf-8")
         state = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}  # the model's own state
-        fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=[core, dcp, GLUE, baked],
+        fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=packages + [GLUE, baked],
                                    **{**state, **options})
     # the model description completed, and pythonfmu 0.7.0's Linux library patched so that the
     # host does not crash at exit (fmus/pythonfmu_patch.py; docs/fmi-hosts.md, "Unload")

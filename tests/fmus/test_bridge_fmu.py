@@ -30,6 +30,11 @@ def test_bridge_fmu_validates_and_has_the_plant_interface(fmu_dir):
     with zipfile.ZipFile(path) as z:
         names = set(z.namelist())
     assert {"resources/pmp_dcp/pdu.py", "resources/pmp_dcp/master.py", "resources/pmp_bridge_fmu.py"} <= names
+    # the codec is the bridge's alone: the model FMUs ship the core only
+    for name in ("PmpPlant", "PmpController", "PmpDaq"):
+        with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as z:
+            packages = {n.split("/")[1] for n in z.namelist() if n.count("/") > 1 and n.startswith("resources/")}
+        assert "pmp_model" in packages and "pmp_dcp" not in packages, (name, packages)
 
 
 def test_bridge_without_a_rig_fails_its_initialisation_with_the_address(fmu_dir, tmp_path):
