@@ -170,10 +170,7 @@ def run_one(sc, run, engine, metrics):
     """One table row: values, controller, metrics, pass/fail, error, wall time. A failing run is
     a row with its error, never an exception."""
     t0 = time.perf_counter()
-    row = {"index": run.index, **run.values, "controller": "", "engine": engine}
-    cols = metric_columns(sc, metrics)
-    row.update({c: math.nan for c in cols})
-    row.update(passed=False, shortfalls="", error="")
+    row = _blank_row(sc, run, engine, metrics)
     try:
         variant = apply_overrides(sc, run.values)
         row["controller"] = controller_label(variant)
@@ -193,9 +190,30 @@ def run_one(sc, run, engine, metrics):
         row["passed"] = not found
         row["shortfalls"] = "; ".join(str(s) for s in found)
     except Exception as e:  # noqa: BLE001 - any failure is the run's result, reported in its row
-        row["error"] = (f"{type(e).__name__}: {e}".splitlines() or [type(e).__name__])[0]
+        row["error"] = _error_text(e)
     row["wall_s"] = time.perf_counter() - t0
     return row
+
+
+def _blank_row(sc, run, engine, metrics):
+    """A run's row before it runs: its values, no metrics (NaN), not passed, no error."""
+    row = {"index": run.index, **run.values, "controller": "", "engine": engine}
+    row.update({c: math.nan for c in metric_columns(sc, metrics)})
+    row.update(passed=False, shortfalls="", error="")
+    return row
+
+
+def _error_text(e):
+    return (f"{type(e).__name__}: {e}".splitlines() or [type(e).__name__])[0]
+
+
+def lost_rows(sc, runs, engine, metrics, e):
+    """The rows of a task that returned none (its worker died, its result did not unpickle):
+    each run a row with that error, as a run that failed (the sweep goes on)."""
+    rows = [_blank_row(sc, r, engine, metrics) for r in runs]
+    for row in rows:
+        row.update(error=f"task lost: {_error_text(e)}", wall_s=math.nan)
+    return rows
 
 
 @contextlib.contextmanager
@@ -275,6 +293,7 @@ def execute(client, sc, runs, engine="fast", metrics=DEFAULT_METRICS, progress=N
     """Run every run on the client's cluster; returns (rows sorted by index, complete, reason).
 
     Ctrl-C (KeyboardInterrupt) stops it: the rows finished so far come back with complete False.
+    A task that fails as a whole (its worker died) gives its runs as rows with the error.
     `progress(done, total, failed)` is called as rows arrive."""
     from dask.distributed import as_completed  # why: dask is needed only where a sweep runs
     nworkers = max(1, len(client.scheduler_info().get("workers", {})))
@@ -282,18 +301,22 @@ def execute(client, sc, runs, engine="fast", metrics=DEFAULT_METRICS, progress=N
     # client scattered the same key while the first call's release of it was under way, and the
     # scheduler dropped the data under the new tasks ("lost dependencies")
     base = client.scatter(sc, broadcast=True, hash=False)
-    futures = [client.submit(run_batch, base, b, engine, tuple(metrics), pure=False)
-               for b in batches(runs, nworkers, engine_used(sc, engine))]
+    used = engine_used(sc, engine)
+    futures = {client.submit(run_batch, base, b, engine, tuple(metrics), pure=False): b
+               for b in batches(runs, nworkers, used)}
     rows, failed, reason = [], 0, None
     try:
-        for fut in as_completed(futures):
-            got = fut.result()
+        for fut in as_completed(list(futures)):
+            try:
+                got = fut.result()
+            except Exception as e:  # noqa: BLE001 - a lost task's runs are rows, not a crash
+                got = lost_rows(sc, futures[fut], used, metrics, e)
             rows.extend(got)
             failed += sum(1 for r in got if r["error"])
             if progress is not None:
                 progress(len(rows), len(runs), failed)
     except KeyboardInterrupt:
         reason = f"interrupted: {len(rows)} of {len(runs)} runs finished"
-        client.cancel(futures)
+        client.cancel(list(futures))
     rows.sort(key=lambda r: r["index"])
     return rows, reason is None, reason

@@ -51,3 +51,25 @@ def test_a_scenario_the_fast_engine_does_not_run_is_batched_as_fmu_runs(fmu_dir)
     assert (sw.engine_used(sc, "fast"), sw.engine_used(sc, "fmu")) == ("fast", "fmu")
     assert sw.engine_used(rig, "fast") == "fmu"
     assert max(map(len, sw.batches(list(range(1000)), 1, sw.engine_used(rig, "fast")))) == 25
+
+
+def test_a_task_lost_as_a_whole_gives_its_runs_as_rows_with_the_error(fmu_dir, monkeypatch):
+    from dask.distributed import Client
+    sc = Scenario.load(SCENARIOS / "tracking" / "sine_100hz_ibw_mrac.toml", build_dir=fmu_dir)
+    runs = sw.plan(sc, [sw.parse_grid("controller.mu=1:20:8")])
+    real = sw.run_batch
+
+    def dies_on_run_0(sc, runs, engine, metrics):  # as a task whose worker was killed
+        if runs[0].index == 0:
+            raise RuntimeError("worker lost\nsecond line")
+        return real(sc, runs, engine, metrics)
+
+    monkeypatch.setattr(sw, "run_batch", dies_on_run_0)
+    with Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None) as c:
+        rows, complete, reason = sw.execute(c, sc, runs, "fast", sw.METRICS)
+    assert complete and [r["index"] for r in rows] == list(range(8))
+    lost = [r for r in rows if r["error"]]
+    assert [r["index"] for r in lost] == [0, 1]  # the first task: 8 runs, 4 tasks
+    assert all(r["error"] == "task lost: RuntimeError: worker lost" and not r["passed"]
+               and r["rms_um"] != r["rms_um"] and r["engine"] == "fast" for r in lost)
+    assert all(1.0 < r["rms_um"] < 2.5 for r in rows[2:])
