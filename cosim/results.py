@@ -213,7 +213,7 @@ class Result:
             sc = Scenario.from_text(meta["scenario_text"], source=source,
                                     base_dir=Path(source).parent,
                                     build_dir=dirs.pop() if len(dirs) == 1 else None)
-            sc = sc.with_name(meta["scenario"])
+            sc = _as_run(sc, meta).with_name(meta["scenario"])
         except (ScenarioError, KeyError, TypeError):
             sc = None
         res = cls(sc, names, data, meta, complete=bool(meta.get("complete")))
@@ -221,3 +221,18 @@ class Result:
         return res
 
 
+def _as_run(sc, meta):
+    """The scenario rebuilt from its text, with what the run was given on top of it (pmp run
+    --duration, --set reference.<param> and <fmu>.<variable>: recorded in the metadata), in the
+    order the CLI applies them; else the loaded set's metrics would use the file's skip, period
+    and duration."""
+    if meta["duration"] != sc.duration:
+        sc = sc.with_duration(meta["duration"])
+    given = sc.reference.signal.describe() if sc.reference is not None else {}
+    ref = {k: v for k, v in (meta["reference"] or {}).items() if k in given and given[k] != v
+           and k != "kind"}
+    if ref:
+        sc = sc.with_reference(**ref)
+    values = {f"{f.name}.{k}": v for f in sc.fmus for k, v in meta["fmus"][f.name]["parameters"]
+              .items() if f.parameters.get(k) != v}
+    return sc.with_parameters(values) if values else sc

@@ -10,7 +10,7 @@ import pytest
 
 from tests.cosim.fixtures.cosim_fixtures import loop_text
 
-from cosim import ScenarioError
+from cosim import Result, ScenarioError
 from cosim.cli import (add_check_parser, add_run_parser, check, main, parse_overrides,
                        run_scenario_cli)
 
@@ -51,6 +51,14 @@ def test_run_scenario_cli(scenarios, tmp_path):
     assert res.scenario.name == "loop+reference.frequency=50.0+controller.kp=0.8"
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
         f"{stem}.csv", f"{stem}.json", f"{stem}.mat"]
+    # the set loaded back is the scenario as run (not the file's 0.03 s, kp 0.5, 100 Hz): its
+    # metrics skip the first period of 50 Hz, as the run's
+    loaded = Result.load(tmp_path / "out" / f"{stem}.json")
+    assert loaded.scenario.name == res.scenario.name and loaded.scenario.duration == 0.02
+    assert loaded.scenario.fmu("controller").parameters["kp"] == 0.8
+    assert loaded.scenario.reference.signal.frequency == 50.0
+    assert loaded.scenario.skip_seconds() == 0.02
+    assert loaded.metrics("plant.y", skip=0.005) == res.metrics("plant.y", skip=0.005)
 
 
 def test_main_run(scenarios, tmp_path, capsys):
