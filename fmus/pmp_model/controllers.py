@@ -39,11 +39,9 @@ def mode_number(mode):
     if isinstance(mode, str):
         if mode in MODES:
             return MODES[mode]
-        raise ValueError(f"parameter mode = {mode!r}: unknown; accepted: "
-                         + ", ".join(f"{v} ({k})" for k, v in MODES.items()))
-    if isinstance(mode, float) and mode.is_integer():
-        mode = int(mode)
-    if isinstance(mode, int) and mode in MODE_NAMES:
+    elif isinstance(mode, float) and mode.is_integer() and int(mode) in MODE_NAMES:
+        return int(mode)
+    elif isinstance(mode, int) and not isinstance(mode, bool) and mode in MODE_NAMES:
         return mode
     raise ValueError(f"parameter mode = {mode!r}: unknown; accepted: "
                      + ", ".join(f"{v} ({k})" for k, v in MODES.items()))

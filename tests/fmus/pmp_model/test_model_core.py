@@ -266,6 +266,8 @@ BAD = [
     (lambda: PlatformExtras(noise_std=-1.0), "noise_std"),
     (lambda: Controller.from_parameters(mode=7), "mode"),
     (lambda: Controller.from_parameters(mode="pid"), "mode"),
+    (lambda: Controller.from_parameters(mode=2.5), "mode"),
+    (lambda: Controller.from_parameters(mode=True), "mode"),  # a boolean is no mode number
     (lambda: Controller.from_parameters(u_min=5.0, u_max=1.0), "u_min"),
     (lambda: Controller.from_parameters(kp=float("inf")), "kp"),
     (lambda: Controller.from_parameters(beta=0.1, gamma=0.3), "beta"),
