@@ -20,9 +20,10 @@ import datetime
 import math
 import os
 import tomllib
+from pathlib import Path
 
 from fmus.pmp_model.bouc_wen import check_bw_parameters
-from fmus.pmp_model.files import atomic_open, dumps_toml
+from fmus.pmp_model.files import dumps_toml, write_text_atomic
 from fmus.pmp_model.linear import LinearBlock
 from fmus.pmp_model.prandtl_ishlinskii import PI_DEFAULT_THRESHOLDS, PrandtlIshlinskii
 
@@ -114,10 +115,11 @@ def dumps(model, created=None):
 
 
 def write(model, path, created=None):
-    """Write the parameter file atomically (a reader never sees half of it); returns the path."""
+    """Write the parameter file atomically (a reader never sees half of it), in a folder made
+    if missing (files.check_output_file, run before the fit, accepts a new one); returns the path."""
     text = dumps(model, created)
-    with atomic_open(path, "w", encoding="utf-8") as fh:
-        fh.write(text)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(path, text)
     return path
 
 

@@ -6,6 +6,9 @@ docs/model.md); the estimator computes them, this module only lays them out.
 """
 import math
 import os
+from pathlib import Path
+
+from fmus.pmp_model.files import atomic_open
 
 from .data import dominant_frequency, first_period_samples
 
@@ -70,6 +73,9 @@ def plot_validation(model, recordings, path):
         ax.grid(True, alpha=0.3)
     axes[0][0].legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    # whole or not at all, in a folder made if missing (check_output_file accepts a new one)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, format=Path(path).suffix[1:].lower() or "png", dpi=110)
     plt.close(fig)
     return path

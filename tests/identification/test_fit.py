@@ -177,7 +177,7 @@ def csv_files(tmp_path_factory):
 
 def test_cli_in_process_json_and_table(csv_files, capsys):
     d, f = csv_files
-    out = d / "p.toml"
+    out = d / "new" / "p.toml"  # a folder check_output_file accepts and the writers make
     argv = ["identify", str(f["sweep"]), str(f["sine"]), "-o", str(out), "--validate",
             str(f["val50"]), "--json", "--popsize", "8", "--maxiter", "30"]
     assert cli.main(argv) == 0
@@ -186,7 +186,7 @@ def test_cli_in_process_json_and_table(csv_files, capsys):
     assert set(res["parameters"]) >= {"bouc_wen", "linear", "inverse_bouc_wen",
                                       "prandtl_ishlinskii"}
     assert [r["method"] for r in res["validation"]] == ["bw", "rbw"]
-    assert (d / "p-validation.png").exists()
+    assert (d / "new" / "p-validation.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert load_parameters(out).bw_ == {k: res["parameters"]["bouc_wen"][k] for k in BW_DEFAULTS}
     # a bad file: exit code 2 and a message naming the file
     bad = d / "bad.csv"
