@@ -150,6 +150,8 @@ class Parser:
                                 f"{where}.path")
         try:
             model = read_model_info(path)
+        except ValueError as e:  # its own one line: the path, what is wrong, what is accepted
+            raise self.err(f"{where}.path", str(e)) from None
         except Exception as e:
             raise self.err(f"{where}.path", f"{path}: not a readable FMI 2.0 co-simulation FMU "
                            f"({e})") from None
@@ -194,6 +196,10 @@ class Parser:
         for c in tried:
             if c.is_file():
                 return c.resolve()
+        for c in tried:
+            if c.is_dir():  # e.g. an unpacked FMU: not what fmpy loads
+                raise self.err(key, f"{c}: is a folder; a .fmu file (a zip with "
+                               "modelDescription.xml) is expected")
         where = ", ".join(str(c.parent) or "." for c in tried)
         raise self.err(key, f"FMU file not found: {given!r} (looked in {where})")
 

@@ -89,7 +89,13 @@ def test_missing_fmu_file(tmp_path, fmu_dir):
 def test_not_an_fmu(tmp_path, fmu_dir):
     (tmp_path / "bad.fmu").write_text("not a zip")
     msg = error(tmp_path, fmu_dir, loop_text().replace("CosimFxPlant.fmu", str(tmp_path / "bad.fmu")))
-    assert "fmu[1].path: " in msg and "not a readable FMI 2.0 co-simulation FMU" in msg
+    bad = tmp_path / "bad.fmu"
+    assert f"fmu[1].path: {bad}: not a readable FMU (BadZipFile: " in msg, msg
+    assert msg.count(str(bad)) == 1 and "an FMI 2.0 co-simulation .fmu" in msg
+    (tmp_path / "Unpacked.fmu").mkdir()
+    msg = error(tmp_path, fmu_dir, loop_text().replace("CosimFxPlant.fmu", "Unpacked.fmu"))
+    assert msg.endswith(f"fmu[1].path: {tmp_path / 'Unpacked.fmu'}: is a folder; a .fmu file (a "
+                        "zip with modelDescription.xml) is expected"), msg
 
 
 def test_unknown_variable_in_connection(tmp_path, fmu_dir):
