@@ -14,7 +14,6 @@ Both equal `pmp run` of the scenario with algorithm = "jacobi" (tests/pmp/test_e
 from __future__ import annotations
 
 import dataclasses
-import os
 import shutil
 import tempfile
 import uuid
@@ -33,8 +32,8 @@ from cosim import ssp
 from cosim.plan import Plan
 from cosim.scenario import Scenario, default_build_dir
 from fmus import pythonfmu_patch
-from fmus.build import CORE, GLUE, _rewrite_zip
-from fmus.pmp_model.files import check_output_file
+from fmus.build import CORE, GLUE, _rewrite_zip, _wrapper_module
+from fmus.pmp_model.files import atomic_open, check_output_file
 
 REFERENCE_INSTANCE = "reference_source"  # "reference" is reserved for the master's own signal
 REFERENCE_SCRIPT = Path(__file__).with_name("reference_source.py")
@@ -63,6 +62,9 @@ def build_reference_fmu(sc: Scenario, out_dir: Path) -> Path:
     from pythonfmu.builder import FmuBuilder
 
     r = Plan(sc).reference_samples()
+    # pythonfmu imports the script here, and the script the glue: put the glue (and the core) on
+    # sys.path as the FMU will have them, else a fresh `pmp export` (FMUs cached) fails
+    _wrapper_module(GLUE)
     with tempfile.TemporaryDirectory(prefix="pmp_export_") as tmp:
         samples = Path(tmp) / "reference.txt"
         samples.write_text("\n".join(repr(float(x)) for x in [sc.step_size, *r]) + "\n",
@@ -179,13 +181,11 @@ def write_container(loop: Loop, out: Path, model_name: str) -> Path:
 
 def _zip_folder(folder: Path, out: Path):
     """Zip the unpacked container again without the stray Container.zip fmpy's make_archive
-    leaves inside the folder it archives; written beside `out`, then renamed (atomic)."""
-    part = out.with_name(f".{out.name}.part")
-    with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
+    leaves inside the folder it archives; atomic (atomic_open: no half FMU, even on Ctrl-C)."""
+    with atomic_open(out, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as z:
         for p in sorted(folder.rglob("*")):
             if p.is_file() and p.name != "Container.zip":
                 z.write(p, p.relative_to(folder).as_posix())
-    os.replace(part, out)
 
 
 # --- the command ----------------------------------------------------------------------------------
@@ -202,6 +202,7 @@ def export(scenario_path, out, build_dir=None, duration=None) -> Path:
         sc = sc.with_duration(duration)
     with tempfile.TemporaryDirectory(prefix="pmp_export_") as tmp:
         loop = loop_of(sc, Path(tmp))
+        out.parent.mkdir(parents=True, exist_ok=True)  # check_output_file accepts a new folder
         if out.suffix.lower() == ".fmu":
             return write_container(loop, out, out.stem)
         return ssp.write_ssp(out, loop.scenario, loop.components, loop.connections,

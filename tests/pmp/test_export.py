@@ -5,6 +5,7 @@ import csv
 import dataclasses
 import json
 import subprocess
+import sys
 import zipfile
 
 import numpy as np
@@ -119,6 +120,18 @@ def test_export_refuses_an_unknown_suffix(fmu_dir, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and ".fmu" in err and ".ssp" in err
     assert not (tmp_path / "loop.zip").exists()
+
+
+def test_a_fresh_process_exports_into_a_new_folder_with_the_fmus_built(fmu_dir, tmp_path):
+    """The FMUs already built, nothing puts the glue on sys.path but the export itself (this
+    process's fixtures did); the missing folders of -o are made; no part file is left."""
+    out = tmp_path / "new" / "Loop.fmu"
+    proc = subprocess.run([sys.executable, "-m", "pmp.cli", "export", SCENARIO, "-o", str(out),
+                           "--duration", "0.002", "--build-dir", str(fmu_dir)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert [p.name for p in out.parent.iterdir()] == ["Loop.fmu"]
+    assert float(read_model_description(str(out)).defaultExperiment.stopTime) == 0.002
 
 
 def test_duration_sets_the_experiment_and_the_reference_samples(fmu_dir, tmp_path):
