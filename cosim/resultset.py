@@ -308,6 +308,10 @@ def read_set(path, load_data=True):
     if not isinstance(files, dict) or not files:
         raise OutputError(f"{manifest}: names no files (not a result set of this version)")
     for fmt, entry in files.items():
+        if not (isinstance(entry, dict) and isinstance(entry.get("name"), str)
+                and {"bytes", "sha256"} <= entry.keys()):
+            raise OutputError(f"{manifest}: files.{fmt}: expected {{name, bytes, sha256}}, got "
+                              f"{entry!r} (not a result manifest of this version)")
         f = manifest.parent / entry["name"]
         if not f.is_file():
             raise OutputError(f"{f}: missing from the set {manifest.name} lists")

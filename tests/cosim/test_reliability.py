@@ -122,6 +122,17 @@ def test_a_mixed_set_is_refused(scenario_file, tmp_path, capsys):
     assert check(b) == []
 
 
+def test_a_malformed_manifest_is_refused_in_one_line(tmp_path, capsys):
+    """A manifest whose file entry is not {name, bytes, sha256} (edited by hand, another tool's
+    JSON): refused as a set, not a KeyError."""
+    (tmp_path / "x.json").write_text('{"files": {"csv": {"nam": "x.csv"}}, "signals": []}')
+    with pytest.raises(OutputError, match=r"x.json: files.csv: expected \{name, bytes, sha256\}"):
+        Result.load(tmp_path / "x.json")
+    found = check(tmp_path)
+    assert [s.what for s in found] == ["result set"] and "files.csv" in found[0].detail
+    assert "FAIL" in capsys.readouterr().out
+
+
 def test_second_concurrent_run_fails_and_sigterm_keeps_the_samples(scenario_file, tmp_path):
     """Run 1 holds the set's lock: run 2 of the same name fails at once (exit 2, one line).
     SIGTERM mid-run: run 1 writes what it recorded, marked incomplete, and exits 143."""
