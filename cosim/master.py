@@ -192,10 +192,11 @@ class Interrupted(KeyboardInterrupt):
     signal number, as a shell reports a process that the signal ended."""
 
     def __init__(self, signum):
-        super().__init__()
         self.signum = signum
         self.signame = signal.Signals(signum).name
         self.what = "interrupted" if signum == signal.SIGINT else f"stopped by {self.signame}"
+        # the text of a run stopped before its first step (Master.run words one stopped later)
+        super().__init__(f"{self.what} before the first step: nothing recorded")
         self.exit_code = 128 + signum
         self.result = None
 

@@ -410,4 +410,5 @@ def test_a_signal_while_loading_writes_nothing(scenario, tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt) as e:
         run(scenario(loop_text(duration=0.01)), tmp_path / "out")
     assert e.value.result is None and e.value.exit_code == 143
+    assert str(e.value) == "stopped by SIGTERM before the first step: nothing recorded"
     assert not (tmp_path / "out").exists()
