@@ -4,10 +4,15 @@
     summary.csv, summary.json   per metric and controller: count, failures, pass rate, mean, sd,
                                 min, the 5/25/50/75/95 % quantiles, max
 An interrupted sweep writes runs.incomplete.* and summary.incomplete.* (complete = false).
+
+The four files are one unit, as cosim's result sets (cosim/resultset.py): summary.json is removed
+before the others are replaced and written last, naming each of them with its size and sha256, so
+a folder whose summary.json is missing or does not match its files holds no finished table.
 """
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import math
@@ -97,14 +102,16 @@ def write(out_dir, rows, metric_cols, meta):
     cols = columns(rows, metric_cols)
     paths = {"csv": out / f"runs{tag}.csv", "parquet": out / f"runs{tag}.parquet",
              "summary_csv": out / f"summary{tag}.csv", "summary_json": out / f"summary{tag}.json"}
+    paths["summary_json"].unlink(missing_ok=True)  # while the other files change: no summary.json
     with atomic_open(paths["csv"], "w", encoding="utf-8", newline="") as fh:
         fh.write(_csv_text(rows, cols))
     _parquet(paths["parquet"], rows, cols, meta)
     summ = summary(rows, metric_cols)
     with atomic_open(paths["summary_csv"], "w", encoding="utf-8", newline="") as fh:
         fh.write(_csv_text(summ, list(summ[0]) if summ else ["metric"]))
-    doc = {**meta, "summary": [{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                                for k, v in s.items()} for s in summ]}
+    doc = {**meta, "files": {k: _digest(paths[k]) for k in ("csv", "parquet", "summary_csv")},
+           "summary": [{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                        for k, v in s.items()} for s in summ]}
     with atomic_open(paths["summary_json"], "w", encoding="utf-8") as fh:
         fh.write(json.dumps(doc, indent=1) + "\n")
     if not tag:  # a finished sweep supersedes an interrupted one in the same folder
@@ -113,3 +120,8 @@ def write(out_dir, rows, metric_cols, meta):
             if stale.exists():
                 stale.unlink()
     return paths
+
+
+def _digest(path):
+    data = Path(path).read_bytes()
+    return {"name": Path(path).name, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
