@@ -67,7 +67,8 @@ class Parser:
                                          "a string")}
         h = self.typed(data.get("step_size", STEP_SIZE), "step_size", (int, float), "a number")
         if not (h > 0 and math.isfinite(h)):
-            raise self.err("step_size", f"{h!r} must be > 0")
+            raise self.err("step_size", f"{h!r}: expected a finite number of seconds > 0 "
+                           f"(default {STEP_SIZE:g})")
         out["step_size"] = h = float(h)
         if "duration" not in data:
             raise self.err("duration", "missing (expected the run's length in seconds)")
@@ -295,8 +296,9 @@ class Parser:
         kind = self.need(t, "kind", "reference", (str,),
                          f"one of {', '.join(references.KINDS)}")
         name = self.typed(t.get("name", "r"), "reference.name", (str,), "a signal name")
-        if not NAME.match(name):
-            raise self.err("reference.name", f"{name!r}: expected letters, digits and _")
+        if not NAME.match(name) or name == "t":  # t: the time column of every result file
+            raise self.err("reference.name", f"{name!r}: expected letters, digits and _, "
+                           "not t (the time)")
         params = {k: v for k, v in t.items() if k not in REFERENCE_KEYS}
         try:
             sig = references.make_reference(kind, params, self.base_dir)
@@ -350,7 +352,7 @@ class Parser:
             if k in t:
                 v = self.typed(t[k], f"{where}.{k}", (int, float), "a number")
                 if not (math.isfinite(v) and v >= 0):
-                    raise self.err(f"{where}.{k}", f"{v!r} must be >= 0")
+                    raise self.err(f"{where}.{k}", f"{v!r}: expected a finite number >= 0")
                 vals[k] = float(v)
         self.complete_expectation(where, vals, reference)
         return Expectation(index=j, **vals)

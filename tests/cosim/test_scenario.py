@@ -147,6 +147,18 @@ def test_reference_errors(tmp_path, fmu_dir):
     assert "reference.frequency: -1 must be > 0" in msg
     msg = error(tmp_path, fmu_dir, loop_text().replace('to = "controller.r"', ""))
     assert "reference.to: missing" in msg
+    # t is every result file's time column: a reference of that name would be a second one
+    msg = error(tmp_path, fmu_dir, loop_text().replace('kind = "sine"', 'kind = "sine"\nname = "t"'))
+    assert msg.endswith("reference.name: 't': expected letters, digits and _, not t (the time)")
+
+
+def test_infinite_step_size_and_bound_are_refused(tmp_path, fmu_dir):
+    msg = error(tmp_path, fmu_dir, "step_size = inf\n" + loop_text())
+    assert msg.endswith("step_size: inf: expected a finite number of seconds > 0 (default "
+                        "0.0001)"), msg
+    msg = error(tmp_path, fmu_dir, loop_text(extra='\n[expect]\nactual = "plant.y"\n'
+                                                   'rms_um = inf\n'))
+    assert msg.endswith("expect.rms_um: inf: expected a finite number >= 0"), msg
     msg = error(tmp_path, fmu_dir, loop_text().replace('to = "controller.r"', 'to = "controller.y"'))
     assert "reference.to: controller.y is already driven by plant.y" in msg
 
