@@ -52,6 +52,8 @@ class SampleLog:
     def event(self, k, u, y, text):
         if self.fh is None:
             return
+        if "," in text or '"' in text:  # quoted as CSV quotes (RFC 4180): "srt end: N samples, M late"
+            text = '"' + text.replace('"', '""') + '"'
         self.fh.write(f"{k},{time.monotonic() - self.t0:.6f},,{u!r},{y!r},{text}\n")
         self.fh.flush()
 

@@ -190,4 +190,6 @@ to = "rig.u"
     rows = read_log(rig.logs()[-1])
     samples = [r for r in rows if not r["event"]]
     assert samples and {float(r["u"]) for r in samples[-10:]} == {30.0}
-    assert any(r["event"].startswith("srt end") for r in rows)
+    ends = [r for r in rows if r["event"].startswith("srt end")]
+    # the event's commas are CSV-quoted: one field, read whole (no spill-over columns under None)
+    assert len(ends) == 1 and "late by more than one sample, " in ends[0]["event"] and None not in ends[0]
