@@ -75,7 +75,7 @@ class RigServer:
         self.slave = Slave(rig_info(cfg.port), _Hooks(self))
         self.log = SampleLog(cfg.log_dir)
         self.k, self.u = 0, 0.0
-        self.stopping = False
+        self.stopping = False       # then why: a signal's name or --duration
         self.watchdog_fired = 0
         self.sent_errors = 0
         self.srt = {"ticks": 0, "misses": 0, "misses_1ms": 0, "max_late_s": 0.0}
@@ -161,6 +161,7 @@ class RigServer:
                     continue
                 now = time.monotonic()
                 if end is not None and now >= end:
+                    self.stopping = "--duration"
                     break
                 deadline = self._timers(now)
                 until = min(x for x in (deadline, now + 0.25, end) if x is not None)
@@ -230,6 +231,10 @@ class RigServer:
     def close(self):
         try:
             self.backend.safe()
+            if self.slave.state not in (P.ALIVE, P.STOPPED):  # a master's run is cut short
+                why = self.stopping or "error"
+                self.log.event(self.k, 0.0, self.backend.output(),
+                               f"server stopped ({why}) in {P.state_name(self.slave.state)}: 0 V, run incomplete")
             self.backend.close()
         finally:
             self.log.close()
@@ -238,6 +243,6 @@ class RigServer:
 
 def install_signal_handlers(server):
     def stop(signum, frame):
-        server.stopping = True
+        server.stopping = signal.Signals(signum).name  # the log's stop event names it
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, stop)

@@ -3,6 +3,7 @@ limits, the watchdog, one master, bad PDUs, restarts (docs/rig.md, "Safety")."""
 import math
 from pathlib import Path
 import re
+import signal
 import socket
 import time
 
@@ -68,6 +69,22 @@ def test_limits_are_enforced_whatever_the_master_sends(rig_server):
     rows = [r for r in read_log(rig.logs()[-1]) if not r["event"]]
     assert [float(r["u_cmd"]) for r in rows[:3]] == [-20.0, 200.0, 75.0]
     assert [float(r["u"]) for r in rows] == [0.0, 150.0, 75.0, 0.0]
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_signal_mid_run_loses_no_sample_and_marks_the_run(rig_server, sig):
+    rig = rig_server()
+    m = master(rig.port)
+    m.start()
+    for _ in range(321):   # fewer than the log's 1000-row flush: the rows are still buffered
+        m.step(10.0)
+    rig.proc.send_signal(getattr(signal, sig))
+    assert rig.proc.wait(10) == 0
+    m.close()
+    rows = read_log(rig.logs()[-1])
+    assert len([r for r in rows if not r["event"]]) == 321
+    assert rows[-1]["event"] == f"server stopped ({sig}) in RUNNING: 0 V, run incomplete"
+    assert (rows[-1]["k"], float(rows[-1]["u"])) == ("321", 0.0)
 
 
 def test_second_master_is_refused(rig_server):
