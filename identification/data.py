@@ -92,7 +92,8 @@ def _run_mat(path, mat, columns, dt, dt_rtol, min_samples, check_input):
 
 
 def as_recording(data, name):
-    """A Recording from a Recording, a file path, or (u, y) / (t, u, y) arrays (t = k*DT if absent)."""
+    """A Recording from a Recording, a file path, or (u, y) / (t, u, y) arrays (t = k*DT if absent),
+    arrays checked as a file is (fmus.pmp_model.recording.validate)."""
     if isinstance(data, Recording):
         return data
     if isinstance(data, (str, os.PathLike)):
@@ -108,8 +109,12 @@ def as_recording(data, name):
         t, u, y = arrays
     else:
         raise ValueError(f"{name}: expected (u, y) or (t, u, y), got {len(arrays)} arrays")
-    if u.shape != y.shape or u.ndim != 1:
-        raise ValueError(f"{name}: u and y must be 1-D of equal length ({u.shape}, {y.shape})")
+    if u.shape != y.shape or u.ndim != 1 or t.shape != u.shape:
+        raise ValueError(f"{name}: t, u and y must be 1-D of equal length ({t.shape}, "
+                         f"{u.shape}, {y.shape})")
+    # the checks a file gets (NaN, length, 10 kHz, constant input): a NaN would otherwise score
+    # every parameter set +inf and fail as "no bounded parameter set found"
+    validate({"t": t, "u": u, "y": y}, DEFAULT_COLUMNS, name, dt=DT, min_samples=MIN_SAMPLES)
     return Recording(t, u, y, source=name)
 
 

@@ -4,8 +4,8 @@ import pytest
 import scipy.io
 
 from fmus.pmp_model.recording import load_recording as core_load
-from identification.data import (classify, dominant_frequency, first_period_samples,
-                                 load_recording, write_csv)
+from identification.data import (as_recording, classify, dominant_frequency,
+                                 first_period_samples, load_recording, write_csv)
 
 from .excitations import ident_sine, ident_sweep, sine
 
@@ -143,3 +143,17 @@ def test_inspection_of_the_excitations():
     from fmus.pmp_model.recording import Recording
     assert classify(Recording(t, u, u)) == "sine"
     assert classify(Recording(ts, us, us)) == "sweep"
+
+
+def test_arrays_are_checked_as_a_file_is():
+    t, u, y = good()
+    rec = as_recording((u, y), "arrays")
+    assert np.array_equal(rec.t, t) and np.array_equal(rec.y, y) and rec.source == "arrays"
+    y = y.copy()
+    y[5] = np.nan  # not "no bounded parameter set found" after a whole search
+    with pytest.raises(ValueError, match=r"^sine: index 5, column 'y': value is NaN"):
+        as_recording((t, u, y), "sine")
+    with pytest.raises(ValueError, match=r"^sweep: too short: 999 sample\(s\), need at least 1000"):
+        as_recording((u[:999], u[:999]), "sweep")
+    with pytest.raises(ValueError, match=r"^sine: t, u and y must be 1-D of equal length"):
+        as_recording((t[:-1], u, u), "sine")
