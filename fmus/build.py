@@ -19,6 +19,7 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from . import pythonfmu_patch, start_values
+from .pmp_model import MODES
 
 HERE = Path(__file__).resolve().parent
 CORE = HERE / "pmp_model"
@@ -62,7 +63,7 @@ _NONNEG = {n: (0, None) for n in ("fn", "zeta", "beta")}
 RANGES = {
     "PmpPlant": {**_NONNEG, **{n: (0, None) for n in ("noise_std", "adc_lsb", "gain_drift_time",
                                                       "creep_tau", "disturbance_time")}},
-    "PmpController": {**_NONNEG, "mode": (0, 5),
+    "PmpController": {**_NONNEG, "mode": (0, max(MODES.values())),
                       **{n: (0, None) for n in ("tf", "pid_limit", "mu", "km")}},
 }
 

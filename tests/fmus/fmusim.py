@@ -12,20 +12,19 @@ import numpy as np
 
 from tests.hosts import FMUSIM_SCRIPT
 
-BUILD_SCRIPT = FMUSIM_SCRIPT
 CACHE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pmp-cosim" / "fmusim"
 
 
 def build(out=CACHE):
     """Path of fmusim, built with the shared script (once: the script reuses OUTDIR/fmusim);
     raises RuntimeError with the script's message when it cannot be built."""
-    if not BUILD_SCRIPT.exists() or shutil.which("bash") is None:
-        raise RuntimeError(f"{BUILD_SCRIPT}: not found")
-    proc = subprocess.run(["bash", str(BUILD_SCRIPT), str(out)], capture_output=True, text=True,
+    if not FMUSIM_SCRIPT.exists() or shutil.which("bash") is None:
+        raise RuntimeError(f"{FMUSIM_SCRIPT}: not found")
+    proc = subprocess.run(["bash", str(FMUSIM_SCRIPT), str(out)], capture_output=True, text=True,
                           timeout=900)
     exe = Path(out) / "fmusim"
     if proc.returncode != 0 or not exe.exists():
-        raise RuntimeError(f"{BUILD_SCRIPT} {out}: exit {proc.returncode}: {proc.stderr.strip()[-300:]}")
+        raise RuntimeError(f"{FMUSIM_SCRIPT} {out}: exit {proc.returncode}: {proc.stderr.strip()[-300:]}")
     return exe
 
 

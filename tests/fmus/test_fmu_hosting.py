@@ -5,6 +5,7 @@ import zipfile
 import numpy as np
 
 from cosim import Scenario, run
+from cosim.references import make_reference
 from fmus.pmp_model import RBWPlant
 from fmus.pmp_model.recording import write_csv
 
@@ -64,22 +65,16 @@ b = [0.0, 0.1, 0.05]
     assert np.max(np.abs(res.signals["plant.y"] - ref)) < 1e-12
 
 
-def test_csv_reference_survives_an_override(tmp_path):
+def test_csv_reference_survives_an_override(tmp_path, monkeypatch):
     sub = tmp_path / "sub"
     sub.mkdir()
     t = np.arange(200) * 1e-4
     np.savetxt(sub / "traj.csv", np.column_stack([t, 5 + t]), delimiter=",", header="t,r", comments="")
-    import os
-    old = os.getcwd()
-    os.chdir(tmp_path)
-    try:
-        from cosim.references import make_reference
-        ref = make_reference("csv", {"file": "traj.csv"}, base_dir="sub")
-        again = make_reference("csv", {k: v for k, v in ref.describe().items() if k != "kind"},
-                               base_dir="sub")
-        assert again.file == ref.file
-    finally:
-        os.chdir(old)
+    monkeypatch.chdir(tmp_path)
+    ref = make_reference("csv", {"file": "traj.csv"}, base_dir="sub")
+    again = make_reference("csv", {k: v for k, v in ref.describe().items() if k != "kind"},
+                           base_dir="sub")
+    assert again.file == ref.file
 
 
 def test_a_second_fmu_with_other_model_code_warns(fmu_dir, tmp_path, open_fmu):

@@ -39,10 +39,7 @@ def recording(tmp_path):
 
 
 def fmpy_run(fmu, outputs, input_csv=None, start_values=None):
-    signals = None
-    if input_csv is not None:
-        data = np.genfromtxt(input_csv, delimiter=",", names=True)
-        signals = data
+    signals = None if input_csv is None else np.genfromtxt(input_csv, delimiter=",", names=True)
     res = simulate_fmu(str(fmu), stop_time=T, output_interval=DT, input=signals,
                        start_values=start_values or {}, output=outputs)
     return {n: res[n] for n in ["time"] + outputs}

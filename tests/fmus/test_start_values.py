@@ -6,7 +6,7 @@ from xml.etree import ElementTree as ET
 import pytest
 
 from fmus.build import build_all
-from fmus.pmp_model import MODES, Controller
+from fmus.pmp_model import Controller
 from fmus.start_values import frozen_gains
 
 
@@ -40,7 +40,6 @@ def test_every_feedback_mode_feeds_back_with_the_start_values(fmu_dir, open_fmu,
             f.s.doStep(0.0, 1e-4)
         u[label] = f.get("u")[0]
     assert u["start"] - u["no gains"] > 1e-3  # the loop pushes u up towards r
-    assert mode in MODES.values()
 
 
 def test_build_bakes_a_parameter_files_fmu_tables(tmp_path, open_fmu):
