@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from fmus.pmp_model import DT, MODE_LABELS, RBWPlant
+from fmus.pmp_model.files import atomic_open
 from pmp.experiments import CONTROLLERS, FIG15, FREQUENCIES, IDENT_SINE
 
 LABELS = {**MODE_LABELS, "bw": "BW", "rbw": "RBW"}
@@ -57,7 +58,8 @@ def figures(cmp, out_dir):
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for fig, name in draw(plt, cmp):
-        fig.savefig(out_dir / name, dpi=110)
+        with atomic_open(out_dir / name, "wb") as fh:  # a Ctrl-C leaves no half PNG
+            fig.savefig(fh, format="png", dpi=110)
         plt.close(fig)
         written.append(out_dir / name)
     return written

@@ -92,3 +92,13 @@ def test_remanence_marks_sit_on_the_spikes_of_a_real_run(fmu_dir):
     assert np.all((e > -0.5) & (e < -0.35)), e  # about -0.43 um
     full = res.signals["r"][k0:] - res.signals["plant.y"][k0:]
     assert e.min() <= np.quantile(full, 0.02) + 0.05  # the marks are at the low spikes
+
+
+def test_figures_are_written_whole_and_alone(tmp_path):
+    """figures() writes each PNG through atomic_open: whole files, no temporary left beside them."""
+    cmp = SimpleNamespace(recordings={(name, c): _recording(1.0, periods=1)
+                                      for name in FIG15 for c in CONTROLLERS}, rows=[])
+    written = figures.figures(cmp, tmp_path / "out")
+    assert [p.name for p in written] == ["fig15_damped.png"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["fig15_damped.png"]
+    assert written[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
