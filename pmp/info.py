@@ -80,7 +80,8 @@ def describe(path) -> list[str]:
 def _info(args):
     path = Path(args.fmu)
     if not path.is_file():
-        raise ValueError(f"{path}: no such FMU file")
+        what = "is a folder" if path.is_dir() else "no such file"
+        raise ValueError(f"{path}: {what}; an FMU file (.fmu) is expected")
     for line in describe(path):
         print(line)
     return 0

@@ -51,7 +51,10 @@ def test_zero_gain_warnings_follow_the_values(fmu_dir):
 def test_missing_fmu_is_one_line_exit_2(tmp_path, capsys):
     assert main(["info", str(tmp_path / "none.fmu")]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "none.fmu" in err
+    assert len(err.splitlines()) == 1 and "none.fmu: no such file" in err
+    assert main(["info", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"pmp info: error: {tmp_path}: is a folder; an FMU file (.fmu) is expected"
 
 
 def test_a_file_that_is_not_an_fmu_is_one_line_exit_2(tmp_path, capsys):
