@@ -136,7 +136,11 @@ def _assignment(text):
         v = float(value)
     except ValueError:
         raise ValueError(f"--rig {text!r}: {value!r} is not a number") from None
-    return name.strip(), int(v) if name.strip() == "noise_seed" else v
+    if name.strip() != "noise_seed":
+        return name.strip(), v
+    if not v.is_integer():  # int() would take 1.5 for the seed 1 unsaid
+        raise ValueError(f"--rig {text!r}: noise_seed must be a whole number")
+    return "noise_seed", int(v)
 
 
 def add_pipeline_parser(sub):

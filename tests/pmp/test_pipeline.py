@@ -28,6 +28,7 @@ def test_bad_rig_options_are_one_line_exit_2_before_any_run(fmu_dir, tmp_path, c
     for bad, said in ((["--rig", "fn"], "expected NAME=VALUE"),
                       (["--rig", "fn=fast"], "'fast' is not a number"),
                       (["--rig", "nosuch=1"], "nosuch"),
+                      (["--rig", "noise_seed=1.5"], "noise_seed must be a whole number"),
                       (["--rig", "beta=0.1"], "beta = 0.1: must be > |gamma| = 0.2077")):
         code = main(["pipeline", "-o", str(out), "--build-dir", str(fmu_dir), *bad])
         err = capsys.readouterr().err.strip().splitlines()
