@@ -7,7 +7,7 @@ Used by `pmp` (pmp/cli.py: add_run_parser / add_check_parser on its subparsers) 
 
 Exit status: 0 done; 1 an FMU failed mid-run or a bound was missed; 2 bad input (scenario, output
 folder, a parameter an FMU rejects at initialisation: nothing was run or written); 130 / 143
-stopped by SIGINT / SIGTERM (the samples so far written, marked incomplete).
+stopped by SIGINT / SIGTERM (the samples so far written, marked incomplete; check: no report).
 """
 from __future__ import annotations
 
@@ -186,6 +186,10 @@ def handle_check(args) -> int:
     except ScenarioError as e:  # the folder or file itself is missing: nothing was run
         print(f"{args.prog}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM during a scenario's run (nothing written)
+        print(f"{args.prog}: {e or 'interrupted'}; check stopped, no report written",
+              file=sys.stderr)
+        return getattr(e, "exit_code", 130)
     return 1 if found else 0
 
 

@@ -172,6 +172,20 @@ def test_check_of_a_missing_path_is_bad_input_before_any_run(tmp_path, capsys, m
     assert not (tmp_path / "r.xml").exists()
 
 
+def test_check_stopped_by_a_signal_is_one_line(scenarios, tmp_path, capsys, monkeypatch):
+    import cosim.check
+    from cosim.master import Interrupted
+
+    def stopped(*a):
+        raise Interrupted(15)
+    monkeypatch.setattr(cosim.check, "check_one", stopped)
+    assert main(["check", str(scenarios), "--junit", str(tmp_path / "r.xml")]) == 143
+    out, err = capsys.readouterr()
+    assert out == "" and err == ("python -m cosim.cli check: stopped by SIGTERM before the first "
+                                 "step: nothing recorded; check stopped, no report written\n")
+    assert not (tmp_path / "r.xml").exists()
+
+
 def test_repo_scenarios_folder_skips_only_its_parameter_files():
     from cosim.check import files_to_check
     root = Path(__file__).resolve().parents[2] / "scenarios"
