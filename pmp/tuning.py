@@ -18,7 +18,6 @@ Procedure (the same for each controller):
 - ICC has no gains. Every controller gets the same budget of cost evaluations.
 """
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +25,7 @@ from scipy.optimize import minimize
 
 from engine.fast import closed_loop
 from fmus.pmp_model import DT, error_figures
-from fmus.pmp_model.files import dumps_toml, write_text_atomic
+from fmus.pmp_model.files import dumps_toml, read_fmu_tables, write_text_atomic
 
 GAINS_FILE = Path(__file__).resolve().parents[1] / "scenarios" / "gains.toml"
 TUNED = {"ibw_pid": ("kp", "ki", "kd"), "ipi_pid": ("kp", "ki", "kd"),
@@ -104,15 +103,16 @@ def write_gains(gains, path=GAINS_FILE, note=""):
 
 
 def read_gains(path=GAINS_FILE):
-    """{mode: {gain: value}} of a gains file, without the tuning figures."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no frozen gains; run `pmp tune` to make them") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
-    for mode in data:
+    """{mode: {gain: value}} of a gains file, without the tuning figures (files.read_fmu_tables,
+    the one reader of a parameter file's tables: its one-line errors name the file)."""
+    if not Path(path).exists():
+        raise FileNotFoundError(f"{path}: no frozen gains; run `pmp tune` to make them")
+    tables = read_fmu_tables(path)
+    for mode, values in tables.items():
         if mode not in TUNED:
             raise ValueError(f"{path}: [{mode}]: unknown controller; accepted: {', '.join(TUNED)}")
-    return gains_only(data)
+        for k in TUNED[mode]:
+            v = values.get(k)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+                raise ValueError(f"{path}: [{mode}] {k} = {v!r}: a finite number is expected")
+    return gains_only(tables)

@@ -45,3 +45,27 @@ def test_write_gains_round_trips_and_keeps_the_figures_apart(tmp_path):
                                 "ibw_mrac": {"mu": 7.0}}
     text = path.read_text()
     assert "[ibw_pid.tuning]\nrms_um = 0.0246\ncost_um = 0.0247" in text and "(test)" in text
+
+
+@pytest.mark.parametrize("text,said", [
+    ("[ibw_pid]\nkp = 0.5\nki = 7000.0\n", "[ibw_pid] kd = None: a finite number"),
+    ('[ibw_mrac]\nmu = "7"\n', "[ibw_mrac] mu = '7': a finite number"),
+    ("[ibw_mrac]\nmu = nan\n", "[ibw_mrac] mu = nan: a finite number"),
+    ("[p_only]\nkp = 1.0\n", "[p_only]: unknown controller"),
+    ("[ibw_mrac\nmu = 7.0\n", "not valid TOML")])
+def test_a_bad_gains_file_is_one_line_naming_it(tmp_path, text, said):
+    path = tmp_path / "g.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError) as got:
+        read_gains(path)
+    assert str(got.value).startswith(f"{path}: ") and said in str(got.value)
+    assert "\n" not in str(got.value)
+
+
+def test_a_gains_file_that_is_a_folder_or_not_utf8_is_one_line(tmp_path):
+    (tmp_path / "bin.toml").write_bytes(b"[ibw_mrac]\nmu = 7.0 # \xff\n")
+    for path, said in ((tmp_path, "is a folder"), (tmp_path / "bin.toml", "not valid TOML")):
+        with pytest.raises(ValueError, match=said):
+            read_gains(path)
+    with pytest.raises(FileNotFoundError, match="run `pmp tune`"):
+        read_gains(tmp_path / "none.toml")
