@@ -156,7 +156,12 @@ def _experiment(path, root):
     if step is None:
         raise ScenarioError(path, f"Annotations/{ANNOTATION}", "no stepSize (the master's "
                             "fixed step; packages written by `pmp export` carry it)")
-    return float(de.get("stopTime")) - float(de.get("startTime", 0.0)), float(step)
+    try:  # the schema checks DefaultExperiment's doubles, not the annotation's
+        step = float(step)
+    except ValueError:
+        raise ScenarioError(path, f"Annotations/{ANNOTATION}", f"stepSize {step!r}: expected a "
+                            "number of seconds") from None
+    return float(de.get("stopTime")) - float(de.get("startTime", 0.0)), step
 
 
 def _value(param):

@@ -59,6 +59,8 @@ def _rewrite_ssd(path, edit):
 
 @pytest.mark.parametrize("edit, says", [
     (lambda s: s.replace('stepSize="0.0001"', ""), "stepSize"),
+    (lambda s: s.replace('stepSize="0.0001"', 'stepSize="1e-4s"'),
+     "stepSize '1e-4s': expected a number of seconds"),
     (lambda s: s.replace('endConnector="u"', ""), "SystemStructure.ssd"),
     (lambda s: s.replace('name="controller.kp"', 'name="nothere.kp"'), "names no component"),
 ])
