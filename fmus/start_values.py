@@ -40,6 +40,12 @@ def frozen_gains(path=GAINS_FILE):
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise ValueError(f"{path}: [{table}] {key} must be a number")
         out[name] = float(value)
+    # as the FMU will make its model from them: a NaN or infinite gain baked in as the start value
+    # would leave an FMU that no tool can initialise with its defaults
+    try:
+        CORE["PmpController"](**out)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
     return out
 
 

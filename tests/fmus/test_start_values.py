@@ -111,3 +111,17 @@ def test_model_description_gives_the_bounds_the_core_enforces(fmu_dir):
     plant = {v.name: v for v in read_model_description(str(fmu_dir / "PmpPlant.fmu")).modelVariables}
     assert float(plant["noise_std"].min) == 0.0 and float(plant["beta"].min) == 0.0
     assert plant["u"].min is None  # u is clamped by u_min/u_max, any value is accepted
+
+
+@pytest.mark.parametrize("pid,mrac,words", [
+    ("kp = nan\nki = 10.0", "mu = 0.05", ["gains.toml: parameter kp = nan", "finite"]),
+    ("kp = 0.1\nki = inf", "mu = 0.05", ["gains.toml: parameter ki = inf", "finite"]),
+    ("kp = 0.1\nki = 10.0", "mu = -1.0", ["gains.toml: parameter mu = -1.0", ">= 0"]),
+])
+def test_a_frozen_gain_the_controller_refuses_is_not_baked(tmp_path, pid, mrac, words):
+    # baked, it would leave a PmpController that no tool can initialise with its start values
+    gains = tmp_path / "gains.toml"
+    gains.write_text(f"[ibw_pid]\n{pid}\nkd = 0.0\n[ibw_mrac]\n{mrac}\n")
+    with pytest.raises(ValueError) as exc:
+        frozen_gains(gains)
+    assert all(w in str(exc.value) for w in words), str(exc.value)
