@@ -43,12 +43,7 @@ def serve(args):
 
 
 def describe(args):
-    cfg = load_config(args.config)
-    for name in ("host", "port"):
-        v = getattr(args, name)
-        if v is not None:
-            setattr(cfg, name, v)
-    cfg.check()
+    cfg = rig_options(args, load_config(args.config))  # --host/--port over the config, checked
     xml = slave_description(cfg.host, cfg.port, u_range=(cfg.u_min, cfg.u_max),
                             description="pmp-cosim rig server: u [V] in, y [um] out, 10 kHz")
     out = Path(args.output)

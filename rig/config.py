@@ -43,6 +43,9 @@ class RigConfig:
         src = self.source
         if self.backend not in BACKENDS:
             raise ValueError(f"{src}: rig.backend = {self.backend!r}: accepted are {', '.join(BACKENDS)}")
+        if not self.host.strip():  # '' would bind every interface: say so instead
+            raise ValueError(f"{src}: rig.host = {self.host!r}: an address to listen on (127.0.0.1, the "
+                             "default, is loopback only; 0.0.0.0 is every interface)")
         if not isinstance(self.port, int) or isinstance(self.port, bool) or not 1 <= self.port <= 65535:
             raise ValueError(f"{src}: rig.port = {self.port!r}: a whole number 1..65535")
         for name in ("watchdog_ms", "release_ms", "u_min", "u_max"):

@@ -3,7 +3,10 @@ import subprocess
 import sys
 from xml.etree import ElementTree as ET
 
-from pmp.cli import main
+from pmp.cli import main, make_parser
+from rig.backends import make_backend
+from rig.config import load_config, rig_options
+from rig.server import RigServer
 
 from .conftest import ROOT, free_port
 
@@ -31,7 +34,8 @@ def test_serve_errors_are_one_line_exit_2(tmp_path):
     for args, fragment in ((["--set", "noise=1"], "sim parameter 'noise' is unknown"),
                            (["--port", "0"], "rig.port = 0"),
                            (["--config", str(tmp_path / "none.toml")], "no such file"),
-                           (["--backend", "nidaqmx"], "nidaqmx")):
+                           (["--backend", "nidaqmx"], "nidaqmx"),
+                           (["--host", ""], "rig.host = '': an address to listen on")):
         p = run_serve(*args, "--log-dir", str(tmp_path / "logs"))
         assert p.returncode == 2, (args, p.stderr)
         lines = p.stderr.strip().splitlines()
@@ -51,3 +55,18 @@ def test_describe_into_a_folder_is_one_line_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"pmp rig: error: {tmp_path}: is a folder; an output file is expected"]
     assert not list(tmp_path.iterdir()), "no temp file left behind"
+
+
+def test_serve_listens_on_loopback_unless_told(tmp_path):
+    args = make_parser().parse_args(["rig", "serve", "--port", str(free_port()), "--log-dir", str(tmp_path)])
+    cfg = rig_options(args, load_config(args.config))
+    server = RigServer(cfg, make_backend(cfg))
+    try:
+        assert server.sock.getsockname() == ("127.0.0.1", args.port)
+    finally:
+        server.close()
+
+
+def test_describe_errors_name_the_option(tmp_path, capsys):
+    assert main(["rig", "describe", "--port", "0", "-o", str(tmp_path / "rig.xml")]) == 2
+    assert capsys.readouterr().err.strip() == "pmp rig: error: command line: rig.port = 0: a whole number 1..65535"
