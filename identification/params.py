@@ -154,20 +154,20 @@ def from_dict(d, into, source="<dict>"):
     ibw = _table(d, "inverse_bouc_wen", BW_NAMES, source)
     lin = _table(d, "linear", ("b", "a", "dt"), source)
     pi = _table(d, "prandtl_ishlinskii", ("thresholds", "weights"), source)
-    into.bw_ = {k: float(bw[k]) for k in BW_NAMES}
-    into.ibw_ = {k: float(ibw[k]) for k in BW_NAMES}
-    check_bw_parameters(**into.bw_, prefix="bouc_wen.")
-    check_bw_parameters(**into.ibw_, prefix="inverse_bouc_wen.")
-    try:
+    try:  # the core's checks name the parameter; the file is named here
+        into.bw_ = {k: float(bw[k]) for k in BW_NAMES}
+        into.ibw_ = {k: float(ibw[k]) for k in BW_NAMES}
+        check_bw_parameters(**into.bw_, prefix="bouc_wen.")
+        check_bw_parameters(**into.ibw_, prefix="inverse_bouc_wen.")
         into.linear_ = LinearBlock(lin["b"], lin["a"], lin["dt"])
-    except ValueError as exc:
-        raise ValueError(f"{source}: table [linear]: {exc}") from None
-    fn, zeta = into.linear_.natural_frequency_and_damping()
-    into.fn_ = float(lin.get("fn", fn))
-    into.zeta_ = float(lin.get("zeta", zeta))
-    PrandtlIshlinskii(pi["thresholds"], pi["weights"], prefix="prandtl_ishlinskii.")
-    into.pi_thresholds_ = [float(x) for x in pi["thresholds"]]
-    into.pi_weights_ = [float(x) for x in pi["weights"]]
+        fn, zeta = into.linear_.natural_frequency_and_damping()
+        into.fn_ = float(lin.get("fn", fn))
+        into.zeta_ = float(lin.get("zeta", zeta))
+        PrandtlIshlinskii(pi["thresholds"], pi["weights"], prefix="prandtl_ishlinskii.")
+        into.pi_thresholds_ = [float(x) for x in pi["thresholds"]]
+        into.pi_weights_ = [float(x) for x in pi["weights"]]
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{source}: {exc}") from None
     into.quality_, into.fit_ = _read_quality(d)
     meta = d.get("identification", {})
     into.sources_ = {k[:-len("_recording")]: v for k, v in meta.items()
@@ -202,10 +202,15 @@ def check_fmu_tables(model, d, source):
 
 
 def read(path, into):
-    """Read a parameter file into `into`; ValueError naming the file for a broken one."""
+    """Read a parameter file into `into`; ValueError naming the file for a missing, unreadable
+    or broken one (the whole file: files.read_fmu_tables reads only the FMU tables' scalars)."""
     try:
         with open(path, "rb") as fh:
             d = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ValueError(f"{path}: not a valid TOML parameter file ({exc})") from None
     return from_dict(d, into, source=os.fspath(path))

@@ -129,8 +129,10 @@ def test_parameter_file_round_trip(noiseless, tmp_path):
     with pytest.raises(ValueError, match=r"bad.toml: missing table \[inverse_bouc_wen\]"):
         load_parameters(bad)
     bad.write_text(path.read_text().replace("beta = ", "beta = -", 1))
-    with pytest.raises(ValueError, match=r"bouc_wen.beta"):
+    with pytest.raises(ValueError, match=r"bad.toml: parameter bouc_wen.beta = -"):
         load_parameters(bad)
+    with pytest.raises(ValueError, match=r"nofile.toml: no such file"):
+        load_parameters(tmp_path / "nofile.toml")
     # the older layout, fit figures inside the block tables, still loads with them
     older = {k: dict(v) for k, v in d.items() if k != "fit"}
     for block, q in model.quality_.items():
