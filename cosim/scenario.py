@@ -144,6 +144,9 @@ class Scenario:
         """Change reference parameters, e.g. with_reference(frequency=50)."""
         if self.reference is None:
             raise ScenarioError(self.source, "reference", "the scenario has no [reference]")
+        if "kind" in params:  # the other parameters belong to a kind: override them, not it
+            raise ScenarioError(self.source, "reference.kind (override)", "the kind is the "
+                                "scenario's; only its parameters can be overridden")
         d = self.reference.signal.describe()
         kind = d.pop("kind")
         d.update(params)

@@ -268,6 +268,9 @@ def test_with_reference(tmp_path, fmu_dir):
     assert math.isclose(sc.skip_seconds(), 0.02)
     with pytest.raises(ScenarioError, match=r"reference.freq \(override\): unknown parameter"):
         sc.with_reference(freq=3)
+    with pytest.raises(ScenarioError, match=r"reference.kind \(override\): the kind is the "
+                       "scenario's; only its parameters can be overridden$"):
+        sc.with_reference(kind="chirp")
 
 
 def test_output_timing_option(tmp_path, fmu_dir):
