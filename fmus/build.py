@@ -20,6 +20,7 @@ from xml.etree import ElementTree as ET
 
 from . import pythonfmu_patch, start_values
 from .pmp_model import MODES
+from .pmp_model.files import atomic_open
 
 HERE = Path(__file__).resolve().parent
 CORE = HERE / "pmp_model"
@@ -152,14 +153,14 @@ def complete_model_description(xml_bytes, specs, dependencies, starts=None, rang
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def _rewrite_zip(fmu_path, replace):
-    """Rewrite the FMU with the members of `replace` ({name: function(old bytes) -> new bytes})."""
-    tmp = Path(str(fmu_path) + ".tmp")
-    with zipfile.ZipFile(fmu_path) as zin, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
+def _rewrite_zip(fmu_path, replace, dest=None):
+    """Write the FMU with the members of `replace` ({name: function(old bytes) -> new bytes}) to
+    dest (default: over itself) in one step (files.atomic_open): no half-written FMU is left."""
+    with zipfile.ZipFile(fmu_path) as zin, atomic_open(dest or fmu_path) as fh, \
+            zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zout:
         for item in zin.infolist():
             data = zin.read(item.filename)
             zout.writestr(item, replace[item.filename](data) if item.filename in replace else data)
-    tmp.replace(fmu_path)
 
 
 def _patch_library(data):
@@ -189,17 +190,21 @@ def build_fmu(name, out_dir=None, starts=None):
         baked = Path(tmp) / _wrapper_module(GLUE).START_VALUES_FILE
         baked.write_text(json.dumps(starts or {}), encoding="utf-8")
         state = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}  # the model's own state
-        fmu = FmuBuilder.build_FMU(script, dest=out_dir, project_files=packages + [GLUE, baked],
+        # built in the temporary folder: out_dir only ever holds a completed FMU (an interrupted
+        # build left pythonfmu's raw one there, newer than the sources, which ensure_fmus took
+        # for built)
+        raw = FmuBuilder.build_FMU(script, dest=tmp, project_files=packages + [GLUE, baked],
                                    **{**state, **options})
-    # the model description completed, and pythonfmu 0.7.0's Linux library patched so that the
-    # host does not crash at exit (fmus/pythonfmu_patch.py; docs/fmi-hosts.md, "Unload")
-    _rewrite_zip(fmu, {
-        "modelDescription.xml":
-            lambda xml: complete_model_description(xml, module.SPECS, module.DEPENDENCIES, starts,
-                                                   RANGES.get(name)),
-        f"binaries/linux64/{name}.so": _patch_library,
-    })
-    return Path(fmu)
+        fmu = out_dir / Path(raw).name
+        # the model description completed, and pythonfmu 0.7.0's Linux library patched so that
+        # the host does not crash at exit (fmus/pythonfmu_patch.py; docs/fmi-hosts.md, "Unload")
+        _rewrite_zip(raw, {
+            "modelDescription.xml":
+                lambda xml: complete_model_description(xml, module.SPECS, module.DEPENDENCIES,
+                                                       starts, RANGES.get(name)),
+            f"binaries/linux64/{name}.so": _patch_library,
+        }, fmu)
+    return fmu
 
 
 def build_all(out_dir=None, names=None, parameters=None):
