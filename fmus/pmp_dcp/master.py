@@ -11,7 +11,6 @@ happened (timeout, NACK with its error code, error state, malformed or unexpecte
 blocks longer than `timeout` seconds: each exchange has one deadline.
 """
 import socket
-import struct
 import time
 
 from . import pdu as P
@@ -54,7 +53,6 @@ class DcpMaster:
         self.extra_dat = 0
         self.y_gaps = 0
         self.stale = 0
-        self._f64 = struct.Struct("<d")
 
     @property
     def where(self):
@@ -116,11 +114,7 @@ class DcpMaster:
         first = self._first_seq(acks)
         deadline = deadline if deadline is not None else time.monotonic() + self.timeout
         while acks or target is not None or want_dat:
-            data = self._recv(deadline, what)
-            try:
-                msg = P.decode(data)
-            except P.PduError as exc:
-                self.fail(f"malformed reply ({exc}) while waiting for {what}", "malformed")
+            msg = self._decode(self._recv(deadline, what), what)
             t = msg.type
             if t in (P.RSP_ACK, P.RSP_NACK) and msg.resp_seq not in acks and self._stale(msg.resp_seq, first):
                 self.stale += 1   # the answer to a request given up on before (a failed step)
@@ -148,6 +142,12 @@ class DcpMaster:
             else:
                 self.fail(f"unexpected {P.pdu_name(t)} while waiting for {what}")
 
+    def _decode(self, data, what):
+        try:
+            return P.decode(data)
+        except P.PduError as exc:
+            self.fail(f"malformed reply ({exc}) while waiting for {what}", "malformed")
+
     def _first_seq(self, acks):
         """The oldest seq of this exchange (the counter before it when there is none)."""
         if not acks:
@@ -170,7 +170,7 @@ class DcpMaster:
                           f"while waiting for {what}")
             self.y_gaps += 1
         self.y_seq = msg.seq
-        self.y = self._f64.unpack_from(msg.payload)[0]
+        self.y = P.dat_values(msg)[0]
         return True
 
     def _stc(self, type_id, name, target, passing=(), want_dat=False, *extra):
@@ -241,10 +241,7 @@ class DcpMaster:
         self.sock.setblocking(False)
         try:
             for data in self._queued():
-                try:
-                    msg = P.decode(data)
-                except P.PduError as exc:
-                    self.fail(f"malformed PDU from the rig ({exc})", "malformed")
+                msg = self._decode(data, "the rig's next DAT y")
                 if msg.type == P.DAT_INPUT_OUTPUT:
                     self._take_dat(msg, "the rig's next DAT y")
                 elif msg.type == P.NTF_STATE_CHANGED:
@@ -262,8 +259,12 @@ class DcpMaster:
         try:
             while True:
                 for data in self._queued(" while stopping"):
-                    if data[:1] == bytes([P.NTF_STATE_CHANGED]) and len(data) == 3:
-                        self.state = data[2]
+                    try:
+                        msg = P.decode(data)
+                    except P.PduError:
+                        continue  # not a state: the stop exchange after this answers for the rig
+                    if msg.type == P.NTF_STATE_CHANGED:
+                        self.state = msg.state_id
                 if settle is None or self.state == settle or time.monotonic() > deadline:
                     return
                 time.sleep(0.001)
@@ -285,7 +286,7 @@ class DcpMaster:
         seq = self._request(P.INF_STATE)
         deadline = time.monotonic() + self.timeout
         while True:
-            msg = P.decode(self._recv(deadline, "RSP_state_ack"))
+            msg = self._decode(self._recv(deadline, "RSP_state_ack"), "RSP_state_ack")
             if msg.type == P.RSP_STATE_ACK and msg.resp_seq == seq:
                 return msg.state_id
             if msg.type == P.DAT_INPUT_OUTPUT:

@@ -99,7 +99,6 @@ for _t, (_n, _fmt, _fields) in _LAYOUTS.items():
     _KINDS[_t] = (_n, struct.Struct(_fmt), namedtuple(_n, _fields))
 Dat = namedtuple("DAT_input_output", "type seq data_id payload")
 _DAT_HEAD = struct.Struct("<BHH")
-_F64 = struct.Struct("<d")
 
 NAMES = {t: k[0] for t, k in _KINDS.items()}
 NAMES.update({DAT_INPUT_OUTPUT: "DAT_input_output", DAT_PARAMETER: "DAT_parameter",
