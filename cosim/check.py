@@ -2,7 +2,8 @@
 
 A .toml file with any SCENARIO_KEYS key is a scenario and must load (else a failing entry); one
 with none (gains, identification results: tables of parameters) is skipped as "not a scenario".
-A .json file with a `files` manifest is a result set (cosim/resultset.py): its files must match.
+A .json file with a `files` manifest is a result set (cosim/resultset.py): its files must match,
+and an incomplete set (a run stopped early) is a shortfall.
 Nothing checked at all is a shortfall too. Reports: text lines with each bound, JSON, JUnit XML.
 """
 from __future__ import annotations
@@ -85,9 +86,14 @@ def check_one(path, kind, build_dir=None, progress=False):
     elif kind == "set":
         entry["kind"] = "result set"
         try:
-            read_set(path, load_data=False)
+            meta = read_set(path, load_data=False)[0]
         except OutputError as e:
             found = [Shortfall(str(path), "result set", detail=str(e))]
+        else:  # whole, but of a run that stopped early: not a pass
+            if meta.get("complete") is False:
+                found = [Shortfall(str(path), "result set", detail=(
+                    f"incomplete ({meta.get('stopped')}): {meta.get('samples')} of "
+                    f"{meta.get('samples_planned')} samples recorded"))]
     else:
         try:
             sc = Scenario.load(path, build_dir=build_dir)

@@ -155,6 +155,9 @@ def test_second_concurrent_run_fails_and_sigterm_keeps_the_samples(scenario_file
     assert res.metadata["stopped"] == "SIGTERM"
     assert sorted(x.name for x in out.iterdir()) == ["loop.incomplete.csv",
                                                       "loop.incomplete.json", "loop.incomplete.mat"]
+    found = check(out)  # whole, yet not a pass: the run stopped early
+    assert [s.what for s in found] == ["result set"]
+    assert found[0].detail == f"incomplete (SIGTERM): {res.n} of 300000 samples recorded"
 
 
 def test_a_run_that_never_starts_writes_nothing(scenario_file, tmp_path, capsys):
