@@ -42,7 +42,7 @@ from fmus.pmp_model.files import check_output_dir, check_output_file  # noqa: E4
 from identification.cli import add_identify_parser  # noqa: E402
 from pmp.paper import add_compare_parser  # noqa: E402
 from pmp.doctor import add_doctor_parser  # noqa: E402
-from pmp.export import add_export_parser  # noqa: E402
+from pmp.export import add_export_parser, check_out as check_export_out  # noqa: E402
 from pmp.info import add_info_parser  # noqa: E402
 from pmp.pipeline import add_pipeline_parser  # noqa: E402
 from pmp.stability import register as register_loop_check  # noqa: E402
@@ -110,12 +110,25 @@ def _with_fmus(handler, scenario_paths):
     return wrapped
 
 
+def _one_scenario(args):
+    """run/sweep/export take one scenario file: a folder is refused before any FMU is built."""
+    if Path(args.scenario).is_dir():
+        raise ValueError(f"{args.scenario}: is a folder; a scenario file is expected")
+    return [args.scenario]
+
+
+def _export_inputs(args):
+    """export: -o is checked before any FMU is built, then its one scenario."""
+    check_export_out(args.out)
+    return _one_scenario(args)
+
+
 SCENARIO_ARGS = {
-    "run": lambda a: [a.scenario],
+    "run": _one_scenario,
     "check": lambda a: [a.directory],
     "identify": lambda a: [p for p in [*a.data, *a.validate] if str(p).endswith(".toml")],
-    "sweep": lambda a: [a.scenario],
-    "export": lambda a: [a.scenario],
+    "sweep": _one_scenario,
+    "export": _export_inputs,
 }
 
 

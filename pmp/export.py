@@ -189,13 +189,19 @@ def _zip_folder(folder: Path, out: Path):
 
 
 # --- the command ----------------------------------------------------------------------------------
-def export(scenario_path, out, build_dir=None, duration=None) -> Path:
-    """Export a scenario file to `out` (.fmu: container; .ssp: SSP 1.0 package); `duration`
-    (s) replaces the scenario's (the reference is sampled for exactly that run)."""
+def check_out(out) -> Path:
+    """-o: a writable .fmu or .ssp file (ValueError, one line); pmp/cli.py checks it before
+    building any FMU."""
     out = Path(out)
     if out.suffix.lower() not in SUFFIXES:
         raise ValueError(f"{out}: -o must end in .fmu (one container FMU) or .ssp (SSP 1.0)")
-    check_output_file(out)
+    return check_output_file(out)
+
+
+def export(scenario_path, out, build_dir=None, duration=None) -> Path:
+    """Export a scenario file to `out` (.fmu: container; .ssp: SSP 1.0 package); `duration`
+    (s) replaces the scenario's (the reference is sampled for exactly that run)."""
+    out = check_out(out)
     # `pmp export` builds the project FMUs the scenario names first (pmp/cli.py's _with_fmus)
     sc = Scenario.load(scenario_path, build_dir=default_build_dir(build_dir))
     if duration is not None:

@@ -209,6 +209,15 @@ def test_identify_on_recordings_builds_no_fmu(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "fmus").exists()
 
 
+def test_a_folder_for_one_scenario_is_refused_before_any_build(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("PMP_BUILD_DIR", str(tmp_path / "fmus"))
+    for argv in (["run", "scenarios/fig15"], ["export", "scenarios/fig15", "-o", "x.fmu"]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.endswith("scenarios/fig15: is a folder; a scenario file is expected"), err
+    assert not (tmp_path / "fmus").exists()
+
+
 def test_fmus_named_reads_the_fmu_tables_of_scenarios():
     assert cli.fmus_named([REPO / "scenarios" / "table1"]) == ["PmpPlant"]
     assert cli.fmus_named([REPO / "scenarios" / "tracking" / "sine_1hz_icc.toml"]) == \

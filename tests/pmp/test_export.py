@@ -114,12 +114,12 @@ def test_jacobi_costs_tracking_at_100_hz(scenario, master_jacobi):
     assert jac.rms_um > 1.2 * gs.rms_um and jac.max_percent > 1.4 * gs.max_percent
 
 
-def test_export_refuses_an_unknown_suffix(fmu_dir, tmp_path, capsys):
+def test_export_refuses_an_unknown_suffix_before_building(tmp_path, capsys):
     assert main(["export", SCENARIO, "-o", str(tmp_path / "loop.zip"),
-                 "--build-dir", str(fmu_dir)]) == 2
+                 "--build-dir", str(tmp_path / "fmus")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and ".fmu" in err and ".ssp" in err
-    assert not (tmp_path / "loop.zip").exists()
+    assert not (tmp_path / "loop.zip").exists() and not (tmp_path / "fmus").exists()
 
 
 def test_a_fresh_process_exports_into_a_new_folder_with_the_fmus_built(fmu_dir, tmp_path):
