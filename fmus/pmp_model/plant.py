@@ -112,11 +112,16 @@ class PlatformExtras:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name == "noise_seed":
-                if isinstance(v, float) and not v.is_integer():
+                try:  # a whole number of any numeric type (3, 3.0, numpy's); not a bool or a text
+                    seed = int(v)
+                    whole = seed == v and not isinstance(v, bool)
+                except (TypeError, ValueError, OverflowError):
+                    whole = False
+                if not whole:
                     raise ValueError(f"parameter noise_seed = {v!r}: must be a whole number")
-                if int(v) < 0:
+                if seed < 0:
                     raise ValueError(f"parameter noise_seed = {v!r}: must be >= 0")
-                self.noise_seed = int(v)
+                self.noise_seed = seed
             elif f.name in ("y_min", "y_max"):
                 x = float(v)
                 if math.isnan(x):

@@ -264,6 +264,12 @@ BAD = [
     (lambda: LinearBlock.second_order(zeta=float("nan")), "zeta"),
     (lambda: PlatformExtras(u_min=10.0, u_max=10.0), "u_min"),
     (lambda: PlatformExtras(noise_std=-1.0), "noise_std"),
+    (lambda: PlatformExtras(noise_seed=1.5), "noise_seed"),
+    (lambda: PlatformExtras(noise_seed=-2), "noise_seed"),
+    (lambda: PlatformExtras(noise_seed="x"), "noise_seed"),  # int('x') raised, naming no field
+    (lambda: PlatformExtras(noise_seed=[1]), "noise_seed"),
+    (lambda: PlatformExtras(noise_seed=float("inf")), "noise_seed"),
+    (lambda: PlatformExtras(noise_seed=True), "noise_seed"),
     (lambda: Controller.from_parameters(mode=7), "mode"),
     (lambda: Controller.from_parameters(mode="pid"), "mode"),
     (lambda: Controller.from_parameters(mode=2.5), "mode"),
