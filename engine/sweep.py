@@ -112,6 +112,8 @@ class Run:
 def plan(sc, grids=(), monte_carlo=0, vary=(), seed=0) -> list:
     """Every run of the sweep with its values, typed for the scenario and checked before any work
     starts (a ScenarioError names the bad name or value)."""
+    if not (isinstance(monte_carlo, int) and monte_carlo >= 0):
+        raise ValueError(f"--monte-carlo {monte_carlo!r}: the number of draws, a whole number >= 0")
     if vary and not monte_carlo:
         raise ValueError("--vary needs --monte-carlo N (the number of draws)")
     names = [g.name for g in grids] + [v.name for v in vary]

@@ -149,6 +149,7 @@ def test_cli_errors_are_one_line_and_exit_2(fmu_dir, tmp_path, capsys):
     add_sweep_parser(parser.add_subparsers())
     for argv, said in (([str(SCENARIO), "--grid", "plant.d=1:2"], "--grid 'plant.d=1:2'"),
                        ([str(SCENARIO), "--vary", "plant.d=uniform(1,2)"], "--monte-carlo"),
+                       ([str(SCENARIO), "--monte-carlo", "-3"], "--monte-carlo -3: the number"),
                        ([str(tmp_path / "none.toml")], "none.toml")):
         args = parser.parse_args(["sweep", *argv, "-o", str(tmp_path / "out"), "-q",
                                   "--build-dir", str(fmu_dir)])
