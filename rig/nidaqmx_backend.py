@@ -79,7 +79,14 @@ class NidaqmxBackend:
         self.c, self.ni = config, nidaqmx_module
         self.ao = self.ai = None
         self.late = 0
-        self._setup()
+        try:
+            self._setup()
+        except Exception as exc:  # NI's DaqError (no such device, a channel in use, ...): one line
+            self._abandon()
+            text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            code = getattr(exc, "error_code", None)
+            raise ValueError(f"nidaqmx: setting up AO {config['ao_channel']} and AI {config['ai_channel']} "
+                             f"failed: {text}" + (f" (status {code})" if code is not None else "")) from None
 
     def describe(self):
         c = self.c
@@ -135,6 +142,16 @@ class NidaqmxBackend:
 
     # SRT: the hardware clock paces the rig (apply waits for the next sample clock itself)
     paced_by_hardware = True
+
+    def _abandon(self):
+        """Close the tasks a failed set-up made (the AO has written nothing but 0 V)."""
+        for task in (self.ao, self.ai):
+            try:
+                if task is not None:
+                    task.close()
+            except Exception:  # the set-up's own error is the one to report
+                pass
+        self.ao = self.ai = None
 
     def close(self):
         for task in (self.ao, self.ai):

@@ -166,3 +166,27 @@ def test_nidaqmx_task_setup_and_samples():
     b.safe()
     b.close()
     assert ("pmp_rig_ao", "write", 0.0) in calls and ("pmp_rig_ai", "close") in calls
+
+
+def test_nidaqmx_setup_failure_is_one_line_and_closes_the_tasks():
+    calls = []
+    ni = fake_nidaqmx(calls)
+
+    class DaqError(Exception):
+        error_code = -200220
+
+    def task(name):
+        t = FakeTask(name, calls)
+        if name == "pmp_rig_ao":
+            def refuse(*a, **k):
+                raise DaqError("Device identifier is invalid.\nDevice Specified: Dev9\nStatus Code: -200220")
+            t.ao_channels.add_ao_voltage_chan = refuse
+        return t
+    ni.Task = task
+    rig = RigConfig(backend="nidaqmx", source="rig.toml").check()
+    with pytest.raises(ValueError) as info:
+        NidaqmxBackend(check_nidaqmx_config({}, rig), ni)
+    assert str(info.value) == ("nidaqmx: setting up AO Dev1/ao0 and AI Dev1/ai0 failed: Device identifier "
+                               "is invalid. (status -200220)")
+    assert ("pmp_rig_ai", "close") in calls and ("pmp_rig_ao", "close") in calls
+    assert not [c for c in calls if c[1] == "write"]   # nothing was driven
