@@ -66,9 +66,15 @@ def write_text_atomic(path, text, encoding="utf-8"):
 # ---- TOML ------------------------------------------------------------------------------------
 def _toml_key(k):
     k = str(k)
-    if k and all(c.isalnum() or c in "_-" for c in k):
+    if k and all(c.isascii() and c.isalnum() or c in "_-" for c in k):  # TOML's bare keys: ASCII
         return k
-    return json.dumps(k)
+    return _toml_string(k)
+
+
+def _toml_string(s):
+    """A TOML basic string: JSON's escapes are TOML's, and DEL, which JSON leaves bare and TOML
+    refuses there, escaped too."""
+    return json.dumps(s, ensure_ascii=False).replace("\x7f", "\\u007f")
 
 
 def _toml_value(v):
@@ -79,7 +85,7 @@ def _toml_value(v):
     if isinstance(v, (float, np.floating)):
         return repr(float(v))  # repr round-trips; inf, -inf and nan are TOML too
     if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False)  # a JSON string is a TOML basic string
+        return _toml_string(v)
     if isinstance(v, (list, tuple, np.ndarray)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise TypeError(f"TOML writer: cannot write {type(v).__name__} value {v!r}")

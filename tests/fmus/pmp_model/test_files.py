@@ -1,5 +1,7 @@
 """fmus/pmp_model/files.py's reader of parameter files: the one reader of their FMU tables (the
 master's parameter_file, `pmp build --parameters`, `pmp rig serve --parameters`)."""
+import tomllib
+
 import pytest
 
 from fmus.pmp_model.files import dumps_toml, read_fmu_tables
@@ -28,6 +30,12 @@ def test_the_projects_writer_reads_back_bit_for_bit(tmp_path):
     tables = {"plant": {"d": 0.1 + 0.2, "fit": {"rms_um": 1e-3}}, "controller": {"pi_r[1]": 1 / 3}}
     p = write(tmp_path, dumps_toml(tables))
     assert read_fmu_tables(p) == {"plant": {"d": 0.1 + 0.2}, "controller": {"pi_r[1]": 1 / 3}}
+
+
+def test_the_writer_quotes_what_toml_does_not_take_bare():
+    # a non-ASCII key is no bare key, and DEL is refused unescaped in a basic string
+    tables = {"t": {"µ_um": 1.5, "note": "a\x7fb \"q\" \\ \n\tü", "pi_r[1]": 2}}
+    assert tomllib.loads(dumps_toml(tables)) == tables
 
 
 @pytest.mark.parametrize("text,names,require,fragment", [
