@@ -8,6 +8,8 @@ from fmus.pmp_model.recording import write_csv
 from identification.fit import load_parameters
 from pmp.cli import main
 
+from .excitations import sine, sweep
+
 DAQ = '''duration = {duration}
 [[fmu]]
 name = "daq"
@@ -30,11 +32,8 @@ SWEEP = 'kind = "chirp"\namplitude = 18.0\nfrequency = 1.0\nfrequency_end = 100.
 
 
 def excitation(kind, T):
-    t = np.arange(int(round(T / 1e-4))) * 1e-4
-    if kind == "sine":
-        u = 18 * np.sin(2 * np.pi * t - np.pi / 2) + 18
-    else:
-        u = 18 * np.sin(2 * np.pi * (t + (100 - 1) * t ** 2 / (2 * T)) - np.pi / 2) + 18
+    """(t, u, y): the 1 Hz sine or the 1..100 Hz sweep over T s into the noisy default plant."""
+    t, u = sine(1.0, T) if kind == "sine" else sweep(1.0, 100.0, T)
     y, _ = RBWPlant.from_parameters(noise_std=0.01, noise_seed=4).simulate(u)
     return t, u, y
 
