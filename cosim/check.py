@@ -102,8 +102,7 @@ def check_one(path, kind, build_dir=None, progress=False):
             else:
                 res = run_master(sc, progress=progress)
                 for x in sc.expect:
-                    m = res.metrics(x.actual, x.desired, error=x.error, span=x.span,
-                                    skip=sc.skip_seconds(x))
+                    m = res.metrics_for(x)
                     entry["metrics"].append({"e": x.label(), **m.as_dict(),
                                              "bounds": x.bounds()})
                 found = res.check()

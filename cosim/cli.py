@@ -143,8 +143,7 @@ def report(res, written=True):
           + (f", {rt:.1f}x real time" if rt else ""))
     for x in res.scenario.expect:
         try:
-            m = res.metrics(x.actual, x.desired, error=x.error, span=x.span,
-                            skip=res.scenario.skip_seconds(x))
+            m = res.metrics_for(x)
         except ValueError as e:  # e.g. a run shorter than the skipped first period
             m = f"not computed ({e})"
         print(f"  e = {x.label()}: {m}")

@@ -159,6 +159,12 @@ class Result:
         mx, rms = error_figures(e, scale, skip=k0)
         return Metrics(mx, rms, float(np.max(np.abs(e[k0:]))), len(e) - k0, k0)
 
+    def metrics_for(self, x) -> Metrics:
+        """The figures an [expect] entry `x` bounds: its signals, its skip (else the first
+        period)."""
+        return self.metrics(x.actual, x.desired, error=x.error, span=x.span,
+                            skip=self.scenario.skip_seconds(x))
+
     def _metrics_without_scenario(self, actual, desired, error, span, skip):
         ref = (self.metadata.get("reference") or {}).get("name")
         if (actual is None and error is None) or skip is None or (desired or error or ref) is None:
@@ -181,8 +187,7 @@ class Result:
         for x in sc.expect:
             where = f"expect[{x.index}]" if len(sc.expect) > 1 else "expect"
             try:
-                m = self.metrics(x.actual, x.desired, error=x.error, span=x.span,
-                                 skip=sc.skip_seconds(x))
+                m = self.metrics_for(x)
             except ValueError as e:
                 out.append(Shortfall(sc.source, where, detail=str(e)))
                 continue
