@@ -40,24 +40,26 @@ def test_rig_scenarios_are_their_twins_with_one_line_swapped():
             f"{f} differs from its twin by more than the swap: rerun `python -m scenarios.rig.generate`"
 
 
-def excitation(tmp_path, port, duration=2.0, extra=""):
-    f = tmp_path / "excite.toml"
-    f.write_text(f"""name = "excite"
+def bridge_scenario(path, port, duration, reference, parameters=""):
+    """A scenario of PmpBridge.fmu alone ("rig") on the rig at port, its u from [reference]."""
+    path.write_text(f"""name = "{path.stem}"
 duration = {duration}
 [[fmu]]
 name = "rig"
 path = "PmpBridge.fmu"
 [fmu.parameters]
 port = {port}
-timeout_ms = 300
-{extra}
+{parameters}
 [reference]
-kind = "sine"
-amplitude = 18.0
-frequency = 5.0
+{reference}
 to = "rig.u"
 """)
-    return f
+    return path
+
+
+def excitation(tmp_path, port, duration=2.0, extra=""):
+    return bridge_scenario(tmp_path / "excite.toml", port, duration,
+                           'kind = "sine"\namplitude = 18.0\nfrequency = 5.0', f"timeout_ms = 300\n{extra}")
 
 
 def test_rig_killed_mid_run(fmu_dir, rig_server, tmp_path):
@@ -144,21 +146,8 @@ def test_nack_at_initialisation_is_named(fmu_dir, rig_server, tmp_path):
 def test_u_outside_the_limits_is_clamped_on_both_sides(fmu_dir, rig_server, tmp_path):
     rig = rig_server()
     for i, extra in enumerate(("", "u_min = -1000.0\nu_max = 1000.0")):
-        f = tmp_path / f"clamp{i}.toml"
-        f.write_text(f"""duration = 0.002
-[[fmu]]
-name = "rig"
-path = "PmpBridge.fmu"
-[fmu.parameters]
-port = {rig.port}
-{extra}
-[reference]
-kind = "sine"
-amplitude = 200.0
-frequency = 250.0
-offset = 0.0
-to = "rig.u"
-""")
+        f = bridge_scenario(tmp_path / f"clamp{i}.toml", rig.port, 0.002,
+                            'kind = "sine"\namplitude = 200.0\nfrequency = 250.0\noffset = 0.0', extra)
         run(Scenario.load(f, build_dir=fmu_dir), progress=False)
     bridge_side, rig_side = ([r for r in read_log(p) if not r["event"]] for p in rig.logs()[-2:])
     sent = [float(r["u_cmd"]) for r in bridge_side]
@@ -171,19 +160,7 @@ to = "rig.u"
 
 def test_srt_the_rig_clocks_itself(fmu_dir, rig_server, tmp_path):
     rig = rig_server()
-    f = tmp_path / "srt.toml"
-    f.write_text(f"""duration = 0.05
-[[fmu]]
-name = "rig"
-path = "PmpBridge.fmu"
-[fmu.parameters]
-port = {rig.port}
-op_mode = "srt"
-[reference]
-kind = "constant"
-value = 30.0
-to = "rig.u"
-""")
+    f = bridge_scenario(tmp_path / "srt.toml", rig.port, 0.05, 'kind = "constant"\nvalue = 30.0', 'op_mode = "srt"')
     res = run(Scenario.load(f, build_dir=fmu_dir), progress=False)
     y = res.signals["rig.y"]
     assert np.all(np.isfinite(y)) and 20.0 < y[-1] < 40.0     # settled near d * 30 V
