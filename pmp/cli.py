@@ -117,6 +117,12 @@ def _one_scenario(args):
     return [args.scenario]
 
 
+def _out_dir_first(args):
+    """run/sweep: -o (a folder) checked before any FMU is built (the command checks its files)."""
+    check_output_dir(args.out)
+    return _one_scenario(args)
+
+
 def _export_inputs(args):
     """export: -o is checked before any FMU is built, then its one scenario."""
     check_export_out(args.out)
@@ -124,10 +130,10 @@ def _export_inputs(args):
 
 
 SCENARIO_ARGS = {
-    "run": _one_scenario,
+    "run": _out_dir_first,
     "check": lambda a: [a.directory],
     "identify": lambda a: [p for p in [*a.data, *a.validate] if str(p).endswith(".toml")],
-    "sweep": _one_scenario,
+    "sweep": _out_dir_first,
     "export": _export_inputs,
 }
 

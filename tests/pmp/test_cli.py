@@ -209,12 +209,16 @@ def test_identify_on_recordings_builds_no_fmu(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "fmus").exists()
 
 
-def test_a_folder_for_one_scenario_is_refused_before_any_build(tmp_path, monkeypatch, capsys):
+def test_a_folder_scenario_or_a_file_out_is_refused_before_any_build(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("PMP_BUILD_DIR", str(tmp_path / "fmus"))
     for argv in (["run", "scenarios/fig15"], ["export", "scenarios/fig15", "-o", "x.fmu"]):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert err.endswith("scenarios/fig15: is a folder; a scenario file is expected"), err
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    assert main(["run", "scenarios/fig15/damped_sine_icc.toml", "-o", str(a_file)]) == 2
+    assert capsys.readouterr().err.strip().endswith("is a file; an output folder is expected")
     assert not (tmp_path / "fmus").exists()
 
 
