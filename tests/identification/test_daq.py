@@ -6,19 +6,15 @@ import scipy.io
 pytest.importorskip("fmpy")
 from fmpy import simulate_fmu  # noqa: E402
 
-from fmus import build  # noqa: E402
 from fmus.pmp_model.recording import write_csv  # noqa: E402
 
 N = 3000
 
 
 @pytest.fixture(scope="module")
-def daq(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmu")
-    if "PmpDaq" not in build.FMUS:  # until fmus/build.py lists it
-        build.FMUS["PmpDaq"] = (build.WRAPPERS / "pmp_daq_fmu.py",
-                                {"canHandleVariableCommunicationStepSize": True})
-    return str(build.build_fmu("PmpDaq", out)), out
+def daq(fmu_dir, tmp_path_factory):
+    """The session's PmpDaq.fmu (tests/conftest.py) and a folder for the recordings."""
+    return str(fmu_dir / "PmpDaq.fmu"), tmp_path_factory.mktemp("daq")
 
 
 def data():
