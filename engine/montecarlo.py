@@ -85,18 +85,21 @@ def run_study(path, build_dir=None, workers=None, scheduler=None, progress=None)
     vary = sw.spread(base, study["vary"], float(study["spread"]))
     runs = sw.plan(base, (), study["plants"], vary, int(study["seed"]))
     metrics = ("rms_um", "max_percent")
-    from dask.distributed import as_completed  # why: dask loads only where a study runs
-    rows = []
+
+    def lost(batch, e):  # a task that failed as a whole (its worker died): failed rows
+        return [{"plant": r.index, "controller": c, "frequency_hz": f,
+                 **{m: math.nan for m in metrics}, "error": sw.lost_error(e)}
+                for r in batch for c, f in scs]
+
     with sw.client(workers, scheduler) as client:
         n = max(1, len(client.scheduler_info().get("workers", {})))
         size = max(1, math.ceil(len(runs) / (8 * n)))
         remote = client.scatter(scs, broadcast=True)
-        futures = [client.submit(run_plants, remote, runs[i:i + size], metrics, pure=False)
-                   for i in range(0, len(runs), size)]
-        for fut in as_completed(futures):
-            rows.extend(fut.result())
-            if progress is not None:
-                progress(len(rows), len(runs) * len(scs), sum(1 for r in rows if r["error"]))
+        futures = {client.submit(run_plants, remote, runs[i:i + size], metrics, pure=False):
+                   runs[i:i + size] for i in range(0, len(runs), size)}
+        rows, reason = sw.collect(client, futures, len(runs) * len(scs), lost, progress)
+    if reason is not None:  # the study is one figure: an interrupted one is not shown
+        raise KeyboardInterrupt(reason)
     rows.sort(key=lambda r: (r["plant"], r["controller"], r["frequency_hz"]))
     return rows, study
 

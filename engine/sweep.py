@@ -209,12 +209,17 @@ def _error_text(e):
     return (f"{type(e).__name__}: {e}".splitlines() or [type(e).__name__])[0]
 
 
+def lost_error(e):
+    """The error of each run of a task that returned no rows (its worker died, its result did
+    not unpickle): such runs are rows that failed, the sweep goes on."""
+    return f"task lost: {_error_text(e)}"
+
+
 def lost_rows(sc, runs, engine, metrics, e):
-    """The rows of a task that returned none (its worker died, its result did not unpickle):
-    each run a row with that error, as a run that failed (the sweep goes on)."""
+    """The rows of a task that returned none, each with lost_error(e)."""
     rows = [_blank_row(sc, r, engine, metrics) for r in runs]
     for row in rows:
-        row.update(error=f"task lost: {_error_text(e)}", wall_s=math.nan)
+        row.update(error=lost_error(e), wall_s=math.nan)
     return rows
 
 
@@ -297,7 +302,6 @@ def execute(client, sc, runs, engine="fast", metrics=DEFAULT_METRICS, progress=N
     Ctrl-C (KeyboardInterrupt) stops it: the rows finished so far come back with complete False.
     A task that fails as a whole (its worker died) gives its runs as rows with the error.
     `progress(done, total, failed)` is called as rows arrive."""
-    from dask.distributed import as_completed  # why: dask is needed only where a sweep runs
     nworkers = max(1, len(client.scheduler_info().get("workers", {})))
     # hash=False: a key of its own per call; with the content hash, a second execute on the same
     # client scattered the same key while the first call's release of it was under way, and the
@@ -306,19 +310,30 @@ def execute(client, sc, runs, engine="fast", metrics=DEFAULT_METRICS, progress=N
     used = engine_used(sc, engine)
     futures = {client.submit(run_batch, base, b, engine, tuple(metrics), pure=False): b
                for b in batches(runs, nworkers, used)}
+    rows, reason = collect(client, futures, len(runs),
+                           lambda batch, e: lost_rows(sc, batch, used, metrics, e), progress)
+    rows.sort(key=lambda r: r["index"])
+    return rows, reason is None, reason
+
+
+def collect(client, futures, total, lost, progress=None):
+    """(rows, reason) of Dask tasks ({future: its runs}, each returning a list of rows) as they
+    complete; reason is None when every task came back. A task that fails as a whole gives
+    lost(its runs, exception) instead. Ctrl-C cancels the rest and keeps the rows so far.
+    `progress(done, total, failed)` is called as rows arrive."""
+    from dask.distributed import as_completed  # why: dask is needed only where a sweep runs
     rows, failed, reason = [], 0, None
     try:
         for fut in as_completed(list(futures)):
             try:
                 got = fut.result()
             except Exception as e:  # noqa: BLE001 - a lost task's runs are rows, not a crash
-                got = lost_rows(sc, futures[fut], used, metrics, e)
+                got = lost(futures[fut], e)
             rows.extend(got)
             failed += sum(1 for r in got if r["error"])
             if progress is not None:
-                progress(len(rows), len(runs), failed)
+                progress(len(rows), total, failed)
     except KeyboardInterrupt:
-        reason = f"interrupted: {len(rows)} of {len(runs)} runs finished"
+        reason = f"interrupted: {len(rows)} of {total} runs finished"
         client.cancel(list(futures))
-    rows.sort(key=lambda r: r["index"])
-    return rows, reason is None, reason
+    return rows, reason
