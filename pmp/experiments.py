@@ -10,7 +10,7 @@ from cosim.references import Chirp, Sine
 from fmus.pmp_model import MODES
 
 FREQUENCIES = (1, 10, 50, 100)  # Hz: the paper's Tables 1-3
-CONTROLLERS = tuple(MODES)  # icc, ibw_pid, ibw_mrac, ipi_pid, rdi_pid, rdi_mrac
+CONTROLLERS = tuple(MODES)  # icc, ibw_pid, ipi_pid, ibw_mrac, rdi_pid, rdi_mrac (modes 0-5)
 NOISE = 0.01  # um: sensor noise of the virtual rig in every experiment (10 nm)
 WAVES = {"sine": 2, "triangle": 3}  # tracking reference -> the paper's table
 FIG15 = ("damped_sine", "damped_triangle")  # Fig. 15's complex references
