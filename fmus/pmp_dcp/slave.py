@@ -299,9 +299,7 @@ class Slave:
             ntf(out, P.CONFIGURATION)
         elif t == P.STC_DEREGISTER:
             self.model.safe("STC_deregister")
-            self._clear_config()
-            ntf(out, P.ALIVE)
-            self.master, self.dcp_id, self.op_mode = None, 0, None
+            out += self.release()
 
     def _configure_pdu(self, msg):
         t = msg.type
@@ -342,7 +340,7 @@ class Slave:
         return out
 
     def release(self):
-        """Forget a master that went away (after a fault): back to ALIVE for the next one."""
+        """Forget the master (STC_deregister, or one that went away): back to ALIVE for the next one."""
         out = []
         self._clear_config()
         self._ntf(out, P.ALIVE)
