@@ -86,7 +86,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, OSError) as exc:  # as pmp.cli.main: bad input, named in one line
         print(f"pmp rig: {exc}", file=sys.stderr)
         return 2
 

@@ -22,7 +22,11 @@ class SampleLog:
 
     def __init__(self, log_dir):
         self.dir = Path(log_dir)
-        self.dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"rig.log_dir (--log-dir) {log_dir}: cannot make the log folder "
+                             f"({exc.strerror or exc})") from None
         self.fh = None
         self.path = None
         self.runs = 0

@@ -31,12 +31,14 @@ def run_serve(*args):
 
 
 def test_serve_errors_are_one_line_exit_2(tmp_path):
+    (tmp_path / "f").write_text("a file, not a folder")
     for args, fragment in ((["--set", "noise=1"], "sim parameter 'noise' is unknown"),
                            (["--port", "0"], "rig.port = 0"),
                            (["--config", str(tmp_path / "none.toml")], "no such file"),
                            (["--backend", "nidaqmx"], "nidaqmx"),
-                           (["--host", ""], "rig.host = '': an address to listen on")):
-        p = run_serve(*args, "--log-dir", str(tmp_path / "logs"))
+                           (["--host", ""], "rig.host = '': an address to listen on"),
+                           (["--log-dir", str(tmp_path / "f" / "logs")], "f/logs: cannot make the log folder")):
+        p = run_serve("--log-dir", str(tmp_path / "logs"), *args)
         assert p.returncode == 2, (args, p.stderr)
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in p.stderr
