@@ -193,7 +193,11 @@ def main(argv=None):
     sub = parser.add_subparsers(dest="command", required=True)
     add_identify_parser(sub)
     args = parser.parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:  # Ctrl-C: nothing was written (the file is written whole, at the end)
+        print("interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -69,6 +69,17 @@ def test_output_path_is_checked_before_the_fit(files, monkeypatch, capsys):
     assert "is a folder; an output file is expected" in capsys.readouterr().err
 
 
+def test_ctrl_c_writes_nothing_and_says_so(files, monkeypatch, capsys):
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(RBWIdentification, "fit", interrupted)
+    out = files / "interrupted.toml"
+    assert cli.main(["identify", str(files / "sine.csv"), str(files / "sweep.csv"), "-o",
+                     str(out), "--column", "sine.csv:t=time", "--column", "sine.csv:u=volt",
+                     "--column", "sine.csv:y=disp", "-q"]) == 130
+    assert capsys.readouterr().err.strip() == "interrupted" and not out.exists()
+
+
 def test_column_per_file_and_progress(files, capsys):
     out = files / "p.toml"
     argv = ["identify", str(files / "sine.csv"), str(files / "sweep.csv"), "-o", str(out),
