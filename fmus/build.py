@@ -20,7 +20,7 @@ from xml.etree import ElementTree as ET
 
 from . import pythonfmu_patch, start_values
 from .pmp_model import MODES
-from .pmp_model.files import atomic_open
+from .pmp_model.files import atomic_open, check_output_dir
 
 HERE = Path(__file__).resolve().parent
 CORE = HERE / "pmp_model"
@@ -266,6 +266,7 @@ def ensure_fmus(names=None, build_dir=None, quiet=False):
     stale = [n for n in names if not (build_dir / f"{n}.fmu").exists()
              or (build_dir / f"{n}.fmu").stat().st_mtime < newest]
     if stale:
+        check_output_dir(build_dir)  # a file or an unwritable place: one line before any build
         if not quiet:
             print(f"building {', '.join(stale)} into {build_dir} ...", file=sys.stderr, flush=True)
         build_all(build_dir, stale)

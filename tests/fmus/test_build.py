@@ -15,3 +15,11 @@ def test_a_build_that_fails_leaves_no_fmu_behind(tmp_path, monkeypatch):
     fmu = build.build_fmu("PmpPlant", tmp_path)
     assert [p.name for p in tmp_path.iterdir()] == ["PmpPlant.fmu"] and fmu == tmp_path / "PmpPlant.fmu"
     assert build.ensure_fmus(["PmpPlant"], tmp_path, quiet=True) == tmp_path
+
+
+def test_a_build_folder_that_is_a_file_is_one_line_before_any_build(tmp_path, monkeypatch):
+    where = tmp_path / "fmus"
+    where.write_text("not a folder")
+    monkeypatch.setattr(build, "build_all", lambda *a: pytest.fail("built"))
+    with pytest.raises(ValueError, match=f"^{where}: is a file; an output folder is expected$"):
+        build.ensure_fmus(["PmpPlant"], where, quiet=True)
