@@ -126,6 +126,9 @@ class Slave:
         t = msg.type
         if t == P.DAT_INPUT_OUTPUT:
             return self._dat(out, msg, addr)
+        if t not in P.CONTROL:  # a master's PDU only (RSP_*, NTF_*): it has no seq to NACK
+            self.counters.drop(f"{P.pdu_name(t)} sent to the slave")
+            return out
         if self.state != P.ALIVE and addr != self.master:
             # one master at a time: a second registration is refused, anything else ignored
             if t == P.STC_REGISTER:

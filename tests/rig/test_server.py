@@ -113,6 +113,7 @@ def test_bad_pdus_are_nacked_or_dropped_and_the_server_keeps_serving(rig_server)
     assert [(m.type, m.error_code) for m in r] == [(P.RSP_NACK, P.E_MINOR)]
     assert exchange(raw, P.encode(P.STC_REGISTER, 0, 1, P.ALIVE, uuid, P.OP_NRT, 1, 0)[:20], rig.port)[0].error_code == P.E_LENGTH
     assert exchange(raw, b"\xee\x00\x01garbage", rig.port, 0.1) == []
+    assert exchange(raw, P.encode(P.RSP_ACK, 0, 1), rig.port, 0.1) == []   # a master's PDU: dropped
     assert exchange(raw, P.encode(P.STC_PREPARE, 0, 1, P.ALIVE), rig.port)[0].error_code == P.E_NOT_ALLOWED
     # while a master runs: the same from another address, and out-of-sequence from the master's own
     m = master(rig.port)
@@ -135,7 +136,7 @@ def test_bad_pdus_are_nacked_or_dropped_and_the_server_keeps_serving(rig_server)
     rig.stop()
     tail = rig.stderr().strip().splitlines()[-1]
     dropped = int(re.search(r"(\d+) datagram\(s\) dropped", tail).group(1))
-    assert dropped >= 4 and "NACKed" in tail
+    assert dropped >= 5 and "NACKed" in tail
 
 
 def watchdog_event(path):

@@ -198,3 +198,14 @@ def test_fault_goes_to_error_resolved_with_safe_output():
     assert kinds(replies) == [(P.NTF_STATE_CHANGED, P.ERROR_HANDLING), (P.NTF_STATE_CHANGED, P.ERROR_RESOLVED)]
     assert model.calls[-1] == "watchdog" and slave.state == P.ERROR_RESOLVED
     assert kinds(d.stc(P.STC_DEREGISTER))[-1] == (P.NTF_STATE_CHANGED, P.ALIVE)
+
+
+@pytest.mark.parametrize("type_id", [P.RSP_ACK, P.RSP_NACK, P.RSP_STATE_ACK, P.RSP_ERROR_ACK, P.NTF_STATE_CHANGED])
+def test_a_masters_pdu_sent_to_the_slave_is_dropped(type_id):
+    raw = bytes([type_id]) + bytes(P.SIZES[type_id] - 1)   # well formed, but a slave's own kind
+    fresh = Slave(rig_info(PORT), Lag())
+    assert fresh.handle(raw, OTHER) == [] and fresh.state == P.ALIVE
+    slave, d, model = running()
+    assert slave.handle(raw, MASTER) == [] and slave.state == P.RUNNING
+    assert slave.counters.dropped == {f"{P.pdu_name(type_id)} sent to the slave": 1}
+    assert kinds(d.stc(P.STC_DO_STEP, 1))[-1] == (P.NTF_STATE_CHANGED, P.COMPUTED)
