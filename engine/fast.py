@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim import Plan, Result
+from cosim.master import SignalTrap
 from cosim.plan import Kind
 from fmus.pmp_model import DT
 from fmus.pmp_model.recording import load_recording
@@ -305,8 +306,10 @@ def build(sc, record="all"):
 
 
 def run(sc, record="all", progress=None, **_):
-    """Run the scenario; returns a cosim.Result (metadata engine = "fast"). Ctrl-C between chunks
-    stops it with the samples so far in `.result` of the KeyboardInterrupt, marked incomplete."""
+    """Run the scenario; returns a cosim.Result (metadata engine = "fast"). Ctrl-C or SIGTERM
+    stops it between chunks, as the master (cosim.master.SignalTrap): the KeyboardInterrupt
+    (cosim.Interrupted for a trapped signal) carries the samples so far in `.result`, marked
+    incomplete."""
     started = time.perf_counter()
     lay, args, buf, rec_sc = _prepare(sc, record)
     loop, plan = lay.loop, lay.plan
@@ -315,12 +318,15 @@ def run(sc, record="all", progress=None, **_):
         loop(buf, 0, 0, *args)
         lay.warm = True
     t0 = time.perf_counter()
-    stopped = None
-    try:
-        while k < N:
-            k = loop(buf, k, min(N, k + loopgen.CHUNK), *args)
-    except KeyboardInterrupt:
-        stopped = "KeyboardInterrupt"
+    error = None
+    with SignalTrap() as trap:  # a no-op outside the main thread (a sweep's workers)
+        try:
+            while k < N:
+                k = loop(buf, k, min(N, k + loopgen.CHUNK), *args)
+                trap.raise_if_caught()
+        except KeyboardInterrupt as e:
+            error = e
+    stopped = None if error is None else getattr(error, "signame", "KeyboardInterrupt")
     loop_wall = time.perf_counter() - t0
     wall = time.perf_counter() - started
     if record == "all":
@@ -337,11 +343,11 @@ def run(sc, record="all", progress=None, **_):
             "signals": list(lay.names)}, complete=stopped is None)
     res.metadata["engine"] = "fast"
     res.metadata["record"] = record
-    if stopped is not None:
-        e = KeyboardInterrupt(f"interrupted at t = {k * sc.step_size:.4g} s: {k} of {N} "
-                              "samples recorded")
-        e.result = res
-        raise e
+    if error is not None:  # worded as the master's (cosim.master.Master.run)
+        error.args = (f"{getattr(error, 'what', 'interrupted')} at t = {k * sc.step_size:.4g} s: "
+                      f"{k} of {N} samples recorded",)
+        error.result = res
+        raise error
     return res
 
 

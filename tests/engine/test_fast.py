@@ -1,13 +1,15 @@
 """The fast engine gives the FMU path's samples: every scenario in scenarios/, every rig effect,
 every controller mode, Jacobi order, output timing overrides, a DAQ recording as the source; and it
 falls back to the master for FMUs that are not the project's."""
+import copy
 import os
+import signal
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from cosim import Scenario, run
+from cosim import Interrupted, Scenario, run
 from cosim.check import files_to_check
 from engine import fast
 from engine.engines import run_with
@@ -162,3 +164,35 @@ to = "controller.r"
     assert used == used2 == "fmu" and res.n == 100
     err = capsys.readouterr().err
     assert err.count("running it with --engine fmu") == 1 and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_stops_the_run_between_chunks_with_the_samples_so_far(fmu_dir, monkeypatch, signum):
+    sc = Scenario.load(SCENARIOS / "tracking" / "sine_100hz_icc.toml", build_dir=fmu_dir)
+    sc = sc.with_duration(0.1)
+    whole = fast.run(sc)
+    real = fast._prepare
+
+    def prepare(sc, record):  # the layout's loop, signalling this process after 3 chunks
+        lay, args, buf, rec_sc = real(sc, record)
+        lay, inner, calls = copy.copy(lay), lay.loop, []
+
+        def loop(buf, k0, k1, *a):
+            out = inner(buf, k0, k1, *a)
+            calls.append(k1)
+            if len(calls) == 3:
+                os.kill(os.getpid(), signum)
+            return out
+        lay.loop = loop
+        return lay, args, buf, rec_sc
+
+    monkeypatch.setattr(fast, "_prepare", prepare)
+    monkeypatch.setattr(fast.loopgen, "CHUNK", 100)
+    before = signal.getsignal(signum)
+    with pytest.raises(Interrupted) as got:
+        fast.run(sc)
+    e, res = got.value, got.value.result
+    assert e.exit_code == 128 + signum and "300 of 1000 samples recorded" in str(e)
+    assert not res.complete and res.n == 300 and res.metadata["stopped"] == e.signame
+    assert np.array_equal(res.data, whole.data[:300])
+    assert signal.getsignal(signum) == before  # the trap is lifted
