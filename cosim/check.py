@@ -12,6 +12,7 @@ import concurrent.futures
 import fnmatch
 import json as _json
 import multiprocessing
+import signal
 import sys
 import time
 import tomllib
@@ -114,10 +115,6 @@ def check_one(path, kind, build_dir=None, progress=False):
     return entry
 
 
-def _check_one_args(args):
-    return check_one(*args)
-
-
 def check(directory, json=False, *, build_dir=None, stream=None, progress=False, junit=None,
           pattern=None, workers=1):
     """Check every scenario (run its [expect]) and result set under `directory` (or the one
@@ -134,7 +131,19 @@ def check(directory, json=False, *, build_dir=None, stream=None, progress=False,
         # spawn: a fresh interpreter per worker (no FMU library state copied by fork)
         ctx = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-            report = list(pool.map(_check_one_args, jobs))
+            # the workers start (at the first submit) with Ctrl-C ignored, which exec keeps:
+            # it is the parent's to handle, not a traceback from a worker's imports; a run in
+            # progress still stops, by its own trap (cosim.master.SignalTrap)
+            old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                futures = [pool.submit(check_one, *job) for job in jobs]
+            finally:
+                signal.signal(signal.SIGINT, old)
+            try:
+                report = [f.result() for f in futures]
+            except KeyboardInterrupt:  # Ctrl-C: the running runs stop too; start no more
+                pool.shutdown(cancel_futures=True)
+                raise
     else:
         report = [check_one(*job) for job in jobs]
     for entry in report:

@@ -186,7 +186,7 @@ def handle_check(args) -> int:
         print(f"{args.prog}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM during a scenario's run (nothing written)
-        print(f"{args.prog}: {e or 'interrupted'}; check stopped, no report written",
+        print(f"{args.prog}: {str(e) or 'interrupted'}; check stopped, no report written",
               file=sys.stderr)
         return getattr(e, "exit_code", 130)
     return 1 if found else 0

@@ -200,6 +200,15 @@ class Interrupted(KeyboardInterrupt):
         self.exit_code = 128 + signum
         self.result = None
 
+    def __reduce__(self):  # pickled by a `check --workers` process for the parent
+        return _interrupted, (self.signum, self.args)
+
+
+def _interrupted(signum, args):
+    e = Interrupted(signum)
+    e.args = args
+    return e
+
 
 class SignalTrap:
     """SIGINT and SIGTERM set a flag, checked every CHUNK steps, so that neither is raised inside

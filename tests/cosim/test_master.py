@@ -4,6 +4,7 @@ import json
 import logging
 import math
 import os
+import pickle
 import signal
 import sys
 import threading
@@ -313,6 +314,10 @@ def test_a_signal_writes_what_was_recorded(scenario, tmp_path, monkeypatch, sign
     assert sent == [1000] and res.n == 2000 and not res.complete, "stops at the next check"
     assert e.value.exit_code == 128 + signum
     assert res.metadata["stopped"] == signal.Signals(signum).name
+    # as a `check --workers` process hands it to the parent
+    back = pickle.loads(pickle.dumps(e.value))
+    assert (back.signum, back.exit_code, back.args) == (signum, 128 + signum, e.value.args)
+    assert str(back).endswith(f"{res.n} of 20000 samples recorded")
     mat = scipy.io.loadmat(tmp_path / "out" / "loop.incomplete.mat")
     assert mat["data"].shape[0] == res.n and not mat["complete"].item()
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
