@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from fmus.pmp_model import PlatformExtras, RBWPlant
+from fmus.pmp_model.plant import AMPLIFIER  # the amplifier's range: the default drive limits
 from fmus.start_values import from_parameter_file
 
 BACKENDS = ("sim", "replay", "nidaqmx")
@@ -31,8 +32,8 @@ class RigConfig:
     port: int = 8080
     watchdog_ms: float = 500.0    # master silent this long while running: 0 V, error state
     release_ms: float = 3000.0    # a registered master silent this long (not running) is let go
-    u_min: float = 0.0            # V: drive limits, enforced whatever the master sends
-    u_max: float = 150.0
+    u_min: float = AMPLIFIER["u_min"]  # V: drive limits, enforced whatever the master sends
+    u_max: float = AMPLIFIER["u_max"]
     log_dir: str = "rig-logs"
     sim: dict = field(default_factory=dict)
     replay: dict = field(default_factory=dict)

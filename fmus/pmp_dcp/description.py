@@ -17,9 +17,9 @@ def _sub(parent, tag, **attrib):
     return ET.SubElement(parent, tag, {k: str(v) for k, v in attrib.items()})
 
 
-def slave_description(host, port, name="pmp-rig", uuid=PMP_RIG_UUID, description="",
-                      u_range=(0.0, 150.0), max_steps=1000000):
-    """The description as UTF-8 XML bytes."""
+def slave_description(host, port, u_range, name="pmp-rig", uuid=PMP_RIG_UUID, description="",
+                      max_steps=1000000):
+    """The description as UTF-8 XML bytes; u_range: the rig's (u_min, u_max) in V."""
     root = ET.Element("dcpSlaveDescription", {
         "dcpMajorVersion": "1", "dcpMinorVersion": "0", "dcpSlaveName": name, "uuid": uuid,
         "description": description, "variableNamingConvention": "flat"})

@@ -22,6 +22,7 @@ from pmp_dcp import PMP_RIG_UUID, DcpMaster, DcpMasterError
 from pmp_dcp import pdu as P
 from pmp_fmi_glue import Var  # fmus/build.py reads units and causalities from SPECS
 from pmp_model import DT  # the platform's one sample time
+from pmp_model.plant import AMPLIFIER  # the amplifier's range: the default limits
 
 SPECS = [
     Var("u", "input", "real", 0.0, "V", "piezo drive voltage, clamped to u_min..u_max and sent to the rig"),
@@ -29,8 +30,8 @@ SPECS = [
     Var("host", "parameter", "string", "127.0.0.1", None, "the rig's DCP host (IPv4 address or name)"),
     Var("port", "parameter", "integer", 8080, None, "the rig's DCP control port (UDP)"),
     Var("timeout_ms", "parameter", "integer", 1000, None, "longest wait for the rig in any call [ms]"),
-    Var("u_min", "parameter", "real", 0.0, "V", "lower limit of the voltage sent"),
-    Var("u_max", "parameter", "real", 150.0, "V", "upper limit of the voltage sent"),
+    Var("u_min", "parameter", "real", AMPLIFIER["u_min"], "V", "lower limit of the voltage sent"),
+    Var("u_max", "parameter", "real", AMPLIFIER["u_max"], "V", "upper limit of the voltage sent"),
     Var("op_mode", "parameter", "string", "nrt", None, "nrt (lockstep) or srt (the rig's 10 kHz clock)"),
     Var("uuid", "parameter", "string", PMP_RIG_UUID, None, "the rig's uuid (its DCP slave description)"),
 ]
