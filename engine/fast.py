@@ -18,6 +18,7 @@ checks every scenario in scenarios/ to 1e-12).
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import time
@@ -319,11 +320,15 @@ def run(sc, record="all", progress=None, **_):
         lay.warm = True
     t0 = time.perf_counter()
     error = None
-    with SignalTrap() as trap:  # a no-op outside the main thread (a sweep's workers)
+    # the trap (a no-op outside the main thread: a sweep's workers) costs ~15 us in it, and a
+    # run of one chunk (<= 10 ms) has no point between chunks to stop at: it goes without
+    trap = SignalTrap() if N > loopgen.CHUNK else None
+    with trap or contextlib.nullcontext():
         try:
             while k < N:
                 k = loop(buf, k, min(N, k + loopgen.CHUNK), *args)
-                trap.raise_if_caught()
+                if trap is not None:
+                    trap.raise_if_caught()
         except KeyboardInterrupt as e:
             error = e
     stopped = None if error is None else getattr(error, "signame", "KeyboardInterrupt")
