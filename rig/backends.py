@@ -57,6 +57,10 @@ class ReplayBackend:
             raise ValueError(f"replay: unknown option(s) {sorted(unknown)}; accepted are {', '.join(self.KEYS)}")
         if not options.get("file"):
             raise ValueError("replay: give the recording: [replay] file = \"...\" or --set file=PATH")
+        for key, value in options.items():
+            if not isinstance(value, str) or not value:
+                raise ValueError(f"replay: {key} = {value!r}: a file or column name as text "
+                                 f"([replay] {key} = \"...\")")
         columns = {k: options.get(f"column_{k}", DEFAULT_COLUMNS[k]) for k in ("t", "u", "y")}
         self.rec = load_recording(options["file"], columns=columns, dt=DT, check_input=False)
         self.y = self.rec.y.tolist()

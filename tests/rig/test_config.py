@@ -90,6 +90,10 @@ def test_replay_needs_a_file(tmp_path):
         ReplayBackend({})
     with pytest.raises(ValueError, match="unknown option"):
         ReplayBackend({"file": "x.csv", "colum_u": "u"})
+    with pytest.raises(ValueError, match="replay: file = 2024: a file or column name as text"):
+        ReplayBackend({"file": 2024})   # --set file=2024 reads as a TOML integer
+    with pytest.raises(ValueError, match="replay: column_y = True: a file or column name"):
+        ReplayBackend({"file": "x.csv", "column_y": True})
 
 
 # ---- nidaqmx: the config checks and the task set-up against a stand-in -----------------------
