@@ -82,7 +82,10 @@ def run_study(path, build_dir=None, workers=None, scheduler=None, progress=None)
     study = load_study(path)
     scs = scenarios(study, build_dir)
     base = next(iter(scs.values()))
-    vary = sw.spread(base, study["vary"], float(study["spread"]))
+    try:
+        vary = sw.spread(base, study["vary"], float(study["spread"]))
+    except ValueError as e:
+        raise ValueError(f"{study['path']}: monte_carlo.vary: {e}") from None
     runs = sw.plan(base, (), study["plants"], vary, int(study["seed"]))
     metrics = ("rms_um", "max_percent")
 

@@ -89,9 +89,15 @@ def spread(sc, names, fraction):
     scenario's (or the FMU's start value), so no default is written twice."""
     out = []
     for name in names:
-        fname, var = name.split(".", 1)
-        f = sc.fmu(fname)
-        nominal = f.parameters.get(var, f.model.variables[var].start)
+        fname, _, var = str(name).partition(".")
+        try:
+            f = sc.fmu(fname)
+            nominal = f.parameters.get(var, f.model.variables[var].start)
+        except KeyError:
+            raise ValueError(f"{name!r}: not a variable of {sc.source} (accepted: "
+                             "fmu.variable, e.g. plant.d)") from None
+        if not isinstance(nominal, (int, float)) or isinstance(nominal, bool):
+            raise ValueError(f"{name!r}: {nominal!r} in {sc.source} is not a number to spread")
         lo, hi = sorted((nominal * (1 - fraction), nominal * (1 + fraction)))
         out.append(Vary(name, "uniform", lo, hi))
     return tuple(out)

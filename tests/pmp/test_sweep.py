@@ -182,6 +182,10 @@ def test_monte_carlo_study_same_plants_for_every_controller(fmu_dir, tmp_path):
         bad = tmp_path / "bad.toml"
         bad.write_text(study.read_text().replace("plants = 4", "plants = 0"))
         montecarlo.load_study(bad)
+    for name in ("plant.dd", "plnt.d", "plant"):  # one line naming the study and the name
+        bad.write_text(study.read_text().replace('"plant.d",', f'"{name}",'))
+        with pytest.raises(ValueError, match=rf"^{bad}: monte_carlo.vary: '{name}': not a variable"):
+            montecarlo.run_study(bad, fmu_dir)
 
 
 def test_sigterm_keeps_the_rows_so_far_marked_incomplete(fmu_dir, tmp_path):
