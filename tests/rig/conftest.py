@@ -1,6 +1,6 @@
 """Fixtures of the rig tests: the DCP conformance kit (built once per session; under CI=true a
-failed build FAILS the tests that need it), free loopback ports, and `pmp rig serve` processes
-that stop by themselves."""
+failed build FAILS the tests that need it), free loopback ports, `pmp rig serve` processes
+that stop by themselves, the rig log's rows and the bridge-only scenario the tests write."""
 import os
 import socket
 import subprocess
@@ -102,3 +102,20 @@ def read_log(path):
     with open(path, newline="") as fh:
         lines = [l for l in fh if not l.startswith("#")]
     return list(csv.DictReader(lines))
+
+
+def bridge_scenario(path, port, duration, reference, parameters=""):
+    """A scenario of PmpBridge.fmu alone ("rig") on the rig at port, its u from [reference]."""
+    path.write_text(f"""name = "{path.stem}"
+duration = {duration}
+[[fmu]]
+name = "rig"
+path = "PmpBridge.fmu"
+[fmu.parameters]
+port = {port}
+{parameters}
+[reference]
+{reference}
+to = "rig.u"
+""")
+    return path

@@ -13,7 +13,7 @@ from cosim import Scenario, run
 from cosim.errors import FMUError
 from fmus.pmp_dcp import Slave, rig_info
 
-from .conftest import free_port, read_log
+from .conftest import bridge_scenario, free_port, read_log
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
@@ -38,23 +38,6 @@ def test_rig_scenarios_are_their_twins_with_one_line_swapped():
         changed = [l for l in mine if l not in twin and not l.startswith("#") and not l.startswith("name =")]
         assert changed == ['path = "PmpBridge.fmu"  # the rig (pmp rig serve, docs/rig.md) in place of PmpPlant.fmu'], \
             f"{f} differs from its twin by more than the swap: rerun `python -m scenarios.rig.generate`"
-
-
-def bridge_scenario(path, port, duration, reference, parameters=""):
-    """A scenario of PmpBridge.fmu alone ("rig") on the rig at port, its u from [reference]."""
-    path.write_text(f"""name = "{path.stem}"
-duration = {duration}
-[[fmu]]
-name = "rig"
-path = "PmpBridge.fmu"
-[fmu.parameters]
-port = {port}
-{parameters}
-[reference]
-{reference}
-to = "rig.u"
-""")
-    return path
 
 
 def excitation(tmp_path, port, duration=2.0, extra=""):

@@ -10,7 +10,7 @@ from cosim import Scenario, run
 from fmus.pmp_model import RBWPlant
 from rig.cli import main as rig_main
 
-from .conftest import free_port
+from .conftest import bridge_scenario, free_port
 
 REFERENCE_UUID = "2f7c1e0a-5b3d-4c8e-9a61-d0c4b2e8f513"
 
@@ -43,25 +43,9 @@ def test_bridge_drives_the_dcp_reference_rig(dcp_kit, fmu_dir, tmp_path):
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         time.sleep(0.3)
-        sc_file = tmp_path / "bridge_ref.toml"
-        sc_file.write_text(f"""
-name = "bridge_vs_reference_rig"
-duration = 1.0
-[[fmu]]
-name = "rig"
-path = "PmpBridge.fmu"
-[fmu.parameters]
-port = {port}
-uuid = "{REFERENCE_UUID}"
-timeout_ms = 3000
-u_min = -100.0
-u_max = 100.0
-[reference]
-kind = "sine"
-amplitude = 18.0
-frequency = 37.0
-to = "rig.u"
-""")
+        sc_file = bridge_scenario(tmp_path / "bridge_vs_reference_rig.toml", port, 1.0,
+                                  'kind = "sine"\namplitude = 18.0\nfrequency = 37.0',
+                                  f'uuid = "{REFERENCE_UUID}"\ntimeout_ms = 3000\nu_min = -100.0\nu_max = 100.0')
         res = run(Scenario.load(sc_file, build_dir=fmu_dir), progress=False)
     finally:
         ref.kill()
