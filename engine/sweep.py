@@ -188,8 +188,7 @@ def run_one(sc, run, engine, metrics):
         # check() asks for the same figures of each [expect] again: computed once
         res.metrics = functools.lru_cache(maxsize=None)(res.metrics)
         for x in variant.expect:
-            m = res.metrics(x.actual, x.desired, error=x.error, span=x.span,
-                            skip=variant.skip_seconds(x))
+            m = res.metrics_for(x)
             for name in metrics:
                 key = name if len(variant.expect) <= 1 else f"expect[{x.index}].{name}"
                 row[key] = float(getattr(m, name))
