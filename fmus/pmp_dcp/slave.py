@@ -86,7 +86,6 @@ class Slave:
 
     # ---- per-registration configuration (reset on register, CFG_clear, STC_reset, deregister)
     def _clear_config(self):
-        self.time_res_set = True    # the description's resolution is fixed and recommended
         self.inputs, self.outputs = {}, {}      # data_id -> vr
         self.scopes, self.steps = {}, {}        # data_id -> scope / steps
         self.source_net, self.target_net = {}, {}  # data_id -> (ip, port)
@@ -243,8 +242,7 @@ class Slave:
             return P.E_NW_OUTPUT
         if any(d not in self.steps for d in self.outputs):
             return P.E_STEPS_MISSING
-        if not self.time_res_set:
-            return P.E_TIME_RES_MISSING
+        # no CFG_time_res needed (never 0x3009): the description's resolution is fixed and recommended
         if any(d not in self.scopes for d in list(self.inputs) + list(self.outputs)):
             return P.E_SCOPE_MISSING
         return 0
