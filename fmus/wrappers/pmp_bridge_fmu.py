@@ -1,7 +1,7 @@
 """PmpBridge.fmu: the real rig in place of PmpPlant.fmu, as a DCP 1.0 master (FMI 2.0 co-simulation).
 
 The plant's interface: input u [V] (clamped to u_min..u_max before it is sent, held over the
-step) and output y [um] (no direct feedthrough: after doStep(t, h) it is y(t+h), as the plant's;
+step; a NaN is not sent: the step fails) and output y [um] (no direct feedthrough: after doStep(t, h) it is y(t+h), as the plant's;
 y at the start is the rig's initial output). Parameters: host, port (the rig's DCP control
 port), timeout_ms (no call waits longer), u_min, u_max, op_mode ("nrt": one STC_do_step per
 communication step; "srt": the rig clocks itself at 10 kHz and each step returns its newest y),
@@ -94,6 +94,9 @@ class PmpBridge(Fmi2Slave):
         if n is None:
             return False
         u, lo, hi = self.u, self.u_min, self.u_max
+        if u != u:  # NaN is no voltage to clamp: send nothing (the rig then stops on terminate)
+            self._error(f"{m.where}: input u = nan at t = {current_time:.6g} s: not sent")
+            return False
         u = hi if u > hi else lo if u < lo else u
         try:
             self.y = m.step(u, n)

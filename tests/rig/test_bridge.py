@@ -153,3 +153,18 @@ def test_srt_the_rig_clocks_itself(fmu_dir, rig_server, tmp_path):
     ends = [r for r in rows if r["event"].startswith("srt end")]
     # the event's commas are CSV-quoted: one field, read whole (no spill-over columns under None)
     assert len(ends) == 1 and "late by more than one sample, " in ends[0]["event"] and None not in ends[0]
+
+
+def test_a_nan_u_is_not_sent(fmu_dir, rig_server, open_fmu):
+    rig = rig_server()
+    bridge = open_fmu(fmu_dir / "PmpBridge.fmu", "rig").init(port=rig.port)
+    bridge.set(u=10.0)
+    bridge.s.doStep(0.0, 1e-4)
+    bridge.set(u=float("nan"))
+    with pytest.raises(Exception):
+        bridge.s.doStep(1e-4, 1e-4)
+    assert [m for s, m in bridge.messages if "input u = nan" in m] == [
+        f"PmpBridge 'rig': rig at 127.0.0.1:{rig.port}: input u = nan at t = 0.0001 s: not sent"]
+    bridge.s.terminate()   # STC_stop, STC_deregister (the fixture frees the instance)
+    rows = read_log(rig.logs()[-1])
+    assert [float(r["u_cmd"]) for r in rows if not r["event"]] == [10.0]
