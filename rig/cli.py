@@ -14,7 +14,7 @@ from fmus.pmp_model.files import check_output_file, write_text_atomic
 
 from .backends import make_backend
 from .config import BACKENDS, load_config, rig_options
-from .server import RigServer, install_signal_handlers
+from .server import BackendError, RigServer, install_signal_handlers
 
 
 def _say(text):
@@ -35,7 +35,11 @@ def serve(args):
     _say(f"serving {backend.describe()} as DCP 1.0 slave uuid {PMP_RIG_UUID} on udp "
          f"{cfg.host}:{cfg.port}; u {cfg.u_min:g}..{cfg.u_max:g} V, watchdog {cfg.watchdog_ms:g} ms, "
          f"log dir {cfg.log_dir}")
-    server.serve(args.duration)
+    try:
+        server.serve(args.duration)
+    except BackendError as exc:  # a device failing mid-run is no bad input: exit 1, after 0 V
+        _say(f"error: {exc}; output 0 V, stopped")
+        return 1
     c = server.slave.counters
     _say(f"stopped: {server.log.runs} run(s), {c.total_dropped()} datagram(s) dropped {c.dropped or ''}, "
          f"{sum(c.nacked.values())} NACKed, {server.watchdog_fired} watchdog trip(s)")

@@ -25,6 +25,11 @@ from fmus.pmp_model.linear import DT  # the platform's one sample time
 
 from .log import SampleLog
 
+class BackendError(RuntimeError):
+    """The backend failed while serving (NI's DaqError, a device unplugged): one line; the server
+    stops with 0 V out and the run's log marked incomplete."""
+
+
 DRIVING = {P.SYNCHRONIZING, P.SYNCHRONIZED, P.RUNNING, P.COMPUTING, P.COMPUTED, P.SENDING_D}
 
 
@@ -51,7 +56,11 @@ class _Hooks:
         u = cfg.u_max if u_cmd > cfg.u_max else cfg.u_min if u_cmd < cfg.u_min else u_cmd
         if u != u:  # NaN from a master: the safe value
             u = 0.0
-        y = s.backend.apply(u)
+        try:
+            y = s.backend.apply(u)
+        except Exception as exc:  # the device's own error type: named in one line, not a traceback
+            text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise BackendError(f"{s.backend.name} backend failed at sample {s.k}: {text}") from exc
         s.log.sample(s.k, u_cmd, u, y)
         s.k += 1
         s.u = u

@@ -1,10 +1,12 @@
 """`pmp rig serve` as a process on 127.0.0.1, driven by the project's DCP master: exactness,
 limits, the watchdog, one master, bad PDUs, restarts (docs/rig.md, "Safety")."""
+import argparse
 import math
 from pathlib import Path
 import re
 import signal
 import socket
+import threading
 import time
 
 import numpy as np
@@ -13,8 +15,11 @@ import pytest
 from fmus.pmp_dcp import PMP_RIG_UUID, DcpMaster, DcpMasterError
 from fmus.pmp_dcp import pdu as P
 from fmus.pmp_model import RBWPlant
+from rig.backends import SimBackend
+from rig.config import load_config, rig_options
+from rig.server import BackendError, RigServer
 
-from .conftest import read_log
+from .conftest import free_port, read_log
 
 NOISE = ("--set", "noise_std=0.01", "--set", "noise_seed=1")
 
@@ -246,3 +251,36 @@ def test_parameters_file_sets_the_sim_plant(rig_server):
     m.stop()
     params = {**plant_table(ident), "noise_std": 0.02}
     assert np.array_equal(ys, core_run(u, **params)[1]) and not np.array_equal(ys, core_run(u, noise_std=0.02)[1])
+
+
+class FailingSim(SimBackend):
+    """The sim plant, whose device fails at its third sample (as a DAQ unplugged mid-run)."""
+
+    def apply(self, u):
+        if self.plant.k >= 2:
+            raise RuntimeError("Device not present.\nStatus Code: -201003")
+        return super().apply(u)
+
+
+def test_a_backend_failing_mid_run_stops_the_server_with_one_line(tmp_path):
+    cfg = rig_options(argparse.Namespace(port=free_port(), log_dir=str(tmp_path)), load_config(None))
+    server, failed = RigServer(cfg, FailingSim({})), []
+
+    def serve():
+        try:
+            server.serve(10.0)
+        except BackendError as exc:
+            failed.append(str(exc))
+    thread = threading.Thread(target=serve)
+    thread.start()
+    m = master(cfg.port, timeout=0.5)
+    m.start()
+    m.step(1.0), m.step(2.0)
+    with pytest.raises(DcpMasterError):
+        m.step(3.0)
+    m.close()
+    thread.join(10)
+    assert failed == ["sim backend failed at sample 2: Device not present."]
+    rows = read_log(server.log.path)
+    assert [float(r["u"]) for r in rows if not r["event"]] == [1.0, 2.0]
+    assert rows[-1]["event"] == "server stopped (error) in COMPUTING: 0 V, run incomplete"
