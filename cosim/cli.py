@@ -74,21 +74,24 @@ def load_scenario(path, duration=None, overrides=(), build_dir=None) -> Scenario
 
 
 def run_scenario_cli(path, out_dir=None, duration=None, overrides=(), *, build_dir=None,
-                     progress=None, formats=FORMATS, engine=None):
+                     progress=None, formats=FORMATS, engine=None, **options):
     """Load, override, run (with `engine`, a callable(scenario, **kw) -> Result; default the
-    master) and, with out_dir, write one scenario; returns the Result. The output folder is
-    checked and the set's lock taken before the run starts."""
+    master; `options` go to it, e.g. real_time=True) and, with out_dir, write one scenario;
+    returns the Result. The output folder is checked and the set's lock taken before the run
+    starts."""
     sc = load_scenario(path, duration, overrides, build_dir)
     engine = engine or run_master
     warn(sc)
     if out_dir is None:
-        return engine(sc, progress=progress)
-    return run_into_set(lambda: engine(sc, progress=progress), sc.name, out_dir, formats)
+        return engine(sc, progress=progress, **options)
+    return run_into_set(lambda: engine(sc, progress=progress, **options), sc.name, out_dir, formats)
 
 
-def add_run_parser(subparsers, engines=None):
+def add_run_parser(subparsers, engines=None, on_rig=None):
     """`run`; `engines` = {name: callable(scenario, **kw) -> Result} for --engine (default
-    {"fmu": cosim.run}; kw is progress=...). The chosen engine only runs: the CLI writes."""
+    {"fmu": cosim.run}; kw is progress=...). The chosen engine only runs: the CLI writes.
+    on_rig: callable(scenario, "HOST:PORT", **kw) -> Result for --on-rig (the closed loop on
+    the rig, rig/onrig.py; the pmp command gives it)."""
     engines = dict(engines or ENGINES)
     default = "fmu" if "fmu" in engines else next(iter(engines))
     p = subparsers.add_parser("run", help="run one scenario and write its result set",
@@ -105,24 +108,49 @@ def add_run_parser(subparsers, engines=None):
                    help=f"what runs the scenario (default: {default})")
     p.add_argument("--build-dir", help="where relative FMU paths are looked up first "
                    "(default: $PMP_BUILD_DIR, else the FMU cache folder)")
+    p.add_argument("--real-time", action="store_true", dest="real_time",
+                   help="pace the master's steps to the wall clock (one step per step size) "
+                        "and write the timing report into the manifest (docs/master.md)")
+    if on_rig is not None:
+        p.add_argument("--on-rig", metavar="HOST:PORT", dest="on_rig",
+                       help="run the closed loop on the rig (pmp rig serve): controller and "
+                            "reference configured over DCP, the rig's 10 kHz loop (docs/rig.md)")
     p.add_argument("--format", action="append", choices=list(FORMATS),
                    help="result formats (repeatable; default: csv and mat)")
     p.add_argument("--no-write", action="store_true", help="run and report, write nothing")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     p.add_argument("--progress", action="store_true",
                    help="show the progress line even when stderr is not a terminal")
-    p.set_defaults(func=handle_run, engines=engines, prog=p.prog)
+    p.set_defaults(func=handle_run, engines=engines, prog=p.prog, on_rig_run=on_rig)
     return p
 
 
-def handle_run(args) -> int:
+def _engine_of(args):
+    """(engine, options) of `run`: --on-rig, --real-time (the master), else --engine."""
     engines = getattr(args, "engines", None) or ENGINES
+    name = getattr(args, "engine", None) or "fmu"
+    on_rig, real_time = getattr(args, "on_rig", None), getattr(args, "real_time", False)
+    if on_rig and (real_time or name != "fmu"):
+        raise ScenarioError("--on-rig", on_rig, "the rig paces its own loop: give it without "
+                            "--real-time and --engine")
+    if on_rig:
+        return (lambda sc, **kw: args.on_rig_run(sc, on_rig, **kw)), {}
+    if real_time:
+        if name != "fmu":
+            raise ScenarioError("--real-time", "--engine " + name, "--real-time paces the "
+                                "master's steps: use --engine fmu (the default)")
+        return run_master, {"real_time": True}
+    return engines[name], {}
+
+
+def handle_run(args) -> int:
     progress = False if args.quiet else (True if getattr(args, "progress", False) else None)
     try:
+        engine, options = _engine_of(args)
         res = run_scenario_cli(args.scenario, None if args.no_write else args.out,
                                args.duration, args.set, build_dir=args.build_dir,
                                progress=progress, formats=tuple(args.format or FORMATS),
-                               engine=engines[getattr(args, "engine", None) or "fmu"])
+                               engine=engine, **options)
     except (ScenarioError, OutputError) as e:
         print(f"{args.prog}: error: {e}", file=sys.stderr)
         return 2
@@ -141,6 +169,11 @@ def report(res, written=True):
     rt = res.metadata.get("real_time_factor")
     print(f"{res.scenario.name}: {res.n} samples, {res.n * res.scenario.step_size:g} s"
           + (f", {rt:.1f}x real time" if rt else ""))
+    timing = res.metadata.get("real_time")
+    if timing:
+        lat = timing["lateness_us"]
+        print(f"  real time: {timing['late_samples']} of {timing['samples']} samples late, lateness "
+              f"p50 {lat['p50']} / p99 {lat['p99']} / p999 {lat['p999']} / max {lat['max']} us")
     for x in res.scenario.expect:
         try:
             m = res.metrics_for(x)

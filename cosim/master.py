@@ -32,6 +32,7 @@ from .fmu import FmuInstance
 from .plan import GET, Plan
 from .progress import Progress
 from .ranges import warn
+from .realtime import Pacer, realtime_process, timing_report
 from .results import Result
 from .resultset import FORMATS, run_into_set
 from .scenario import Scenario
@@ -45,8 +46,10 @@ class Master:
     """Runs one scenario: instantiate, initialise, step N times, terminate, free."""
 
     def __init__(self, scenario: Scenario, *, progress=None, hold_gil=True, logging_on=True,
-                 max_warnings=10):
+                 max_warnings=10, real_time=False):
         self.sc = scenario
+        self.real_time = real_time
+        self.pacer = None
         self.progress = progress
         self.hold_gil = hold_gil
         self.logging_on = logging_on
@@ -90,6 +93,8 @@ class Master:
                                  guids={i.name: i.model.guid for i in self.instances},
                                  wall=time.perf_counter() - started, loop_wall=loop_wall,
                                  warnings=self.warnings)
+        if self.pacer is not None:
+            result.metadata["real_time"] = self._timing(n)
         if error is not None:
             if isinstance(error, KeyboardInterrupt):
                 what = error.what if isinstance(error, Interrupted) else "interrupted"
@@ -102,6 +107,8 @@ class Master:
     def _loop(self, loop, at, trap):
         """Step in chunks of CHUNK, checking for a caught signal between them; returns the
         loop's wall time."""
+        if self.real_time:
+            return self._loop_real_time(loop, at, trap)
         N = self.sc.n_steps
         prog = Progress(self.sc.name, N, self.sc.step_size, self.progress)
         t0 = time.perf_counter()
@@ -115,6 +122,36 @@ class Master:
         finally:
             prog.close()
         return time.perf_counter() - t0
+
+    def _loop_real_time(self, loop, at, trap):
+        """`pmp run --real-time`: step k starts at its absolute deadline t0 + k h on the wall
+        clock (cosim.realtime.Pacer: sleep, then spin), as the real-time modes of libcosim and
+        OMSimulator pace theirs; each step's lateness and duration are kept for the report."""
+        N = self.sc.n_steps
+        self.pacer = pacer = Pacer(round(self.sc.step_size * 1e9), N)
+        prog = Progress(self.sc.name, N, self.sc.step_size, self.progress)
+        with realtime_process() as self.rt_notes:
+            try:
+                t0 = time.perf_counter()
+                pacer.start()
+                for k in range(N):
+                    start = pacer.wait(k)
+                    loop(k, k + 1, at)
+                    at[0] = k + 1
+                    pacer.done(k, start)
+                    if k % CHUNK == 0:
+                        trap.raise_if_caught()
+                        prog.update(k)
+            finally:
+                prog.close()
+        return time.perf_counter() - t0
+
+    def _timing(self, n):
+        """The manifest's "real_time" table of the n steps run (docs/master.md)."""
+        p = self.pacer
+        out = timing_report(p.lateness_ns[:n], p.period_ns, p.busy_ns[:n])
+        out["process"] = list(getattr(self, "rt_notes", []))
+        return out
 
     # --- initialisation ---------------------------------------------------------------------------
     def _start(self, buf):
@@ -248,14 +285,16 @@ class SignalTrap:
 
 
 def run(scenario: Scenario, out_dir=None, *, progress=None, formats=FORMATS, hold_gil=True,
-        logging_on=True) -> Result:
+        logging_on=True, real_time=False) -> Result:
     """Run a scenario; with out_dir, write its result set there (cosim/resultset.py).
 
     The folder is checked and the set's lock taken before the run (OutputError: nothing is run).
     A run stopped by an FMU error or a signal writes the samples so far as the incomplete set and
-    re-raises the error with `.result`; one that never started writes nothing."""
+    re-raises the error with `.result`; one that never started writes nothing. real_time: each
+    step starts at its deadline on the wall clock, and the metadata gets the timing report."""
     warn(scenario)
-    master = Master(scenario, progress=progress, hold_gil=hold_gil, logging_on=logging_on)
+    master = Master(scenario, progress=progress, hold_gil=hold_gil, logging_on=logging_on,
+                    real_time=real_time)
     if out_dir is None:
         return master.run()
     return run_into_set(master.run, scenario.name, out_dir, formats)
