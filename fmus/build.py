@@ -207,13 +207,14 @@ def build_fmu(name, out_dir=None, starts=None):
     return fmu
 
 
-def build_all(out_dir=None, names=None, parameters=None):
+def build_all(out_dir=None, names=None, parameters=None, gains=None, mode=None):
     """Build every FMU (or those named), with the start values of fmus/start_values.py (the
-    frozen gains; a parameter file's FMU tables when `parameters` names one); {name: path}."""
+    frozen gains; a parameter file's FMU tables when `parameters` names one; a gains file's
+    gains, of the controller `mode` if given, when `gains` names one); {name: path}."""
     names = list(names or FMUS)
     kinds = {n: {s.name: s.kind for s in _wrapper_module(FMUS[n][0]).SPECS
                  if s.causality == "parameter"} for n in names}
-    starts = start_values.start_values(names, kinds, parameters)
+    starts = start_values.start_values(names, kinds, parameters, gains, mode)
     return {n: build_fmu(n, out_dir, starts[n]) for n in names}
 
 

@@ -14,9 +14,10 @@ defaults are not touched.
   those. As in the master: scalars must be the FMU's parameters; arrays and nested tables
   ([plant.fit]) are descriptive and skipped.
 """
+import re
 from pathlib import Path
 
-from .pmp_model import Controller, RBWPlant
+from .pmp_model import MODES, PI_DEFAULT_THRESHOLDS, PI_DEFAULT_WEIGHTS, Controller, RBWPlant
 from .pmp_model.files import read_fmu_tables
 
 GAINS_FILE = Path(__file__).resolve().parent.parent / "scenarios" / "gains.toml"
@@ -27,15 +28,42 @@ CORE = {"PmpPlant": RBWPlant.from_parameters, "PmpController": Controller.from_p
 # PmpController parameter -> (gains.toml table, key)
 FROZEN = {"kp": ("ibw_pid", "kp"), "ki": ("ibw_pid", "ki"), "kd": ("ibw_pid", "kd"),
           "mu": ("ibw_mrac", "mu")}
+# `pmp build --gains FILE --mode NAME`: the gains of that controller (its table in the file)
+MODE_GAINS = {"ibw_pid": ("kp", "ki", "kd"), "ipi_pid": ("kp", "ki", "kd"),
+              "rdi_pid": ("kp", "ki", "kd"), "ibw_mrac": ("mu",), "rdi_mrac": ("mu",)}
+# PmpController's indexed PI parameters pi_r[i], pi_w[i] -> the core's lists (their defaults)
+_INDEXED = re.compile(r"^(pi_r|pi_w)\[(\d+)\]$")
+_PI_DEFAULTS = {"pi_r": PI_DEFAULT_THRESHOLDS, "pi_w": PI_DEFAULT_WEIGHTS}
 
 
-def frozen_gains(path=GAINS_FILE):
-    """{kp, ki, kd, mu} from the gains file, or {} when it is not there (an installed package)."""
+def core_arguments(values):
+    """A PmpController's FMU values as the core's constructor takes them: pi_r[i], pi_w[i]
+    folded into the pi_r, pi_w lists (the FMU script does the same)."""
+    out = {k: v for k, v in values.items() if not _INDEXED.match(k)}
+    for k, v in values.items():
+        m = _INDEXED.match(k)
+        if m:
+            lst = out.setdefault(m.group(1), [float(x) for x in _PI_DEFAULTS[m.group(1)]])
+            if 1 <= int(m.group(2)) <= len(lst):
+                lst[int(m.group(2)) - 1] = v
+    return out
+
+
+def frozen_gains(path=GAINS_FILE, mode=None):
+    """{kp, ki, kd, mu} from the gains file, or {} when it is not there (an installed package).
+    mode (a MODE_GAINS name): that controller's gains over the default ones (FROZEN), and
+    "mode" its number, so that the FMU runs it from its start values."""
+    if mode is not None and mode not in MODE_GAINS:
+        raise ValueError(f"--mode {mode!r}: a feedback controller is expected; accepted: "
+                         + ", ".join(MODE_GAINS))
     if not Path(path).exists():
-        return {}
-    data = read_fmu_tables(path, sorted({table for table, _ in FROZEN.values()}))
-    out = {}
-    for name, (table, key) in FROZEN.items():
+        if path == GAINS_FILE:
+            return {}
+        raise ValueError(f"{path}: no such gains file (`pmp tune -o FILE` writes one)")
+    chosen = dict(FROZEN, **{k: (mode, k) for k in MODE_GAINS.get(mode, ())})
+    data = read_fmu_tables(path, sorted({table for table, _ in chosen.values()}))
+    out = {"mode": MODES[mode]} if mode is not None else {}
+    for name, (table, key) in chosen.items():
         value = data[table].get(key)
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise ValueError(f"{path}: [{table}] {key} must be a number")
@@ -82,17 +110,26 @@ def _typed(path, table, fmu, key, value, kinds):
     return int(value) if kind == "integer" else float(value)
 
 
-def start_values(names, parameters, parameter_file=None):
-    """{FMU name: {parameter: start value}} to bake into the FMUs `names`."""
+def start_values(names, parameters, parameter_file=None, gains_file=None, mode=None):
+    """{FMU name: {parameter: start value}} to bake into the FMUs `names`: the frozen gains, a
+    parameter file's FMU tables over them, then a gains file's gains (`pmp build --gains`,
+    with `mode`: that controller's, see frozen_gains)."""
     out = {n: {} for n in names}
     if "PmpController" in out:
         out["PmpController"].update(frozen_gains())
     if parameter_file is not None:
         for fmu, values in from_parameter_file(parameter_file, parameters).items():
             out[fmu].update(values)
-            # the values together, as the FMU's script will make its model (beta > |gamma|, ...)
-            try:
-                CORE[fmu](**out[fmu])
-            except ValueError as e:
-                raise ValueError(f"{parameter_file}: [{TABLES[fmu]}] {e}") from None
+            _check(fmu, out[fmu], f"{parameter_file}: [{TABLES[fmu]}]")
+    if (gains_file is not None or mode is not None) and "PmpController" in out:
+        out["PmpController"].update(frozen_gains(gains_file or GAINS_FILE, mode))
+        _check("PmpController", out["PmpController"], f"{gains_file or GAINS_FILE}:")
     return out
+
+
+def _check(fmu, values, where):
+    """The values together, as the FMU's script will make its model (beta > |gamma|, ...)."""
+    try:
+        CORE[fmu](**(core_arguments(values) if fmu == "PmpController" else values))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where} {e}") from None

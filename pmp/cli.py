@@ -2,6 +2,7 @@
 
     pmp build [-o DIR]             the FMUs (default: the build folder, see below)
     pmp tune [-o FILE]             the fair tuning of every feedback controller (frozen as data)
+    pmp tune --parameters FILE     ... on an identified model
     pmp run SCENARIO [-o DIR] ...  one scenario through the master
     pmp check [DIR] [--json]       every scenario's expectations (for CI)
     pmp compare [-o DIR] [--json]  the paper's tracking matrix, Tables 1-3 and figures
@@ -56,15 +57,26 @@ BUILD_DIR_HELP = "$PMP_BUILD_DIR, else ~/.cache/pmp-cosim/fmus-<version>-<digest
 
 
 def _build(args):
+    baked = [f for f, v in (("--parameters", args.parameters), ("--gains", args.gains),
+                            ("--mode", args.mode)) if v is not None]
+    if baked and not args.out:  # every command takes its FMUs from the build folder
+        raise ValueError(f"{baked[0]}: give the output folder (-o DIR): a stage's start values "
+                         "in the build folder would change what every other command runs")
     out = check_output_dir(args.out or default_build_dir(), [f"{n}.fmu" for n in FMUS])
-    for name, path in build_all(out, parameters=args.parameters).items():
+    for name, path in build_all(out, parameters=args.parameters, gains=args.gains,
+                                mode=args.mode).items():
         print(f"{name}: {path}")
     return 0
 
 
 def _tune(args):
-    out = check_output_file(args.out or GAINS_FILE)
-    gains = tune_all()
+    # a stage's gains never go over the default platform's frozen ones unasked
+    out = check_output_file(args.out or ("gains.toml" if args.parameters else GAINS_FILE))
+    if args.parameters:  # the identified model of a stage (docs/identification.md)
+        from pmp.stage import tune_identified  # (identification loads numba: only when asked)
+        gains = tune_identified(args.parameters)
+    else:
+        gains = tune_all()
     for mode, values in gains.items():
         shown = {**gains_only({mode: values})[mode],
                  **{f"tuning_{k}": v for k, v in values["tuning"].items()}}
@@ -150,14 +162,24 @@ def make_parser():
                                    "descriptions.")
     p.add_argument("-o", "--out", metavar="DIR", help=f"output folder (default: {BUILD_DIR_HELP})")
     p.add_argument("--parameters", metavar="FILE", help="bake a parameter file's [plant] and "
-                   "[controller] tables into the FMUs' start values (e.g. scenarios/identified.toml)")
+                   "[controller] tables into the FMUs' start values, e.g. the file of `pmp "
+                   "identify` (needs -o)")
+    p.add_argument("--gains", metavar="FILE", help="bake the tuned gains of a gains file (`pmp "
+                   "tune -o FILE`) into PmpController.fmu (needs -o)")
+    p.add_argument("--mode", metavar="NAME", help="the controller PmpController.fmu starts as, "
+                   "with its gains from --gains (default: scenarios/gains.toml): "
+                   "ibw_pid, ipi_pid, ibw_mrac, rdi_pid or rdi_mrac (needs -o)")
     p.set_defaults(func=_build)
 
     p = sub.add_parser("tune", help="tune every feedback controller by the one documented procedure",
                        description="Tune the feedback gains of every controller by pmp.tuning's "
                                    "procedure and write them as the frozen gains file.")
     p.add_argument("-o", "--out", metavar="FILE",
-                   help="gains file to write (default: scenarios/gains.toml of this project)")
+                   help="gains file to write (default: scenarios/gains.toml of this project; "
+                        "with --parameters: gains.toml)")
+    p.add_argument("--parameters", metavar="FILE",
+                   help="tune on this identified model (the parameter file of `pmp identify` "
+                        "or `pmp pipeline`) instead of the default platform")
     p.set_defaults(func=_tune)
 
     run_parser = functools.partial(add_run_parser, engines=RUN_ENGINES)  # --engine fmu|fast

@@ -21,6 +21,7 @@ from fmus.pmp_model.files import atomic_open, check_output_dir, dumps_toml
 from fmus.pmp_model.recording import write_csv
 from pmp.experiments import EXCITATIONS, FMUS
 from pmp.paper import RESULT_NAMES, Comparison, report
+from pmp.stage import controller_parameters, tuning_inputs
 from pmp.tuning import gains_only, tune_all, write_gains
 
 RIG = {"noise_std": 0.01, "noise_seed": 5}  # the virtual rig's sensor noise while recording
@@ -74,20 +75,6 @@ def record(out_dir, build_dir, rig, scenarios=None):
     return paths
 
 
-def controller_parameters(ident):
-    """PmpController's FMU parameters ("controller.<name>") from a fitted identification."""
-    return {f"controller.{k}": v for k, v in ident.fmu_parameters()["controller"].items()}
-
-
-def _tuning_inputs(ident):
-    """The identified model (plant parameters) and controller (core names) for pmp.tuning."""
-    tables = ident.fmu_parameters()
-    ctrl = {k: v for k, v in tables["controller"].items() if "[" not in k}
-    ctrl["pi_r"] = [float(x) for x in ident.pi_thresholds_]
-    ctrl["pi_w"] = [float(x) for x in ident.pi_weights_]
-    return dict(tables["plant"]), ctrl
-
-
 def check_outputs(out_dir):
     """The pipeline's folder and its recordings/ folder (made if missing, not a file), before work."""
     out = Path(out_dir)
@@ -116,7 +103,7 @@ def pipeline(out_dir="pipeline", build_dir=None, rig=None, as_json=False, stream
     ident.write(out / "params.toml")
     print(ident.summary(), file=log)
     print("3/4 tuning the feedback gains on the identified model ...", file=log)
-    model, ctrl_core = _tuning_inputs(ident)
+    model, ctrl_core = tuning_inputs(ident)
     gains = tune_all(plant_params=model, controller_params=ctrl_core)
     write_gains(gains, out / "gains.toml", note="(tuned on the identified model by pmp pipeline)")
     print("4/4 comparing on the rig ...", file=log)

@@ -33,14 +33,36 @@ def _error_rms(controller, plant, r):
     return rms if math.isfinite(rms) else math.inf
 
 
+def _test_tone():
+    n = int(round(TEST_SECONDS / DT))
+    return 18.0 - 9.0 * np.cos(2 * np.pi * 23.0 * np.arange(n) * DT)
+
+
+def unstable(rms, base):
+    """A limit cycle: the loop's error above UNSTABLE_UM and twice that of ICC."""
+    return rms > UNSTABLE_UM and rms > 2 * base
+
+
+def loop_figures(controller_params, plant_params):
+    """(loop's r - y RMS, ICC's) [um] on the test tone, second half: a controller (the core's
+    Controller.from_parameters names, any mode) on a plant (RBWPlant.from_parameters names,
+    e.g. an identified model; nothing of it is switched off here). ValueError/TypeError as
+    the core's constructors raise them."""
+    own = Controller.from_parameters(**controller_params)
+    icc = Controller.from_parameters(**{**controller_params, "mode": 0})
+    plant = RBWPlant.from_parameters(**plant_params)
+    r = _test_tone()
+    rms = _error_rms(own, plant, r)
+    plant.reset()
+    return rms, _error_rms(icc, plant, r)
+
+
 def loop_warnings(sc):
     """[message] for each PmpController of the scenario whose loop is unstable on the nominal
     model; [] when it is stable, has no feedback, or its parameters are refused (the FMU says
     why at initialisation)."""
     plants = [f for f in sc.fmus if f.model.model_name in PLANT_MODELS]
     nominal = {k: v for k, v in (_values(plants[0]) if plants else {}).items() if k in NOMINAL}
-    n = int(round(TEST_SECONDS / DT))
-    r = 18.0 - 9.0 * np.cos(2 * np.pi * 23.0 * np.arange(n) * DT)
     out = []
     for f in sc.fmus:
         if f.model.model_name not in CONTROLLER_MODELS:
@@ -48,17 +70,12 @@ def loop_warnings(sc):
         try:
             values = _values(f)  # the scenario's, else the start values; pi_r[i] -> pi_r list
             params = {k: v for k, v in values.items() if k in _ACCEPTED}
-            own = Controller.from_parameters(**params)
-            icc = Controller.from_parameters(**{**params, "mode": 0})
-            plant = RBWPlant.from_parameters(**nominal)
+            if Controller.from_parameters(**params).mode == 0:
+                continue
+            rms, base = loop_figures(params, nominal)
         except (ValueError, TypeError):
             continue
-        if own.mode == 0:
-            continue
-        rms = _error_rms(own, plant, r)
-        plant.reset()
-        base = _error_rms(icc, plant, r)
-        if rms > UNSTABLE_UM and rms > 2 * base:
+        if unstable(rms, base):
             known = [k for k in FEEDBACK if k in values]
             shown = [k for k in known if k in f.parameters] or known  # the scenario's first
             gains = ", ".join(f"{k} = {values[k]:g}" for k in shown)
