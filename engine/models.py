@@ -14,6 +14,10 @@ import numpy as np
 from fmus.pmp_model import Controller, RBWPlant
 from fmus.pmp_model.plant import PLANT_PARAMETERS, noise_samples, plant_measure
 
+from . import coefficients
+
+coefficients.install()  # G's discretisations from the cache folder: no scipy.signal when known
+
 _INDEXED = re.compile(r"^(\w+)\[(\d+)\]$")
 
 

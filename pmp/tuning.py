@@ -21,9 +21,7 @@ import math
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import minimize
 
-from engine.fast import closed_loop
 from fmus.pmp_model import DT, error_figures
 from fmus.pmp_model.files import dumps_toml, read_fmu_tables, write_text_atomic
 
@@ -51,6 +49,7 @@ def tuning_cost(mode, gains, plant_params=None, controller_params=None):
 
 def tracking_rms(mode, gains, plant_params=None, controller_params=None):
     """RMS tracking error of one controller on the tuning reference."""
+    from engine.fast import closed_loop  # why: numba loads only when a tuning runs
     r = tuning_reference()
     plant = {"noise_std": 0.01, "noise_seed": 1, **(plant_params or {})}
     ctrl = {"mode": mode, **(controller_params or {}), **gains}
@@ -70,6 +69,7 @@ def tune(mode, plant_params=None, controller_params=None, max_evaluations=MAX_EV
         return tuning_cost(mode, dict(zip(names, (10.0 ** x).tolist())), plant_params,
                            controller_params)
 
+    from scipy.optimize import minimize  # why: ~0.5 s to import; only a tuning needs it
     res = minimize(cost, x0, method="Nelder-Mead",
                    options={"maxfev": max_evaluations, "xatol": 1e-3, "fatol": 1e-6,
                             "initial_simplex": np.vstack([x0] + [x0 + 0.5 * e for e in np.eye(len(x0))])})

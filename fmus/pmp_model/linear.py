@@ -22,7 +22,6 @@ import functools
 import math
 
 import numpy as np
-from scipy import signal
 
 from ._check import finite, positive
 
@@ -67,13 +66,41 @@ def df2t_rest(b, a, z, x0):
         z[i] = acc
 
 
+def _signal():
+    """scipy.signal, imported at its first use: it takes 1-2 s to import (every `pmp` command
+    and FMU start paid it before any work), and a run whose G is already discretised (the
+    lru_cache below, the fast engine's model cache) needs none of it."""
+    from scipy import signal  # why: lazily, see above
+    return signal
+
+
+_zoh_store = None  # set_zoh_store: a persistent memo of zoh's results, or None (the default)
+
+
+def set_zoh_store(store):
+    """Give zoh a persistent memo: store.get(key) -> (bd, ad) as lists of floats or None, and
+    store.put(key, bd, ad); key = (num, den, dt) as tuples of floats. The fast engine installs one
+    in its cache folder (engine/coefficients.py), so that a run whose G was discretised before
+    needs no scipy.signal; the core itself keeps none (an FMU discretises at its start)."""
+    global _zoh_store
+    _zoh_store = store
+
+
 def zoh(num, den, dt=DT):
     """(b, a): the zero-order-hold discretisation of num(s)/den(s) (scipy.signal.cont2discrete),
     in descending powers of z, not yet normalised to a[0] = 1."""
-    bd, ad, _ = signal.cont2discrete((num, den), dt, method="zoh")
+    store = _zoh_store
+    key = (tuple(float(v) for v in num), tuple(float(v) for v in den), float(dt))
+    hit = store.get(key) if store is not None else None
+    if hit is not None:
+        return np.array(hit[0], dtype=float), np.array(hit[1], dtype=float)
+    bd, ad, _ = _signal().cont2discrete((num, den), dt, method="zoh")
     bd = np.atleast_1d(np.squeeze(bd))
     bd[np.abs(bd) < 1e-300] = 0.0
-    return bd, np.asarray(ad, dtype=float)
+    ad = np.asarray(ad, dtype=float)
+    if store is not None:
+        store.put(key, bd.tolist(), ad.tolist())
+    return bd, ad
 
 
 def second_order_coefficients(fn=FN_DEFAULT, zeta=ZETA_DEFAULT, dt=DT):
@@ -152,7 +179,7 @@ class LinearBlock:
         x = np.asarray(x, dtype=float)
         if self.order == 0:
             return self._b[0] * x
-        y, zf = signal.lfilter(self.b, self.a, x, zi=np.asarray(self.z))
+        y, zf = _signal().lfilter(self.b, self.a, x, zi=np.asarray(self.z))
         self.z[:] = [float(v) for v in zf]
         return y
 
@@ -213,5 +240,5 @@ class LinearBlock:
     def frequency_response(self, f_hz):
         """Complex response at frequencies f_hz (scipy.signal.freqz)."""
         w = 2.0 * math.pi * np.asarray(f_hz, dtype=float) * self.dt
-        _, h = signal.freqz(self.b, self.a, worN=w)
+        _, h = _signal().freqz(self.b, self.a, worN=w)
         return h

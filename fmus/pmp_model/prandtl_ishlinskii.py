@@ -14,7 +14,6 @@ compensation of complex hysteretic nonlinearities"):
 valid while every partial sum w_0 + ... + w_j is positive (the loop is monotone).
 """
 import numpy as np
-from scipy.optimize import nnls
 
 from ._check import finite
 from .bouc_wen import BoucWen
@@ -113,6 +112,7 @@ def fit_weights(v, y, thresholds, skip=0):
     The operators run over the whole input (they need its history); the first `skip` samples
     (the initial transient, first period) are left out of the fit.
     """
+    from scipy.optimize import nnls  # why: scipy.optimize takes ~0.5 s to import; fitting only
     Z = play_operators(v, thresholds)[skip:]
     w, residual = nnls(Z, np.asarray(y, dtype=float)[skip:])
     return w, residual

@@ -80,3 +80,17 @@ def test_the_table_is_two_to_the_k_over_n_and_that_minus_one():
     assert t[elementary._K0].tolist() == [1.0, 0.0]
     np.testing.assert_allclose(t[:, 0], 2.0 ** (k / elementary.N), rtol=2e-16)
     np.testing.assert_allclose(t[:, 1], np.expm1(k * math.log(2.0) / elementary.N), rtol=4e-16)
+
+
+def test_the_table_is_correctly_rounded_as_decimal_powers_give_it():
+    """The products of 2^(1/N) give the table that 60-digit fractional powers give, to the bit."""
+    from decimal import Decimal, localcontext
+    with localcontext() as ctx:
+        ctx.prec = 60
+        octave = [Decimal(2) ** (Decimal(j) / elementary.N) for j in range(elementary.N)]
+        want = []
+        for k in range(-elementary._K0, elementary._K0 + 1):
+            m, j = divmod(k, elementary.N)
+            p = octave[j] * Decimal(2) ** m
+            want += [float(p), float(p - 1)]
+    assert elementary._TABLE.tolist() == want
