@@ -4,9 +4,12 @@ from a loop of FMUs, and read one into the master's `Scenario` (`pmp run loop.ss
 A package written here holds
 - SystemStructure.ssd: one System whose Elements are the FMU components (source
   resources/<file>.fmu), their connectors (inputs, outputs and the bound parameters, typed with
-  ssc:Real/Integer/Boolean), the Connections, ONE system-level ParameterBinding with an inline
-  ssv:ParameterSet whose parameters are named `<component>.<variable>` (SSP 1.0 sec. 5.6: names
-  below a system are dot paths to its elements' connectors), DefaultExperiment (startTime,
+  ssc:Real/Integer/Boolean/String), each component's own ParameterBinding (an inline
+  ssv:ParameterSet named by its connectors: what libcosim reads), the Connections, and ONE
+  system-level ParameterBinding with the same values named `<component>.<variable>` (SSP 1.0
+  sec. 5.6: names below a system are dot paths to its elements' connectors; what fmpy's
+  `set_parameters` expects). Both carry identical values, so the precedence of the higher level
+  (sec. 5.2.3) cannot matter to any reader. DefaultExperiment (startTime,
   stopTime) and an annotation `org.pmp-cosim.experiment` with what SSP 1.0 has no field for:
   the step size and the order (always Jacobi: every component reads the previous step's outputs);
 - resources/*.fmu: the FMUs.
@@ -38,7 +41,7 @@ NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "pmp": "https://pmp-cosim.org/ssp/experiment"}
 ANNOTATION = "org.pmp-cosim.experiment"
 SYSTEM = "loop"
-TYPES = ("Real", "Integer", "Boolean")
+TYPES = ("Real", "Integer", "Boolean", "String")
 
 for _prefix, _uri in NS.items():
     ET.register_namespace(_prefix, _uri)
@@ -83,12 +86,14 @@ def system_structure(sc, components, connections, parameters) -> bytes:
                              type="application/x-fmu-sharedlibrary",
                              source=f"resources/{Path(path).name}")
         _connectors(comp, models[inst], used[inst] | set(parameters.get(inst, {})))
-    cons = ET.SubElement(system, _q("ssd", "Connections"))
+        _parameter_binding(comp, models, {inst: parameters.get(inst, {})}, qualified=False)
+    # the schema wants at least one Connection in Connections (a DAQ alone has none)
+    cons = ET.SubElement(system, _q("ssd", "Connections")) if connections else None
     for src, dst in connections:
         (a, x), (b, y) = src.split(".", 1), dst.split(".", 1)
         ET.SubElement(cons, _q("ssd", "Connection"), startElement=a, startConnector=x,
                       endElement=b, endConnector=y)
-    _parameter_binding(system, models, parameters)
+    _parameter_binding(system, models, parameters, qualified=True)
     ET.SubElement(root, _q("ssd", "DefaultExperiment"), startTime="0.0",
                   stopTime=repr(sc.duration))
     notes = ET.SubElement(root, _q("ssd", "Annotations"))
@@ -98,9 +103,11 @@ def system_structure(sc, components, connections, parameters) -> bytes:
     return ET.tostring(root, encoding="utf-8", xml_declaration=True)
 
 
-def _parameter_binding(system, models, parameters):
-    """The system's ParameterBinding: inline ssv:ParameterSet, `<instance>.<variable>` names.
-    (The schema's element order puts ParameterBindings after Connectors, before Elements.)"""
+def _parameter_binding(element, models, parameters, qualified):
+    """An element's ParameterBinding: an inline ssv:ParameterSet of the given values, named
+    `<instance>.<variable>` on the system (qualified), by the connector alone on a component.
+    (The schema's element order puts ParameterBindings after Connectors (and ElementGeometry),
+    before a system's Elements.)"""
     values = [(inst, var, value) for inst, given in parameters.items()
               for var, value in given.items()
               if models[inst].variables[var].type in TYPES]
@@ -112,9 +119,15 @@ def _parameter_binding(system, models, parameters):
     pset = ET.SubElement(pv, _q("ssv", "ParameterSet"), version="1.0", name="scenario")
     params = ET.SubElement(pset, _q("ssv", "Parameters"))
     for inst, var, value in values:
-        p = ET.SubElement(params, _q("ssv", "Parameter"), name=f"{inst}.{var}")
+        p = ET.SubElement(params, _q("ssv", "Parameter"),
+                          name=f"{inst}.{var}" if qualified else var)
         ET.SubElement(p, _q("ssv", models[inst].variables[var].type), value=_literal(value))
-    system.insert(0, bindings)
+    if qualified:
+        element.insert(0, bindings)
+    else:
+        connectors = element.find(_q("ssd", "Connectors"))
+        element.insert(list(element).index(connectors) + 1 if connectors is not None else 0,
+                       bindings)
 
 
 def write_ssp(out, sc, components, connections, parameters) -> Path:
@@ -175,6 +188,16 @@ def _value(param):
     return text
 
 
+def _bound(bindings, base):
+    """(instance, variable, value) of every inline parameter of `bindings`; a name is
+    base + prefix + the parameter's name, `<instance>.<variable>`."""
+    for binding in bindings:
+        for pset in binding.parameterValues:
+            for p in pset.parameters:
+                inst, _, var = (base + (binding.prefix or "") + p.name).partition(".")
+                yield inst, var, _value(p)
+
+
 def scenario_data(path, ssd, root) -> dict:
     """The scenario table the master's parser takes ({"fmu": [...], "connection": [...]})."""
     system = ssd.system
@@ -183,14 +206,14 @@ def scenario_data(path, ssd, root) -> dict:
         raise ScenarioError(path, "System/Elements", "only FMU components are run (no nested "
                             "systems or signal dictionaries)")
     given = {c.name: {} for c in comps}
-    for binding in system.parameterBindings:
-        for pset in binding.parameterValues:
-            for p in pset.parameters:
-                inst, _, var = ((binding.prefix or "") + p.name).partition(".")
-                if inst not in given:
-                    raise ScenarioError(path, f"ParameterBinding {p.name}", "names no component "
-                                        f"(components: {', '.join(given)})")
-                given[inst][var] = _value(p)
+    for c in comps:  # a component's own bindings name its connectors
+        for _, var, value in _bound(c.parameterBindings, f"{c.name}."):
+            given[c.name][var] = value
+    for inst, var, value in _bound(system.parameterBindings, ""):
+        if inst not in given:
+            raise ScenarioError(path, f"ParameterBinding {inst}.{var}", "names no component "
+                                f"(components: {', '.join(given)})")
+        given[inst][var] = value  # the higher level takes precedence (SSP 1.0 sec. 5.2.3)
     duration, step = _experiment(path, root)
     return {"name": ssd.name or Path(path).stem, "duration": duration, "step_size": step,
             "algorithm": "jacobi",

@@ -78,3 +78,53 @@ def test_not_a_package(tmp_path):
     path.write_text("no zip")
     with pytest.raises(ScenarioError, match="not a readable SSP package"):
         ssp.load(path)
+
+
+def _bindings(params_of):
+    return {p.name: (p.type, p.value) for b in params_of.parameterBindings
+            for pset in b.parameterValues for p in pset.parameters}
+
+
+def test_each_component_carries_the_same_values_by_connector_name(loop, tmp_path):
+    """libcosim reads a component's own ParameterBinding and not the system's dotted names
+    (docs/export.md): both are written, with the same values."""
+    path = write(loop, tmp_path / "held.ssp")
+    ssd = read_ssd(str(path), validate=True)
+    system = _bindings(ssd.system)
+    for comp in ssd.system.elements:
+        own = _bindings(comp)
+        assert own and own == {k.split(".", 1)[1]: v for k, v in system.items()
+                               if k.startswith(comp.name + ".")}
+    assert _bindings(ssd.system.elements[0])["mode"] == ("Integer", "2")
+
+
+def test_a_component_binding_alone_reads_back_and_the_system_level_wins(loop, tmp_path):
+    path = write(loop, tmp_path / "held.ssp")
+    drop_system = lambda s: s[:s.index("<ssd:ParameterBindings>")] + s[s.index("<ssd:Elements>"):]
+    _rewrite_ssd(path, drop_system)
+    assert ssp.load(path).fmu("controller").parameters["mode"] == 2
+    path = write(loop, tmp_path / "both.ssp")
+    _rewrite_ssd(path, lambda s: s.replace('name="controller.mode"><ssv:Integer value="2"',
+                                           'name="controller.mode"><ssv:Integer value="1"'))
+    assert ssp.load(path).fmu("controller").parameters["mode"] == 1
+
+
+
+def test_every_parameter_type_is_exported_strings_too(fmus, tmp_path):
+    """Real, Integer, Boolean and String values (PmpDaq's `file` is a String) on the component
+    and on the system, read back with their types."""
+    path = tmp_path / "probe.toml"
+    path.write_text(f'name = "probe"\nduration = 0.001\n[[fmu]]\nname = "probe"\n'
+                    f'path = "{fmus["cosim_fx_probe"]}"\n[fmu.parameters]\nthreshold = 0.25\n'
+                    'offset = 3\nenabled = false\nlabel = "run 7"\n')
+    sc = Scenario.load(path)
+    out = write(sc, tmp_path / "probe.ssp")
+    ssd = read_ssd(str(out), validate=True)
+    assert _bindings(ssd.system.elements[0]) == {
+        "threshold": ("Real", "0.25"), "offset": ("Integer", "3"),
+        "enabled": ("Boolean", "false"), "label": ("String", "run 7")}
+    assert _bindings(ssd.system)["probe.label"] == ("String", "run 7")
+    kinds = {c.name: c.kind for c in ssd.system.elements[0].connectors}
+    assert kinds["label"] == "parameter"
+    assert ssp.load(out).fmu("probe").parameters == {"threshold": 0.25, "offset": 3,
+                                                      "enabled": False, "label": "run 7"}
