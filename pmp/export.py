@@ -1,4 +1,5 @@
-"""`pmp export SCENARIO -o Loop.fmu | loop.ssp`: a scenario's closed loop for other FMI tools.
+"""`pmp export SCENARIO -o Loop.fmu | loop.ssp | DIR/OspSystemStructure.xml`: a scenario's closed
+loop for other FMI tools.
 
 The loop is the scenario's FMUs, connections and parameter values plus its reference as a small
 FMU of its own (PmpReference, `pmp.reference_source`, built with pythonfmu from the master's
@@ -8,8 +9,10 @@ samples), so neither export needs an input file:
   Rust binary: no master of ours in C). Every component is stepped with the scenario's step at
   the container's own time, then every connection is copied: Jacobi order (docs/export.md).
 - `.ssp`: an SSP 1.0 package (SystemStructure.ssd, resources/*.fmu) written by `cosim.ssp`.
+- `OspSystemStructure.xml`: the OSP system structure libcosim reads natively (`cosim.osp`), with
+  the FMUs copied beside it.
 
-Both equal `pmp run` of the scenario with algorithm = "jacobi" (tests/pmp/test_export.py).
+All three equal `pmp run` of the scenario with algorithm = "jacobi" (tests/pmp/test_export.py).
 """
 from __future__ import annotations
 
@@ -28,7 +31,7 @@ from fmpy.container_fmu.config import Component, Configuration, Connection
 from fmpy.model_description import (CoSimulation, DefaultExperiment, ModelDescription,
                                     ModelVariable, Unit, Unknown)
 
-from cosim import ssp
+from cosim import osp, ssp
 from cosim.plan import Plan
 from cosim.scenario import Scenario, default_build_dir
 from fmus import pythonfmu_patch
@@ -37,7 +40,7 @@ from fmus.pmp_model.files import atomic_open, check_output_file
 
 REFERENCE_INSTANCE = "reference_source"  # "reference" is reserved for the master's own signal
 REFERENCE_SCRIPT = Path(__file__).with_name("reference_source.py")
-SUFFIXES = (".fmu", ".ssp")
+SUFFIXES = (".fmu", ".ssp")  # and osp.FILENAME, by its name
 CONTAINER_TYPES = {"Real": "Float64", "Integer": "Int32"}
 
 
@@ -110,7 +113,7 @@ def _container_variables(loop: Loop, models):
         given = loop.parameters.get(inst, {})
         for v in md.modelVariables:
             name = f"{inst}.{v.name}"
-            if v.type not in ("Real", "Integer", "Boolean") or name in driven:
+            if v.type not in ("Real", "Integer", "Boolean", "String") or name in driven:
                 continue
             if v.causality in ("parameter", "input"):
                 start = given.get(v.name, v.start)
@@ -190,17 +193,32 @@ def _zip_folder(folder: Path, out: Path):
 
 # --- the command ----------------------------------------------------------------------------------
 def check_out(out) -> Path:
-    """-o: a writable .fmu or .ssp file (ValueError, one line); pmp/cli.py checks it before
-    building any FMU."""
+    """-o: a writable .fmu or .ssp file, or a file named OspSystemStructure.xml (ValueError, one
+    line); pmp/cli.py checks it before building any FMU."""
     out = Path(out)
-    if out.suffix.lower() not in SUFFIXES:
-        raise ValueError(f"{out}: -o must end in .fmu (one container FMU) or .ssp (SSP 1.0)")
+    if out.suffix.lower() not in SUFFIXES and out.name != osp.FILENAME:
+        raise ValueError(f"{out}: -o must end in .fmu (one container FMU) or .ssp (SSP 1.0), or "
+                         f"be DIR/{osp.FILENAME} (the OSP system structure, FMUs beside it)")
     return check_output_file(out)
 
 
+def write_osp(loop: Loop, out: Path) -> Path:
+    """OspSystemStructure.xml with the loop's FMUs copied beside it; each file is written beside
+    its place and renamed (atomic_open), the XML last, so it never names an FMU not yet there."""
+    for path in dict.fromkeys(Path(p) for p in loop.components.values()):
+        with atomic_open(out.parent / path.name, "wb") as f, open(path, "rb") as src:
+            shutil.copyfileobj(src, f)
+    xml = osp.system_structure(loop.scenario, loop.components, loop.connections,
+                               loop.parameters)
+    with atomic_open(out, "wb") as f:
+        f.write(xml)
+    return out
+
+
 def export(scenario_path, out, build_dir=None, duration=None) -> Path:
-    """Export a scenario file to `out` (.fmu: container; .ssp: SSP 1.0 package); `duration`
-    (s) replaces the scenario's (the reference is sampled for exactly that run)."""
+    """Export a scenario file to `out` (.fmu: container; .ssp: SSP 1.0 package;
+    OspSystemStructure.xml: the OSP system structure, FMUs beside it); `duration` (s) replaces
+    the scenario's (the reference is sampled for exactly that run)."""
     out = check_out(out)
     # `pmp export` builds the project FMUs the scenario names first (pmp/cli.py's _with_fmus)
     sc = Scenario.load(scenario_path, build_dir=default_build_dir(build_dir))
@@ -209,10 +227,16 @@ def export(scenario_path, out, build_dir=None, duration=None) -> Path:
     with tempfile.TemporaryDirectory(prefix="pmp_export_") as tmp:
         loop = loop_of(sc, Path(tmp))
         out.parent.mkdir(parents=True, exist_ok=True)  # check_output_file accepts a new folder
-        if out.suffix.lower() == ".fmu":
-            return write_container(loop, out, out.stem)
-        return ssp.write_ssp(out, loop.scenario, loop.components, loop.connections,
-                             loop.parameters)
+        return write(loop, out)
+
+
+def write(loop: Loop, out: Path) -> Path:
+    """The loop in the format `out` names (check_out has accepted it)."""
+    if out.name == osp.FILENAME:
+        return write_osp(loop, out)
+    if out.suffix.lower() == ".fmu":
+        return write_container(loop, out, out.stem)
+    return ssp.write_ssp(out, loop.scenario, loop.components, loop.connections, loop.parameters)
 
 
 def _export(args):
@@ -223,13 +247,16 @@ def _export(args):
 
 def add_export_parser(subparsers):
     p = subparsers.add_parser(
-        "export", help="a scenario's closed loop as one FMU (.fmu) or an SSP package (.ssp)",
+        "export", help="a scenario's closed loop as one FMU (.fmu), an SSP package (.ssp) or "
+                       "an OSP system structure (OspSystemStructure.xml)",
         description="Pack a scenario (its FMUs, connections, parameter values and reference) "
-                    "into one FMI 2.0 co-simulation FMU (fmpy's container) or an SSP 1.0 "
-                    "package; both run the loop in Jacobi order (docs/export.md).")
+                    "into one FMI 2.0 co-simulation FMU (fmpy's container), an SSP 1.0 "
+                    "package, or libcosim's OSP system structure with the FMUs beside it; all "
+                    "run the loop in Jacobi order (docs/export.md).")
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (TOML)")
     p.add_argument("-o", "--out", metavar="FILE", required=True,
-                   help="file to write: Loop.fmu (container FMU) or loop.ssp (SSP 1.0)")
+                   help="file to write: Loop.fmu (container FMU), loop.ssp (SSP 1.0) or "
+                        "DIR/OspSystemStructure.xml (OSP, the FMUs written into DIR)")
     p.add_argument("--duration", metavar="S", type=float, default=None,
                    help="run length in seconds (default: the scenario's); the reference FMU "
                         "holds its last sample beyond it")

@@ -155,3 +155,31 @@ def test_info_on_the_exported_loop(exported, scenario, capsys):
     mu = next(line.split() for line in out.splitlines() if line.startswith("controller.mu "))
     assert float(mu[4]) == pytest.approx(scenario.fmu("controller").parameters["mu"], rel=1e-9)
     assert "(ibw_mrac)" not in out  # mu is given: the scenario's mode has feedback
+
+
+def test_osp_system_structure_with_the_fmus_beside_it(fmu_dir, tmp_path, capsys):
+    """`-o DIR/OspSystemStructure.xml`: libcosim's own format; the FMUs are written into DIR
+    (run in libcosim: tests/pmp/test_export_libcosim.py). Another .xml name is refused."""
+    out = tmp_path / "osp" / "OspSystemStructure.xml"
+    assert main(["export", SCENARIO, "-o", str(out), "--duration", "0.002",
+                 "--build-dir", str(fmu_dir)]) == 0
+    assert sorted(p.name for p in out.parent.iterdir()) == [
+        "OspSystemStructure.xml", "PmpController.fmu", "PmpPlant.fmu", "PmpReference.fmu"]
+    ns = {"o": "http://opensimulationplatform.com/MSMI/OSPSystemStructure"}
+    from xml.etree import ElementTree as ET
+    root = ET.parse(out).getroot()
+    assert root.get("version") == "0.1" and root.find("o:BaseStepSize", ns).text == "0.0001"
+    assert float(root.find("o:EndTime", ns).text) == 0.002
+    sims = {s.get("name"): s.get("source") for s in root.iterfind("o:Simulators/o:Simulator", ns)}
+    assert sims == {REFERENCE_INSTANCE: "PmpReference.fmu", "controller": "PmpController.fmu",
+                    "plant": "PmpPlant.fmu"}
+    mode = root.find("o:Simulators/o:Simulator[@name='controller']/o:InitialValues/"
+                     "o:InitialValue[@variable='mode']/o:Integer", ns)
+    assert mode.get("value") == "3"
+    ends = [[(v.get("simulator"), v.get("name")) for v in c]
+            for c in root.iterfind("o:Connections/o:VariableConnection", ns)]
+    assert [("plant", "y"), ("controller", "y")] in ends and len(ends) == 4
+    capsys.readouterr()
+    assert main(["export", SCENARIO, "-o", str(tmp_path / "system.xml"),
+                 "--build-dir", str(fmu_dir)]) == 2
+    assert "OspSystemStructure.xml" in capsys.readouterr().err

@@ -1,0 +1,131 @@
+"""The exported loop in DNV's libcosim (libcosimpy): loop.ssp, OspSystemStructure.xml and Loop.fmu
+of each topology (tracking in all six controller modes, the DAQ identification form, a robustness
+scenario with parameters set), each against `pmp run` of the same scenario in Jacobi order on
+every row: plant.y (a state output) on the same row and exactly, every other output on its
+documented row (docs/export.md, "libcosim"). 0.02 s of each scenario: 200 steps."""
+import numpy as np
+import pytest
+
+from cosim import Scenario, run
+from fmus.pmp_model.recording import write_csv
+from pmp.export import jacobi, loop_of, write
+
+from . import libcosim_host as lc
+
+DURATION = 0.02
+MODES = ("icc", "ibw_pid", "ipi_pid", "ibw_mrac", "rdi_pid", "rdi_mrac")
+FORMATS = ("loop.ssp", "OspSystemStructure.xml", "Loop.fmu")
+# Loop.fmu: fmpy's container copies its connections at fmi2ExitInitializationMode BEFORE the
+# components leave initialisation, so the controller's first step reads the plant's y as it is in
+# initialisation mode (0), not y[0] (its first noise sample after initialisation) as the master
+# and the SSP/OSP hosts give it: e in the first row, and everything a PID's kp*e reaches after
+DAQ = '''name = "daq_libcosim"
+duration = {duration}
+[[fmu]]
+name = "daq"
+path = "{fmu}"
+[fmu.parameters]
+file = "{data}"
+'''
+
+
+def _export(sc, folder):
+    """The loop of `sc` in each format into `folder` (one reference FMU for all three)."""
+    loop = loop_of(sc, folder)
+    paths = {}
+    for name in FORMATS:
+        out = folder / ("osp" if name.endswith(".xml") else "") / name
+        out.parent.mkdir(exist_ok=True)
+        paths[name] = write(loop, out)
+    return paths
+
+
+def _case(sc, tmp):
+    return sc, run(jacobi(sc)), _export(sc, tmp)
+
+
+@pytest.fixture(scope="module", params=MODES)
+def tracking(request, fmu_dir, tmp_path_factory):
+    sc = Scenario.load(f"scenarios/tracking/sine_100hz_{request.param}.toml",
+                       build_dir=fmu_dir).with_duration(DURATION)
+    return _case(sc, tmp_path_factory.mktemp(request.param))
+
+
+@pytest.fixture(scope="module")
+def robustness(fmu_dir, tmp_path_factory):
+    """Gain drift with its parameters set: d rises 10 % over 20 ms, a 0.3 um step disturbance."""
+    sc = Scenario.load("scenarios/robustness/drift_ibw_pid.toml", build_dir=fmu_dir)
+    sc = sc.with_duration(DURATION).with_parameters(
+        {"plant.gain_drift_time": DURATION, "plant.disturbance": 0.3,
+         "plant.disturbance_time": 0.01})
+    return _case(sc, tmp_path_factory.mktemp("robustness"))
+
+
+@pytest.fixture(scope="module")
+def daq(fmu_dir, tmp_path_factory):
+    """PmpDaq streaming a recording: its `file` is a String parameter in every format."""
+    tmp = tmp_path_factory.mktemp("daq")
+    t = np.arange(400) * 1e-4
+    write_csv(tmp / "rec.csv", t, 18 + 18 * np.sin(2 * np.pi * 50 * t), 20 * np.cos(t * 300))
+    path = tmp / "daq.toml"
+    path.write_text(DAQ.format(duration=DURATION, fmu=fmu_dir / "PmpDaq.fmu",
+                               data=tmp / "rec.csv"))
+    return _case(Scenario.load(path), tmp)
+
+
+def _host(case, fmt):
+    sc, res, paths = case
+    return lc.differences(lc.run(paths[fmt], sc.n_steps, sc.step_size), res, sc)
+
+
+@pytest.mark.parametrize("fmt", FORMATS[:2])
+def test_tracking_ssp_and_osp_equal_pmp_run_on_every_row(tracking, fmt):
+    diff = _host(tracking, fmt)
+    assert {"plant.y", "plant.w", "controller.u", "controller.e", "reference_source.r"} <= set(diff)
+    assert diff == {k: 0.0 for k in diff}
+
+
+def _loop_fmu(case):
+    """Loop.fmu against pmp run: the container's first step saw y = 0 (the note above), so e's
+    first row is r[0] - 0; {signal: difference} of the rest."""
+    sc, res, paths = case
+    host = lc.run(paths["Loop.fmu"], sc.n_steps, sc.step_size)
+    assert host["controller.e"][0] == res.signals["r"][0]
+    assert res.signals["controller.e"][0] == res.signals["r"][0] - res.signals["plant.y"][0] != 0
+    diff = lc.differences(host, res, sc)
+    assert diff.pop("controller.e") > 0
+    return sc, diff
+
+
+def _pid(sc):
+    return sc.fmu("controller").parameters["mode"] in (1, 2, 4)
+
+
+def test_tracking_loop_fmu_equals_pmp_run_but_for_the_containers_first_step(tracking):
+    sc, diff = _loop_fmu(tracking)
+    if _pid(sc):  # kp*e[0] moved u[0], and the plant follows: noise-level (10 nm noise_std)
+        assert 0 < diff["plant.y"] < 10 * sc.fmu("plant").parameters["noise_std"]
+    else:  # icc and MRAC: u[0] does not use e[0] (MRAC adapts from the next step on)
+        assert diff == {k: 0.0 for k in diff}
+
+
+@pytest.mark.parametrize("fmt", FORMATS[:2])
+def test_robustness_with_parameters_set_equals_pmp_run(robustness, fmt):
+    sc, res, _ = robustness
+    assert np.ptp(res.signals["plant.y"]) > 1.0
+    diff = _host(robustness, fmt)
+    assert diff == {k: 0.0 for k in diff}
+
+
+def test_robustness_loop_fmu_differs_by_the_containers_first_step(robustness):
+    sc, diff = _loop_fmu(robustness)
+    assert _pid(sc) and 0 < diff["plant.y"] < 10 * sc.fmu("plant").parameters["noise_std"]
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_the_daq_form_streams_its_file_in_every_format(daq, fmt):
+    sc, res, _ = daq
+    diff = _host(daq, fmt)
+    assert {"daq.u", "daq.y", "daq.t_data"} <= set(diff)
+    assert diff == {k: 0.0 for k in diff}
+    assert np.ptp(res.signals["daq.u"]) > 30  # the recording, not the FMU's zeros
