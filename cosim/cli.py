@@ -6,7 +6,8 @@ Used by `pmp` (pmp/cli.py: add_run_parser / add_check_parser on its subparsers) 
     python -m cosim.cli check scenarios --junit report.xml --workers 2
 
 Exit status: 0 done; 1 an FMU failed mid-run or a bound was missed; 2 bad input (scenario, output
-folder, a parameter an FMU rejects at initialisation: nothing was run or written); 130 / 143
+folder, a parameter an FMU rejects at initialisation: nothing was run or written); 74 a file
+could not be written during the work (a full disk, a file-size limit: files.WriteError); 130 / 143
 stopped by SIGINT / SIGTERM (the samples so far written, marked incomplete; check: no report).
 """
 from __future__ import annotations
@@ -17,7 +18,7 @@ import logging
 import sys
 import tomllib
 
-from fmus.pmp_model.files import check_output_file
+from fmus.pmp_model.files import WriteError, check_output_file
 
 from . import ssp
 from .check import check
@@ -157,6 +158,9 @@ def handle_run(args) -> int:
     except FMUError as e:
         print(f"{args.prog}: error: {e}", file=sys.stderr)
         return 2 if e.result is None else 1  # rejected before the first step: bad input
+    except WriteError as e:  # the run was done, its files could not be written
+        print(f"{args.prog}: error: {e}", file=sys.stderr)
+        return e.exit_code
     except KeyboardInterrupt as e:
         print(f"{'stopped' if getattr(e, 'signum', 2) != 2 else 'interrupted'}: {e}",
               file=sys.stderr)

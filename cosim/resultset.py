@@ -32,12 +32,13 @@ from pathlib import Path
 
 import numpy as np
 
-from fmus.pmp_model.files import atomic_open, check_output_dir, write_text_atomic
+from fmus.pmp_model.files import StagedFiles, WriteError, check_output_dir, write_text_atomic
 
 from .errors import FMUError
 
 FORMATS = ("csv", "mat")
 INCOMPLETE = ".incomplete"
+UNSAVED = ".unsaved"  # the samples of a run whose set could not be written (a full disk)
 
 
 class OutputError(ValueError):
@@ -56,7 +57,7 @@ def check_out_dir(out_dir, stem=None, formats=FORMATS) -> Path:
     """Before a run: the output folder is, or can be made as, a writable folder, and no file of
     the set `stem` is a folder (fmus.pmp_model.files.check_output_dir); then the folder is made.
     Raises OutputError."""
-    names = [f"{stem}{tag}.{ext}" for tag in ("", INCOMPLETE) for ext in (*formats, "json")] \
+    names = [f"{stem}{tag}.{ext}" for tag in ("", INCOMPLETE, UNSAVED) for ext in (*formats, "json")] \
         if stem is not None else ()
     try:
         p = check_output_dir(out_dir, names)
@@ -148,7 +149,8 @@ def run_into_set(run, name, out_dir, formats=FORMATS):
 
 def remove_stale(out_dir, stem):
     """Temp files of earlier, killed writers of this set (atomic_open's `.<file>.<8>.tmp`)."""
-    pattern = re.compile(rf"^\.{re.escape(stem)}(\.incomplete)?\.(csv|mat|json)\.[^.]+\.tmp$")
+    pattern = re.compile(rf"^\.{re.escape(stem)}(\.incomplete|\.unsaved)?\.(csv|mat|json)\.[^.]+"
+                         r"\.tmp$")
     removed = []
     for f in Path(out_dir).iterdir():
         if pattern.match(f.name):
@@ -172,37 +174,131 @@ def write_set(result, out_dir, formats=FORMATS, name=None, lock=True):
 
 
 def _write_set(result, out_dir, formats, stem):
+    """Stage every file of the set (files.StagedFiles), then switch: the data files, the
+    manifest last. A file that cannot be written (refused before its first byte by
+    write_problems, or failing midway: a full disk, `ulimit -f`) leaves the earlier set as it
+    was; the files that were written become the set `<stem>.unsaved.*` and WriteError names
+    both."""
     tag = "" if result.complete else INCOMPLETE
-    manifest = out_dir / f"{stem}{tag}.json"
-    manifest.unlink(missing_ok=True)  # while the data files change, the set has no manifest
-    paths, files = {}, {}
+    names = {fmt: f"{stem}{tag}.{fmt}" for fmt in FORMATS if fmt in formats}
+    manifest = f"{stem}{tag}.json"
+    failed = write_problems(result, out_dir, names)
+    files = {}
+    with StagedFiles(out_dir) as st:
+        # the .mat is written beside the CSV, on a thread of its own: both spend their time
+        # outside the GIL (pyarrow's formatting, file writes, hashing), so the set costs about
+        # the CSV alone
+        with ThreadPoolExecutor(1) as pool:
+            mat = (pool.submit(_write_file, "mat", result, st, names["mat"])
+                   if "mat" in names and "mat" not in failed else None)
+            if "csv" in names and "csv" not in failed:
+                try:
+                    files["csv"] = _write_file("csv", result, st, names["csv"])
+                except (OSError, ValueError) as e:
+                    failed["csv"] = _why(out_dir / names["csv"], e)
+            try:
+                if mat is not None:
+                    files["mat"] = mat.result()
+            except (OSError, ValueError) as e:
+                failed["mat"] = _why(out_dir / names["mat"], e)
+        meta = dict(result.metadata, files=files)
+        if not failed:
+            try:
+                with st.open(manifest, "w", encoding="utf-8") as f:
+                    f.write(json.dumps(jsonable(meta), indent=1))
+            except (OSError, ValueError) as e:
+                failed["json"] = _why(out_dir / manifest, e)
+        if failed:
+            raise WriteError(_unsaved(st, result, files, stem, tag, failed, out_dir))
+        st.commit([*names.values(), manifest])  # the manifest last: the switch
+    paths = {fmt: out_dir / names[fmt] for fmt in names}
+    paths["json"] = out_dir / manifest
     for fmt in FORMATS:
-        paths[fmt] = out_dir / f"{stem}{tag}.{fmt}"
-        if fmt not in formats:
-            paths.pop(fmt).unlink(missing_ok=True)  # an older run's file would pass for this run's
-    # the .mat is written beside the CSV, on a thread of its own: both spend their time outside
-    # the GIL (pyarrow's formatting, file writes, hashing), so the set costs about the CSV alone
-    with ThreadPoolExecutor(1) as pool:
-        mat = pool.submit(_write_file, "mat", result, paths["mat"]) if "mat" in paths else None
-        if "csv" in paths:
-            files["csv"] = _write_file("csv", result, paths["csv"])
-        if mat is not None:
-            files["mat"] = mat.result()
-    meta = dict(result.metadata, files=files)
-    write_text_atomic(manifest, json.dumps(jsonable(meta), indent=1))
-    paths["json"] = manifest
-    if result.complete:  # a finished run supersedes an earlier interrupted one
-        for ext in ("json", *FORMATS):
-            (out_dir / f"{stem}{INCOMPLETE}.{ext}").unlink(missing_ok=True)
+        if fmt not in formats:  # an older run's file would pass for this run's
+            (out_dir / f"{stem}{tag}.{fmt}").unlink(missing_ok=True)
+    if result.complete:  # a finished run supersedes an earlier interrupted or unsaved one
+        for t, ext in itertools.product((INCOMPLETE, UNSAVED), ("json", *FORMATS)):
+            (out_dir / f"{stem}{t}.{ext}").unlink(missing_ok=True)
     return paths
 
 
-def _write_file(fmt, result, path):
-    """One data file of the set, atomically; returns its manifest entry (name, bytes, sha256)."""
-    with atomic_open(path, fsync=False) as f:  # read_set checks every file's digest
+def _why(path, e):
+    return f"{path}: {e.strerror}" if isinstance(e, OSError) and e.strerror else f"{path}: {e}"
+
+
+def _unsaved(st, result, files, stem, tag, failed, out_dir):
+    """After a failed write: the data files written (complete temps) become `<stem>.unsaved.*`
+    with a manifest of their own (complete = false), so that the samples stay loadable; the
+    earlier set is untouched. Returns the error's text."""
+    first = next(iter(failed.values()))
+    earlier = out_dir / f"{stem}{tag}.json"
+    text = "; ".join(failed.values()) + "; " + (
+        f"the earlier set {earlier} is kept as it was; " if earlier.exists() else "")
+    kept = {fmt: e for fmt, e in files.items() if e["name"] in st.temps}
+    if not kept:
+        return text + "the new samples could not be kept (no file of the set was written)"
+    renamed = {f"{stem}{tag}.{fmt}": f"{stem}{UNSAVED}.{fmt}" for fmt in kept}
+    entries = {fmt: dict(e, name=renamed[e["name"]]) for fmt, e in kept.items()}
+    meta = dict(result.metadata, files=entries, complete=False,
+                stopped=f"write failed: {first}")
+    try:
+        st.commit(list(renamed), rename=renamed)
+        write_text_atomic(out_dir / f"{stem}{UNSAVED}.json", json.dumps(jsonable(meta), indent=1))
+    except (OSError, ValueError) as e:
+        return text + f"the new samples could not be kept either ({_why(out_dir, e)})"
+    return text + (f"the new samples are in {out_dir / f'{stem}{UNSAVED}.json'} "
+                   f"({', '.join(kept)}; marked incomplete)")
+
+
+MAT_NAME_MAX = 63  # scipy.io.savemat's longest field name (long_field_names=True), MATLAB's limit
+
+
+def write_problems(result, out_dir, names):
+    """{format: why} for each file that would be refused, found before its first byte: a .mat
+    field name beyond 63 characters, a file that cannot fit the file-size limit (`ulimit -f`),
+    a set that cannot fit the free space (each size a lower bound, so nothing that would fit is
+    refused)."""
+    import resource  # why here: POSIX only, and only for this check
+    out = {}
+    if "mat" in names:
+        long = [k for k in _field_names(_mat_dict(result)) if len(k) > MAT_NAME_MAX]
+        if long:
+            out["mat"] = (f"{out_dir / names['mat']}: .mat field name {long[0]!r} has "
+                          f"{len(long[0])} characters (MATLAB takes at most {MAT_NAME_MAX}; "
+                          "shorten the FMU instance or variable name, or write --format csv)")
+    cols = len(result.names) + 1
+    least = {"csv": 2 * result.n * cols, "mat": 8 * result.n * (2 * cols - 1)}
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    for fmt, name in names.items():
+        if fmt not in out and limit != resource.RLIM_INFINITY and least[fmt] > limit:
+            out[fmt] = (f"{out_dir / name}: needs at least {least[fmt]} bytes, more than the "
+                        f"file-size limit of {limit} bytes (ulimit -f)")
+    try:
+        vfs = os.statvfs(out_dir)
+        free = vfs.f_bavail * vfs.f_frsize
+    except OSError:
+        free = None
+    need = sum(least[f] for f in names)
+    if free is not None and need > free:
+        for fmt, name in names.items():
+            out.setdefault(fmt, f"{out_dir / name}: the set needs at least {need >> 20} MiB, "
+                           f"{free >> 20} MiB are free there")
+    return out
+
+
+def _field_names(x):
+    if isinstance(x, dict):
+        for k, v in x.items():
+            yield k
+            yield from _field_names(v)
+
+
+def _write_file(fmt, result, st, name):
+    """One data file of the set, staged; returns its manifest entry (name, bytes, sha256)."""
+    with st.open(name) as f:  # read_set checks every file's digest
         out = _Digesting(f) if fmt == "csv" else f  # savemat seeks back: .mat is read again
         (_write_csv if fmt == "csv" else _write_mat)(result, out)
-    return {"name": path.name, **(out.digest() if fmt == "csv" else _digest(path))}
+    return {"name": name, **(out.digest() if fmt == "csv" else _digest(st.path(name)))}
 
 
 class _Digesting:
@@ -265,6 +361,12 @@ def _write_csv(result, f):
 
 def _write_mat(result, f):
     from scipy.io import savemat  # why here: scipy.io is only needed for .mat output
+    # uncompressed: the buffer as it is (compression cost more than the simulation)
+    savemat(f, _mat_dict(result), long_field_names=True, do_compression=False)
+
+
+def _mat_dict(result):
+    """What the .mat holds (the arrays are views, not copies)."""
     signals = {}
     for name, col in result.signals.items():
         parts = [_mat_name(p) for p in name.split(".", 1)]
@@ -274,13 +376,11 @@ def _write_mat(result, f):
             signals.setdefault(parts[0], {})[parts[1]] = col
     meta = _mat_value(jsonable({k: v for k, v in result.metadata.items()
                                 if k != "scenario_text"}))
-    # uncompressed: the buffer as it is (compression cost more than the simulation)
-    savemat(f, {"t": result.t.reshape(-1, 1), "data": result.data,
-                "names": np.array(result.names, dtype=object).reshape(-1, 1),
-                "signals": signals, "metadata": meta,
-                "scenario": result.metadata.get("scenario_text", ""),
-                "complete": bool(result.complete)},
-            long_field_names=True, do_compression=False)
+    return {"t": result.t.reshape(-1, 1), "data": result.data,
+            "names": np.array(result.names, dtype=object).reshape(-1, 1),
+            "signals": signals, "metadata": meta,
+            "scenario": result.metadata.get("scenario_text", ""),
+            "complete": bool(result.complete)}
 
 
 # --- reading --------------------------------------------------------------------------------------

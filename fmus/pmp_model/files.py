@@ -8,6 +8,7 @@ Stdlib and numpy only, like the rest of the model core, so that every floor abov
 import contextlib
 import json
 import os
+import stat
 import tempfile
 import tomllib
 from pathlib import Path
@@ -30,6 +31,26 @@ def umask():
     return mask
 
 
+class WriteError(Exception):
+    """A file that could not be written during the work (a full disk, a file-size limit, a
+    refusal found before its first byte): one line naming the file. Its own exit status, not 2
+    (bad input: nothing was run)."""
+    exit_code = 74  # EX_IOERR of sysexits.h
+
+
+SPECIAL = {stat.S_IFIFO: "a FIFO", stat.S_IFCHR: "a character device",
+           stat.S_IFBLK: "a block device", stat.S_IFSOCK: "a socket"}
+
+
+def special_kind(path):
+    """'a FIFO', 'a character device', ... for a path (followed through links) that exists and
+    is neither a regular file nor a folder; None otherwise."""
+    try:
+        return SPECIAL.get(stat.S_IFMT(os.stat(path).st_mode))
+    except OSError:
+        return None
+
+
 @contextlib.contextmanager
 def atomic_open(path, mode="wb", encoding=None, newline=None, fsync=True):
     """Open a temp file beside `path` for writing; on a clean exit it is fsync'ed and renamed over
@@ -37,10 +58,21 @@ def atomic_open(path, mode="wb", encoding=None, newline=None, fsync=True):
     it (0o666 & ~umask), not mkstemp's 0600. fsync=False skips the fsync (a reader that checks a
     digest, as cosim's result sets do, catches a file that a power loss left short).
 
+    A `path` that is a FIFO or a character device (`-o /dev/null`, `-o >(gzip)`) is written
+    through, never renamed over; a block device or a socket is refused (ValueError).
+
         with atomic_open("params.toml", "w", encoding="utf-8") as fh:
             fh.write(text)
     """
     path = Path(path)
+    kind = special_kind(path)
+    if kind in ("a FIFO", "a character device"):
+        with open(path, mode.replace("x", "w"), encoding=encoding, newline=newline) as f:
+            yield f
+        return
+    if kind is not None:
+        raise ValueError(f"{path}: is {kind}; a regular file (or a FIFO, /dev/null) is expected")
+    # mkstemp: O_CREAT | O_EXCL, so a link planted under the temp name is never followed
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, mode, encoding=encoding, newline=newline) as f:
@@ -54,6 +86,70 @@ def atomic_open(path, mode="wb", encoding=None, newline=None, fsync=True):
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+class StagedFiles:
+    """Files of one folder that replace their earlier versions together: each is written under a
+    temp name (`.<name>.<random>.tmp`, O_EXCL), and only when every one is complete does
+    commit() rename them into place, in the order given (a manifest last). Until then the
+    earlier files are untouched; on an exception (a full disk, a refusal) the temps go.
+
+        with StagedFiles(folder) as st:
+            with st.open("runs.csv", "w") as f: ...
+            st.commit(["runs.csv", "summary.json"])
+    """
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+        self.temps = {}  # name -> temp path, complete
+
+    @contextlib.contextmanager
+    def open(self, name, mode="wb", encoding=None, newline=None):
+        target = self.folder / name
+        kind = special_kind(target)
+        if kind is not None:  # renamed over, it would be lost; written through, no set
+            raise ValueError(f"{target}: is {kind}, not a regular file; remove it or choose "
+                             "another output folder")
+        fd, tmp = tempfile.mkstemp(dir=self.folder, prefix=f".{name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, mode, encoding=encoding, newline=newline) as f:
+                yield f
+                f.flush()
+                os.fchmod(f.fileno(), 0o666 & ~umask())
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+        self.temps[name] = Path(tmp)
+
+    def path(self, name):
+        """Where the complete temp of `name` is now (to read it back, e.g. for a digest)."""
+        return self.temps[name]
+
+    def commit(self, order=None, rename=None):
+        """Rename every temp into place (`order` first, in that order; `rename` maps a name to
+        another final name); returns {name: final path}."""
+        rename = rename or {}
+        names = [*(order or ()), *(n for n in self.temps if n not in (order or ()))]
+        done = {}
+        for name in names:
+            if name in self.temps:
+                final = self.folder / rename.get(name, name)
+                os.replace(self.temps.pop(name), final)
+                done[name] = final
+        return done
+
+    def abort(self):
+        for tmp in self.temps.values():
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        self.temps.clear()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.abort()  # what commit() did not rename
 
 
 def write_text_atomic(path, text, encoding="utf-8"):
@@ -146,6 +242,10 @@ def check_output_dir(path, names=()):
     for name in names:
         if (p / name).is_dir():
             raise ValueError(f"{p / name}: is a folder; the result file {name} is written there")
+        kind = special_kind(p / name)
+        if kind is not None:  # a set's file is renamed into place: never over a device or FIFO
+            raise ValueError(f"{p / name}: is {kind}, not a regular file; the result file "
+                             f"{name} is written there (remove it or choose another folder)")
     return p
 
 
@@ -155,6 +255,11 @@ def check_output_file(path):
     p = Path(path)
     if p.is_dir():
         raise ValueError(f"{p}: is a folder; an output file is expected")
+    kind = special_kind(p)
+    if kind in ("a FIFO", "a character device"):
+        return p  # written through (atomic_open): `-o /dev/null` discards
+    if kind is not None:
+        raise ValueError(f"{p}: is {kind}; a regular file (or a FIFO, /dev/null) is expected")
     for parent in p.parents:
         if parent.exists():
             if not parent.is_dir():

@@ -59,20 +59,19 @@ def wait_for(stream, marker, timeout=60):
 
 
 KILL_BETWEEN_FILES = """
-import sys, time
+import glob, sys, time
 import cosim.resultset as rs
 from cosim import Scenario, run
 
-def half_written_mat(result, f):  # the CSV is in place; the MAT only half written
+def half_written_mat(result, f):  # the new CSV is complete (staged); the MAT only half written
     f.write(b"MATLAB 5.0 MAT-file, half")
     f.flush()
-    csv = sys.argv[2] + "/loop.csv"  # the two files are written side by side: wait for the CSV
-    for _ in range(3000):
+    for _ in range(3000):  # the two files are written side by side: wait for the CSV
         try:
-            with open(csv) as fh:
+            with open(glob.glob(sys.argv[2] + "/.loop.csv.*.tmp")[0]) as fh:
                 if sum(1 for _ in fh) == 201:
                     break
-        except OSError:
+        except (OSError, IndexError):
             pass
         time.sleep(0.01)
     print("between files", flush=True)
@@ -83,7 +82,7 @@ run(Scenario.load(sys.argv[1]).with_duration(0.02).with_name("loop"), sys.argv[2
 """
 
 
-def test_sigkill_between_files_leaves_no_set_that_passes(scenario_file, tmp_path):
+def test_sigkill_between_files_keeps_the_earlier_set(scenario_file, tmp_path):
     out = tmp_path / "out"
     assert main(["run", str(scenario_file(0.01)), "-o", str(out), "-q"]) == 0
     assert Result.load(out / "loop.json").n == 100
@@ -92,11 +91,11 @@ def test_sigkill_between_files_leaves_no_set_that_passes(scenario_file, tmp_path
     p.send_signal(signal.SIGKILL)
     p.wait(30)
     names = sorted(x.name for x in out.iterdir())
-    assert "loop.json" not in names, "the old manifest went before the data files changed"
-    assert np.loadtxt(out / "loop.csv", delimiter=",", skiprows=1).shape[0] == 200
+    # the new files were staged under temp names: the earlier set is untouched and still loads
+    assert Result.load(out / "loop.json").n == 100
+    assert np.loadtxt(out / "loop.csv", delimiter=",", skiprows=1).shape[0] == 100
     assert any(n.startswith(".loop.mat.") and n.endswith(".tmp") for n in names), names
-    with pytest.raises(OutputError, match=r"loop.json: missing: not a complete result set"):
-        Result.load(out / "loop.csv")
+    assert any(n.startswith(".loop.csv.") and n.endswith(".tmp") for n in names), names
     # the next run of that name: the killed run's lock and temp file are gone, the set is whole
     assert main(["run", str(scenario_file(0.01)), "-o", str(out), "-q"]) == 0
     assert sorted(x.name for x in out.iterdir()) == ["loop.csv", "loop.json", "loop.mat"]
