@@ -338,7 +338,8 @@ def collect(client, futures, total, lost, progress=None):
             failed += sum(1 for r in got if r["error"])
             if progress is not None:
                 progress(len(rows), total, failed)
-    except KeyboardInterrupt:
-        reason = f"interrupted: {len(rows)} of {total} runs finished"
+    except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM (cosim.master.Interrupted names it)
+        what = getattr(e, "signame", "SIGINT")
+        reason = f"{'interrupted' if what == 'SIGINT' else what}: {len(rows)} of {total} runs finished"
         client.cancel(list(futures))
     return rows, reason

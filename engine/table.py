@@ -1,13 +1,16 @@
-"""A sweep's run table and its summary, as files (all written atomically, files.atomic_open).
+"""A sweep's run table and its summary, as files.
 
     runs.csv, runs.parquet      one row per run (pyarrow; the sweep's metadata in the schema)
     summary.csv, summary.json   per metric and controller: count, failures, pass rate, mean, sd,
                                 min, the 5/25/50/75/95 % quantiles, max
 An interrupted sweep writes runs.incomplete.* and summary.incomplete.* (complete = false).
 
-The four files are one unit, as cosim's result sets (cosim/resultset.py): summary.json is removed
-before the others are replaced and written last, naming each of them with its size and sha256, so
-a folder whose summary.json is missing or does not match its files holds no finished table.
+The files, and the figures the caller adds (`extra`), are one unit, as cosim's result sets
+(cosim/resultset.py): each is staged under a temp name (files.StagedFiles) and only when all are
+complete are they renamed into place, summary.json last, naming each of them with its size and
+sha256. A write that fails (a full disk, `ulimit -f`) leaves the earlier sweep's files as they
+were (WriteError names the file; the rows go to runs.unsaved.csv if they can). Files of the
+earlier sweep that the new one does not have (a heat map of another grid) are removed.
 """
 from __future__ import annotations
 
@@ -20,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fmus.pmp_model.files import atomic_open
+from fmus.pmp_model.files import StagedFiles, WriteError, atomic_open
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 FIXED = ("index", "controller", "engine", "passed", "shortfalls", "error", "wall_s")
@@ -71,7 +74,7 @@ def _csv_text(rows, cols):
     return buf.getvalue()
 
 
-def _parquet(path, rows, cols, meta):
+def _parquet(f, rows, cols, meta):
     import pyarrow as pa  # why: pyarrow loads only when a sweep writes its table
     import pyarrow.parquet as pq  # why: the same
     data = {}
@@ -90,38 +93,98 @@ def _parquet(path, rows, cols, meta):
             data[c] = pa.array(["" if v is None else str(v) for v in vals], pa.string())
     table = pa.table(data) if cols else pa.table({})
     table = table.replace_schema_metadata({"pmp.sweep": json.dumps(meta)})
-    with atomic_open(path, "wb") as fh:
-        pq.write_table(table, fh)
+    pq.write_table(table, f)
 
 
-def write(out_dir, rows, metric_cols, meta):
-    """Write the table and the summary into out_dir; returns {name: path}."""
+NAMES = {"csv": "runs{}.csv", "parquet": "runs{}.parquet", "summary_csv": "summary{}.csv",
+         "summary_json": "summary{}.json"}
+FIGURES = ("hist_*.png", "heatmap_*.png")  # what a sweep's figures are called (pmp/sweep.py)
+
+
+def write(out_dir, rows, metric_cols, meta, extra=None):
+    """Write the table, the summary and `extra` into out_dir as one unit; returns {name: path}.
+    `extra(staged, tag)` writes more files (figures) through staged.open(name) and returns
+    {key: name}; summary.json lists them with their digests too."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tag = "" if meta.get("complete", True) else ".incomplete"
     cols = columns(rows, metric_cols)
-    paths = {"csv": out / f"runs{tag}.csv", "parquet": out / f"runs{tag}.parquet",
-             "summary_csv": out / f"summary{tag}.csv", "summary_json": out / f"summary{tag}.json"}
-    paths["summary_json"].unlink(missing_ok=True)  # while the other files change: no summary.json
-    with atomic_open(paths["csv"], "w", encoding="utf-8", newline="") as fh:
-        fh.write(_csv_text(rows, cols))
-    _parquet(paths["parquet"], rows, cols, meta)
+    names = {k: v.format(tag) for k, v in NAMES.items()}
     summ = summary(rows, metric_cols)
-    with atomic_open(paths["summary_csv"], "w", encoding="utf-8", newline="") as fh:
-        fh.write(_csv_text(summ, list(summ[0]) if summ else ["metric"]))
-    doc = {**meta, "files": {k: _digest(paths[k]) for k in ("csv", "parquet", "summary_csv")},
-           "summary": [{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                        for k, v in s.items()} for s in summ]}
-    with atomic_open(paths["summary_json"], "w", encoding="utf-8") as fh:
-        fh.write(json.dumps(doc, indent=1) + "\n")
-    if not tag:  # a finished sweep supersedes an interrupted one in the same folder
-        for p in paths.values():
-            stale = p.with_name(p.name.replace(".", ".incomplete.", 1))
-            if stale.exists():
-                stale.unlink()
+    earlier = _listed(out / names["summary_json"])
+    with StagedFiles(out) as st:
+        try:
+            with st.open(names["csv"], "w", encoding="utf-8", newline="") as fh:
+                fh.write(_csv_text(rows, cols))
+            with st.open(names["parquet"]) as fh:
+                _parquet(fh, rows, cols, meta)
+            with st.open(names["summary_csv"], "w", encoding="utf-8", newline="") as fh:
+                fh.write(_csv_text(summ, list(summ[0]) if summ else ["metric"]))
+            names.update(extra(st, tag) if extra else {})
+            files = {k: _digest(st.path(n), n) for k, n in names.items() if k != "summary_json"}
+            doc = {**meta, "files": files,
+                   "summary": [{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                                for k, v in s.items()} for s in summ]}
+            with st.open(names["summary_json"], "w", encoding="utf-8") as fh:
+                fh.write(json.dumps(doc, indent=1) + "\n")
+        except (OSError, ValueError) as e:
+            raise WriteError(_failed(out, e, rows, cols, earlier, names["summary_json"])) from None
+        st.commit([n for k, n in names.items() if k != "summary_json"] + [names["summary_json"]])
+    paths = {k: out / n for k, n in names.items()}
+    _remove_stale(out, tag, earlier, set(names.values()))
     return paths
 
 
-def _digest(path):
+def remove_temps(out):
+    """Temp files that a killed sweep's writer left (StagedFiles' `.<name>.<random>.tmp`); the
+    caller holds the folder's lock."""
+    for p in Path(out).glob(".*.tmp"):
+        if p.name.startswith((".runs", ".summary", ".hist_", ".heatmap_")):
+            p.unlink(missing_ok=True)
+
+
+def _listed(summary_json):
+    """The files an earlier sweep's summary.json names (none if it is missing or unreadable)."""
+    try:
+        doc = json.loads(summary_json.read_text(encoding="utf-8"))
+        return {e["name"] for e in doc["files"].values() if "/" not in e["name"]}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return set()
+
+
+def _remove_stale(out, tag, earlier, now):
+    """Files of the earlier sweep (and figures of that kind) that the new one does not have; a
+    finished sweep also supersedes an interrupted one (its .incomplete files)."""
+    stale = set(earlier)
+    for pattern in FIGURES:
+        stale |= {p.name for p in out.glob(pattern) if (".incomplete." in p.name) == bool(tag)}
+    if not tag:
+        stale |= {v.format(".incomplete") for v in NAMES.values()}
+        stale |= {p.name for pattern in FIGURES for p in out.glob(pattern)
+                  if ".incomplete." in p.name}
+    for name in stale - now:
+        (out / name).unlink(missing_ok=True)
+
+
+def _failed(out, e, rows, cols, earlier, summary_name):
+    """The error's text after a failed write: the file, what was kept, where the rows went."""
+    if isinstance(e, OSError):
+        what = f"{e.filename or out}: {e.strerror or (e.args[0] if e.args else e)}"
+    else:
+        what = f"{out}: {e}"
+    text = f"{what} (writing the sweep's table); "
+    if earlier:
+        text += f"the earlier sweep's {out / summary_name} is kept as it was; "
+    unsaved = out / "runs.unsaved.csv"
+    try:
+        with atomic_open(unsaved, "w", encoding="utf-8", newline="") as fh:
+            fh.write(_csv_text(rows, cols))
+    except OSError as e2:
+        return text + f"the {len(rows)} rows could not be kept either ({e2.strerror or e2})"
+    return text + f"the {len(rows)} rows are in {unsaved}"
+
+
+def _digest(path, name=None):
     data = Path(path).read_bytes()
-    return {"name": Path(path).name, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+    return {"name": name or Path(path).name, "bytes": len(data),
+            "sha256": hashlib.sha256(data).hexdigest()}

@@ -39,7 +39,7 @@ from cosim.ranges import HOOKS  # noqa: E402
 from engine.engines import RUN_ENGINES  # noqa: E402
 from fmus.build import (FMUS, build_all, default_build_dir, ensure_fmus,  # noqa: E402
                         package_version)
-from fmus.pmp_model.files import check_output_dir, check_output_file  # noqa: E402
+from fmus.pmp_model.files import WriteError, check_output_dir, check_output_file  # noqa: E402
 from identification.cli import add_identify_parser  # noqa: E402
 from pmp.paper import add_compare_parser  # noqa: E402
 from pmp.doctor import add_doctor_parser  # noqa: E402
@@ -209,6 +209,9 @@ def main(argv=None):
     except FMUError as exc:  # an FMU failed while running
         print(f"pmp {args.command}: error: {exc}", file=sys.stderr)
         return 1
+    except WriteError as exc:  # the work was done, a file of it could not be written
+        print(f"pmp {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
 
 
 if __name__ == "__main__":

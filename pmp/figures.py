@@ -7,12 +7,13 @@ controllers' output is held at u_min = 0 V, and the platform rests at its remane
 
 matplotlib is imported when a figure is drawn, so that `pmp --help` and the runs do not load it.
 """
+import contextlib
 from pathlib import Path
 
 import numpy as np
 
 from fmus.pmp_model import DT, MODE_LABELS, RBWPlant
-from fmus.pmp_model.files import atomic_open
+from fmus.pmp_model.files import StagedFiles
 from pmp.experiments import CONTROLLERS, FIG15, FREQUENCIES, IDENT_SINE
 
 LABELS = {**MODE_LABELS, "bw": "BW", "rbw": "RBW"}
@@ -47,8 +48,10 @@ def draw(plt, cmp):
     return [fig for fn in (_fig09, _fig11_13, _fig12, _fig15) for fig in fn(plt, cmp)]
 
 
-def figures(cmp, out_dir):
-    """Draw the figures of a run Comparison into out_dir; returns the paths written."""
+def figures(cmp, out_dir, staged=None):
+    """Draw the figures of a run Comparison into out_dir; returns the paths written. With
+    `staged` (files.StagedFiles of out_dir), they are staged there for the caller to commit with
+    the rest of its set, and their names are returned."""
     # matplotlib is heavy: loaded only when figures are drawn; Agg draws without a display
     import matplotlib
     matplotlib.use("Agg")
@@ -56,13 +59,19 @@ def figures(cmp, out_dir):
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-    for fig, name in draw(plt, cmp):
-        with atomic_open(out_dir / name, "wb") as fh:  # a Ctrl-C leaves no half PNG
-            fig.savefig(fh, format="png", dpi=110)
-        plt.close(fig)
-        written.append(out_dir / name)
-    return written
+    with contextlib.nullcontext(staged) if staged else StagedFiles(out_dir) as st:
+        names = []
+        for fig, name in draw(plt, cmp):
+            try:
+                with st.open(name) as fh:  # a Ctrl-C or a full disk leaves no half PNG
+                    fig.savefig(fh, format="png", dpi=110)
+            finally:
+                plt.close(fig)
+            names.append(name)
+        if staged:
+            return names
+        st.commit(names)
+    return [out_dir / n for n in names]
 
 
 def _figure(plt, title, figsize=(11, 8)):

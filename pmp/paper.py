@@ -13,7 +13,9 @@ from pathlib import Path
 from cosim import Scenario, run
 from engine.engines import run_with
 from fmus.build import default_build_dir, ensure_fmus
-from fmus.pmp_model.files import atomic_open, check_output_dir
+from cosim.resultset import SetLock
+from engine import table
+from fmus.pmp_model.files import StagedFiles, WriteError, atomic_open, check_output_dir
 from pmp.experiments import (CONTROLLERS, FIG15, FMUS, FREQUENCIES, ROBUSTNESS, WAVES,
                              fig15_file, robustness_file, table1_file, tracking_file)
 from pmp.figures import LABELS, NAMES as FIGURE_NAMES, figures
@@ -21,7 +23,7 @@ from pmp.sweep import MC_NAMES, MonteCarlo
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 PAPER_TABLES = SCENARIOS / "paper-tables.csv"  # the paper's Tables 1-3
-RESULT_NAMES = ("comparison.csv", *FIGURE_NAMES)  # what report() writes into its folder
+RESULT_NAMES = ("comparison.csv", *FIGURE_NAMES, "comparison.json")  # what report() writes into its folder
 
 
 def read_paper_tables(path=PAPER_TABLES):
@@ -172,10 +174,13 @@ class Comparison:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         with atomic_open(path, "w", encoding="utf-8", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(self.rows[0]))
-            w.writeheader()
-            w.writerows(self.rows)
+            self.write_rows(f)
         return path
+
+    def write_rows(self, f):
+        w = csv.DictWriter(f, fieldnames=list(self.rows[0]))
+        w.writeheader()
+        w.writerows(self.rows)
 
     def figures(self, out_dir):
         """The PNG figures (pmp.figures.NAMES) into out_dir; returns their paths."""
@@ -200,13 +205,41 @@ def report(cmp, out_dir, as_json=False, stream=None, also_written=()):
     """Tables (or JSON) to stream (default stdout); comparison.csv and the figures into out_dir.
     With as_json the stream gets the JSON document only; the written paths go to stderr."""
     stream = stream or sys.stdout
-    out = Path(out_dir)
-    written = [*also_written, cmp.write_csv(out / "comparison.csv"), *cmp.figures(out)]
-    if cmp.monte_carlo is not None:
-        written += cmp.monte_carlo.write(out)
+    written = [*also_written, *write_results(cmp, out_dir)]
     print(cmp.as_json() if as_json else cmp.table_text(), file=stream)
     print("written: " + ", ".join(str(p) for p in written),
           file=sys.stderr if as_json else stream)
+
+
+MANIFEST = "comparison.json"
+
+
+def write_results(cmp, out_dir):
+    """comparison.csv, the figures and the Monte Carlo files as one unit (as a sweep's table,
+    engine/table.py): staged, then switched, the manifest comparison.json last, listing each file
+    with its size and sha256. A write that fails keeps the earlier comparison's files as they
+    were (WriteError names the file); files of the earlier comparison that this one does not
+    write are removed. One writer at a time (the folder's `.comparison.lock`)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    earlier = table._listed(out / MANIFEST)
+    with SetLock(out, "comparison"), StagedFiles(out) as st:
+        try:
+            with st.open("comparison.csv", "w", encoding="utf-8", newline="") as f:
+                cmp.write_rows(f)
+            names = ["comparison.csv", *figures(cmp, out, staged=st)]
+            if cmp.monte_carlo is not None:
+                names += cmp.monte_carlo.write(out, staged=st)
+            doc = {"complete": True, "files": {n: table._digest(st.path(n), n) for n in names}}
+            with st.open(MANIFEST, "w", encoding="utf-8") as f:
+                f.write(json.dumps(doc, indent=1) + "\n")
+        except OSError as e:
+            kept = f"; the earlier comparison's {out / MANIFEST} is kept as it was" if earlier else ""
+            raise WriteError(f"{e.filename or out}: {e.strerror or e}{kept}") from None
+        st.commit([*names, MANIFEST])
+    for name in earlier - {*names, MANIFEST}:
+        (out / name).unlink(missing_ok=True)
+    return [out / n for n in names]
 
 
 def add_compare_parser(sub):

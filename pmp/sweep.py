@@ -9,7 +9,8 @@
 Writes into -o DIR: runs.csv and runs.parquet (one row per run: the values, the controller, the
 metrics of each [expect], passed, shortfalls, error, wall_s), summary.csv/.json (quantiles per
 metric and controller), hist_<metric>.png (a histogram per controller) and, for a 2-D grid,
-heatmap_<metric>.png. Ctrl-C or SIGTERM keeps the rows so far as runs.incomplete.* (exit 130).
+heatmap_<metric>.png, all one unit (engine/table.py). Ctrl-C or SIGTERM keeps the rows so far as
+runs.incomplete.* with its figures *.incomplete.png (exit 130 / 143).
 """
 from __future__ import annotations
 
@@ -24,11 +25,13 @@ import numpy as np
 from cosim import Scenario
 from cosim.cli import default_build_dir
 from cosim.errors import ScenarioError
+from cosim.master import Interrupted
 from engine import montecarlo
 from engine import sweep as sw
 from engine import table
 from fmus.pmp_model import MODE_LABELS as LABELS
-from fmus.pmp_model.files import atomic_open, check_output_dir
+from cosim.resultset import OutputError, SetLock
+from fmus.pmp_model.files import StagedFiles, WriteError, check_output_dir
 
 
 def add_sweep_parser(subparsers):
@@ -83,9 +86,9 @@ class Bar:
 
 @contextlib.contextmanager
 def _sigterm_as_interrupt():
-    """SIGTERM ends the sweep like Ctrl-C: rows so far are kept, marked incomplete."""
+    """SIGTERM ends the sweep like Ctrl-C: rows so far are kept, marked incomplete (exit 143)."""
     def handler(signum, frame):
-        raise KeyboardInterrupt
+        raise Interrupted(signum)
     try:
         old = signal.signal(signal.SIGTERM, handler)
     except ValueError:  # not the main thread
@@ -116,20 +119,24 @@ def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", met
             "grid": {g.name: list(g.values) for g in grids}, "monte_carlo": monte_carlo,
             "vary": {v.name: f"{v.dist}({v.a!r},{v.b!r})" for v in vary}, "metrics": cols}
     t0 = time.perf_counter()
-    with _sigterm_as_interrupt():
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with SetLock(out, "sweep"), _sigterm_as_interrupt():  # one sweep at a time in a folder
+        table.remove_temps(out)
         try:
             with sw.client(workers, scheduler) as client:
                 meta["workers"] = len(client.scheduler_info().get("workers", {}))
                 rows, complete, reason = sw.execute(
                     client, sc, runs, engine, metrics,
                     progress if callable(progress) else Bar(progress))
-        except KeyboardInterrupt:  # during cluster start-up or shutdown
-            rows, complete, reason = locals().get("rows", []), False, "interrupted"
-    meta.update(complete=complete, stopped=reason, runs=len(rows),
-                failed=sum(1 for r in rows if r["error"]),
-                passed=sum(1 for r in rows if r["passed"]), wall_s=time.perf_counter() - t0)
-    paths = table.write(out_dir, rows, cols, meta)
-    paths.update(figures(out_dir, rows, cols, grids))
+        except KeyboardInterrupt as e:  # during cluster start-up or shutdown
+            rows, complete = locals().get("rows", []), False
+            reason = "interrupted" if getattr(e, "signame", "SIGINT") == "SIGINT" else e.signame
+        meta.update(complete=complete, stopped=reason, runs=len(rows),
+                    failed=sum(1 for r in rows if r["error"]),
+                    passed=sum(1 for r in rows if r["passed"]), wall_s=time.perf_counter() - t0)
+        paths = table.write(out, rows, cols, meta,
+                            extra=lambda st, tag: figures(st, tag, rows, cols, grids))
     _report(rows, meta, cols, paths, stream)
     return rows, meta, paths
 
@@ -149,13 +156,14 @@ def _report(rows, meta, cols, paths, stream):
     print("written: " + ", ".join(str(p) for p in paths.values()), file=stream)
 
 
-def figures(out_dir, rows, cols, grids):
-    """hist_<metric>.png (one panel per controller) and, for a 2-D grid, heatmap_<metric>.png
-    (the mean over the draws at each grid point)."""
+def figures(staged, tag, rows, cols, grids):
+    """hist_<metric>[.incomplete].png (one panel per controller) and, for a 2-D grid,
+    heatmap_<metric>[.incomplete].png (the mean over the draws at each grid point), staged with
+    the table (engine.table.write: one unit); returns {key: file name}."""
     import matplotlib  # why: figures only (and a headless backend before pyplot loads)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # why: after the backend is chosen
-    out, written = Path(out_dir), {}
+    written = {}
     ok = [r for r in rows if not r["error"]]
     labels = sorted({r["controller"] for r in ok}) or [""]
     for metric in cols:
@@ -167,7 +175,7 @@ def figures(out_dir, rows, cols, grids):
             ax.set_title(label or "runs", fontsize=9)
             ax.set_xlabel(metric)
         axes[0][0].set_ylabel("runs")
-        written[f"hist_{metric}"] = _save(fig, out / f"hist_{_safe(metric)}.png", plt)
+        written[f"hist_{metric}"] = _stage(fig, staged, f"hist_{_safe(metric)}{tag}.png", plt)
         if len(grids) == 2:
             gx, gy = grids
             z = np.full((len(gy.values), len(gx.values)), np.nan)
@@ -181,7 +189,8 @@ def figures(out_dir, rows, cols, grids):
             fig.colorbar(im, ax=ax, label=metric)
             ax.set_xlabel(gx.name)
             ax.set_ylabel(gy.name)
-            written[f"heatmap_{metric}"] = _save(fig, out / f"heatmap_{_safe(metric)}.png", plt)
+            written[f"heatmap_{metric}"] = _stage(fig, staged, f"heatmap_{_safe(metric)}{tag}.png",
+                                                  plt)
     return written
 
 
@@ -189,12 +198,14 @@ def _safe(name):
     return "".join(c if c.isalnum() or c in "_-" else "_" for c in name)
 
 
-def _save(fig, path, plt):
+def _stage(fig, staged, name, plt):
     fig.tight_layout()
-    with atomic_open(path, "wb") as fh:
-        fig.savefig(fh, format="png", dpi=100)
-    plt.close(fig)
-    return path
+    try:
+        with staged.open(name) as fh:
+            fig.savefig(fh, format="png", dpi=100)
+    finally:
+        plt.close(fig)
+    return name
 
 
 def handle_sweep(args):
@@ -202,13 +213,16 @@ def handle_sweep(args):
         rows, meta, _ = sweep(args.scenario, args.grid, args.monte_carlo, args.vary, args.seed,
                               args.engine, args.metric, args.out, args.workers, args.scheduler,
                               args.build_dir, progress=False if args.quiet else None)
-    except (ScenarioError, ValueError, FileNotFoundError) as e:
+    except (ScenarioError, OutputError, ValueError, FileNotFoundError) as e:
         print(f"pmp sweep: error: {e}", file=sys.stderr)
         return 2
+    except WriteError as e:  # the runs were done, their table could not be written
+        print(f"pmp sweep: error: {e}", file=sys.stderr)
+        return e.exit_code
     except OSError as e:  # e.g. no scheduler at --scheduler
         print(f"pmp sweep: error: {args.scheduler or 'local cluster'}: {e}", file=sys.stderr)
         return 2
-    return 0 if meta["complete"] else 130
+    return 0 if meta["complete"] else (143 if str(meta["stopped"]).startswith("SIGTERM") else 130)
 
 
 # ---- the Monte Carlo robustness study of `pmp compare` (engine/montecarlo.py) -----------------
@@ -240,16 +254,22 @@ class MonteCarlo:
         return {"study": str(self.study["path"]), "plants": self.study["plants"],
                 "summary": self.summary}
 
-    def write(self, out_dir):
-        """monte_carlo.csv (one row per plant, controller and frequency) and the figure."""
+    def write(self, out_dir, staged=None):
+        """monte_carlo.csv (one row per plant, controller and frequency) and the figure; staged
+        into `staged` (files.StagedFiles, names returned) when given, else written at once."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        csv_path = out / MC_NAMES[0]
-        with atomic_open(csv_path, "w", encoding="utf-8", newline="") as fh:
-            fh.write(table._csv_text(self.rows, list(self.rows[0]) if self.rows else ["plant"]))
-        return [csv_path, self.figure(out / MC_NAMES[1])]
+        with contextlib.nullcontext(staged) if staged else StagedFiles(out) as st:
+            with st.open(MC_NAMES[0], "w", encoding="utf-8", newline="") as fh:
+                fh.write(table._csv_text(self.rows, list(self.rows[0]) if self.rows
+                                         else ["plant"]))
+            self.figure(st, MC_NAMES[1])
+            if staged:
+                return list(MC_NAMES)
+            st.commit(list(MC_NAMES))
+        return [out / n for n in MC_NAMES]
 
-    def figure(self, path):
+    def figure(self, staged, name):
         """Box plots of each controller's RMS error per frequency (whiskers 5-95 %)."""
         import matplotlib  # why: figures only (and a headless backend before pyplot loads)
         matplotlib.use("Agg")
@@ -267,4 +287,4 @@ class MonteCarlo:
             ax.set_title(f"{f} Hz sine, {s['plants']} plants", fontsize=9)
         fig.suptitle(f"Robustness: RMS error over plants within ±{100 * s['spread']:g} % of "
                      "nominal")  # the study's own spread (scenarios/robustness/monte_carlo.toml)
-        return _save(fig, path, plt)
+        return _stage(fig, staged, name, plt)

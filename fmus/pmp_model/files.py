@@ -116,9 +116,11 @@ class StagedFiles:
                 yield f
                 f.flush()
                 os.fchmod(f.fileno(), 0o666 & ~umask())
-        except BaseException:
+        except BaseException as e:
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
+            if isinstance(e, OSError) and e.filename is None:
+                e.filename = str(target)  # a write's error names no file: this one failed
             raise
         self.temps[name] = Path(tmp)
 

@@ -102,3 +102,36 @@ def test_figures_are_written_whole_and_alone(tmp_path):
     assert [p.name for p in written] == ["fig15_damped.png"]
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["fig15_damped.png"]
     assert written[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_comparison_is_one_unit_with_its_figures(tmp_path, monkeypatch):
+    """comparison.csv and the figures are staged and switched together; comparison.json lists
+    each with its digest; a failed write keeps the earlier comparison; a figure the new one does
+    not draw is removed (issue 20.1-2)."""
+    import errno
+    import hashlib
+    import json
+
+    from fmus.pmp_model.files import WriteError
+    from pmp.paper import Comparison, write_results
+    cmp = Comparison.__new__(Comparison)  # the writing only: nothing is run
+    cmp.recordings = {(name, c): _recording(1.0, periods=1) for name in FIG15 for c in CONTROLLERS}
+    cmp.rows, cmp.monte_carlo = [{"table": 1, "method": "rbw", "rms_error_um": 0.1}], None
+    write_results(cmp, tmp_path)
+    doc = json.loads((tmp_path / "comparison.json").read_text())
+    png = (tmp_path / "fig15_damped.png").read_bytes()
+    assert doc["files"]["fig15_damped.png"]["sha256"] == hashlib.sha256(png).hexdigest()
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+
+    def full_disk(fig, *a, **kw):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    with monkeypatch.context() as m:
+        m.setattr(matplotlib.figure.Figure, "savefig", full_disk)
+        cmp.rows = [{"table": 1, "method": "rbw", "rms_error_um": 0.2}]
+        with pytest.raises(WriteError, match=(rf"^{tmp_path}/fig15_damped.png: No space left on "
+                                              r"device; the earlier comparison's .* is kept")):
+            write_results(cmp, tmp_path)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # no temp left
+    cmp.recordings = {}  # a comparison without Fig. 15: the earlier figure goes
+    write_results(cmp, tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["comparison.csv", "comparison.json"]

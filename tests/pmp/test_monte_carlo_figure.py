@@ -13,11 +13,11 @@ def test_figure_title_names_the_studys_spread(spread, said, tmp_path, monkeypatc
                for r in (0.1, 0.2)]
     titles = []
 
-    def keep_title(fig, path, plt):
+    def keep_title(fig, staged, name, plt):
         titles.append(fig.get_suptitle())
         plt.close(fig)
-        return path
+        return name
 
-    monkeypatch.setattr(sweep, "_save", keep_title)
-    mc.figure(tmp_path / "mc.png")
+    monkeypatch.setattr(sweep, "_stage", keep_title)
+    mc.figure(None, "mc.png")
     assert titles == [f"Robustness: RMS error over plants within {said} of nominal"]

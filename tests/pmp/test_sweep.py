@@ -212,4 +212,17 @@ def test_sigterm_keeps_the_rows_so_far_marked_incomplete(fmu_dir, tmp_path):
     assert table.exists() and not (tmp_path / "runs.csv").exists()
     rows = table.read_text().splitlines()
     assert 2 <= len(rows) < 401  # the header and at least one run, not all 400
-    assert json.loads((tmp_path / "summary.incomplete.json").read_text())["complete"] is False
+    doc = json.loads((tmp_path / "summary.incomplete.json").read_text())
+    assert doc["complete"] is False and doc["stopped"].startswith("SIGTERM: ")
+    # its figures are marked incomplete and listed with their digests (issue 20.2)
+    assert doc["files"]["hist_rms_um"]["name"] == "hist_rms_um.incomplete.png"
+    assert not (tmp_path / "hist_rms_um.png").exists()
+
+
+def test_a_second_sweep_into_a_folder_fails_at_once(fmu_dir, tmp_path):
+    from cosim.resultset import OutputError, SetLock
+    with SetLock(tmp_path, "sweep"):  # a sweep in progress there
+        with pytest.raises(OutputError, match=rf"^{tmp_path}/sweep: another run \(pid {os.getpid()}\)"):
+            sweep(SCENARIO, ["controller.mu=1:8:2"], engine="fmu", out_dir=tmp_path, workers=1,
+                  build_dir=fmu_dir, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing written
