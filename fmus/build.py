@@ -55,6 +55,8 @@ UNITS = {
     "V/um": dict(kg=1, m=1, s=-3, A=-1, factor=1e6),
     "1/um": dict(m=-1, factor=1e6),
     "1/(um2.s)": dict(m=-2, s=-1, factor=1e12),
+    "um/V2": dict(kg=-2, m=-3, s=6, A=2, factor=1e-6),
+    "V/um2": dict(kg=1, s=-3, A=-1, factor=1e12),
 }
 
 
@@ -63,7 +65,9 @@ UNITS = {
 _NONNEG = {n: (0, None) for n in ("fn", "zeta", "beta")}
 RANGES = {
     "PmpPlant": {**_NONNEG, **{n: (0, None) for n in ("noise_std", "adc_lsb", "gain_drift_time",
-                                                      "creep_tau", "disturbance_time")}},
+                                                      "creep_tau", "creep_tau2", "creep_tau3",
+                                                      "disturbance_time", "fp1", "fp2")},
+                 "delay": (0, 3)},
     "PmpController": {**_NONNEG, "mode": (0, max(MODES.values())),
                       **{n: (0, None) for n in ("tf", "pid_limit", "mu", "km")}},
 }

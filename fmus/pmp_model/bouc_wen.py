@@ -14,7 +14,7 @@ Inverse (IBW), driven by the desired displacement r, with the opposite output si
 
 Kernel form (docs/model.md, "Kernel form"): `bw_increment` is the one place the recursion is
 written and `bw_step` the one place the block's output is; both are plain functions of floats and
-an indexable state s = [H, v_prev] and a parameter tuple p = (d, alpha, beta, gamma, n, sign), so that numba
+an indexable state s = [H, v_prev] and a parameter tuple p = (d, alpha, beta, gamma, n, sign, d2), so that numba
 compiles the very same functions (engine/jit.py). The classes keep their state in those lists.
 """
 import math
@@ -87,11 +87,14 @@ def bw_increment(H, dv, alpha, beta, gamma):
 
 
 def bw_step(s, p, v):
-    """One sample of the block (eq. 2): advances s = [H, v_prev] by input v, returns d*v + sign*H.
+    """One sample of the block (eq. 2): advances s = [H, v_prev] by input v, returns
+    d*v + d2*v^2 + sign*H.
 
-    p = (d, alpha, beta, gamma, n, sign): sign is +1 for the forward block, -1 for the inverse.
+    p = (d, alpha, beta, gamma, n, sign, d2): sign is +1 for the forward block, -1 for the
+    inverse; d2 [um/V^2] is the asymmetry's polynomial input term (docs/model.md, "Asymmetry";
+    0: the paper's symmetric block, the same samples to the bit).
     """
-    d, alpha, beta, gamma, n, sign = p
+    d, alpha, beta, gamma, n, sign, d2 = p
     if n == 1.0:
         H = bw_increment(s[0], v - s[1], alpha, beta, gamma)
     else:
@@ -100,7 +103,10 @@ def bw_step(s, p, v):
     s[1] = v
     # sign is +1 or -1: adding or subtracting H is sign*H's value exactly, one multiply less on the
     # closed loop's chain
-    return d * v + H if sign > 0.0 else d * v - H
+    w = d * v + H if sign > 0.0 else d * v - H
+    if d2 != 0.0:  # a branch, not + 0.0*v*v: the symmetric block keeps its samples and latency
+        w += d2 * v * v
+    return w
 
 
 def check_bw_parameters(d, alpha, beta, gamma, n=1.0, prefix=""):
@@ -132,12 +138,13 @@ class BoucWen:
     sign = 1.0  # w = d*v + sign*H; the inverse uses -1
 
     def __init__(self, d=BW_DEFAULTS["d"], alpha=BW_DEFAULTS["alpha"], beta=BW_DEFAULTS["beta"],
-                 gamma=BW_DEFAULTS["gamma"], n=1.0, v0=0.0, H0=0.0, prefix=""):
+                 gamma=BW_DEFAULTS["gamma"], n=1.0, v0=0.0, H0=0.0, prefix="", d2=0.0):
         self.d, self.alpha, self.beta, self.gamma, self.n = check_bw_parameters(
             d, alpha, beta, gamma, n, prefix)
+        self.d2 = finite(prefix + "d2", d2)
         self.v0 = finite(prefix + "v0", v0)
         self.H0 = finite(prefix + "H0", H0)
-        self.p = (self.d, self.alpha, self.beta, self.gamma, self.n, self.sign)
+        self.p = (self.d, self.alpha, self.beta, self.gamma, self.n, self.sign, self.d2)
         self.s = [self.H0, self.v0]
 
     @property
@@ -179,8 +186,8 @@ class InverseBoucWen(BoucWen):
     sign = -1.0
 
     def __init__(self, d=IBW_DEFAULTS["d"], alpha=IBW_DEFAULTS["alpha"], beta=IBW_DEFAULTS["beta"],
-                 gamma=IBW_DEFAULTS["gamma"], n=1.0, v0=0.0, H0=0.0, prefix=""):
-        super().__init__(d, alpha, beta, gamma, n, v0, H0, prefix)
+                 gamma=IBW_DEFAULTS["gamma"], n=1.0, v0=0.0, H0=0.0, prefix="", d2=0.0):
+        super().__init__(d, alpha, beta, gamma, n, v0, H0, prefix, d2)
 
 
 def bw_loop_bound(alpha, beta, gamma, n=1.0):

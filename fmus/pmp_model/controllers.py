@@ -292,18 +292,20 @@ class Controller:
 
     @classmethod
     def from_parameters(cls, mode="ibw_mrac", d=IBW_DEFAULTS["d"], alpha=IBW_DEFAULTS["alpha"],
-                        beta=IBW_DEFAULTS["beta"], gamma=IBW_DEFAULTS["gamma"], fn=FN_DEFAULT,
-                        zeta=ZETA_DEFAULT, pi_r=None, pi_w=None, kp=PID_DEFAULTS["kp"],
+                        beta=IBW_DEFAULTS["beta"], gamma=IBW_DEFAULTS["gamma"], d2=0.0,
+                        fn=FN_DEFAULT, zeta=ZETA_DEFAULT, pi_r=None, pi_w=None, kp=PID_DEFAULTS["kp"],
                         ki=PID_DEFAULTS["ki"], kd=PID_DEFAULTS["kd"], tf=PID_DEFAULTS["tf"],
                         pid_limit=PID_DEFAULTS["limit"], mu=MRAC_DEFAULTS["mu"],
                         km=MRAC_DEFAULTS["km"], kc0=MRAC_DEFAULTS["kc0"],
                         kc_min=MRAC_DEFAULTS["kc_min"], kc_max=MRAC_DEFAULTS["kc_max"],
                         u_min=AMPLIFIER["u_min"], u_max=AMPLIFIER["u_max"], dt=DT):
         """The controller from the flat parameter names the FMU uses (its variables' defaults:
-        the wrapper reads them from this signature). pi_r, pi_w None: the default PI model."""
+        the wrapper reads them from this signature). pi_r, pi_w None: the default PI model.
+        d2: the inverse's polynomial input term, u = d' r + d2 r^2 - H' (docs/model.md,
+        "Asymmetry"), which compensates an identified asymmetric stage."""
         pi = PrandtlIshlinskii(pi_r if pi_r is not None else PI_DEFAULT_THRESHOLDS,
                                pi_w if pi_w is not None else PI_DEFAULT_WEIGHTS)
-        return cls(mode, InverseBoucWen(d, alpha, beta, gamma),
+        return cls(mode, InverseBoucWen(d, alpha, beta, gamma, d2=d2),
                    LinearBlock.second_order(fn, zeta, dt), pi,
                    PID(kp, ki, kd, tf, pid_limit, dt), MRAC(mu, km, kc0, kc_min, kc_max, dt=dt),
                    u_min, u_max, dt)

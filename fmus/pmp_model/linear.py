@@ -118,6 +118,78 @@ def _second_order_coefficients(fn, zeta, dt):
     return tuple(b / a[0]), tuple(a / a[0])
 
 
+def plant_coefficients(fn=FN_DEFAULT, zeta=ZETA_DEFAULT, fp1=0.0, fp2=0.0, delay=0, dt=DT):
+    """(b, a) of the plant's linear block: the resonance G(s) (second_order_coefficients) times up
+    to two real poles p_i / (s + p_i), p_i = 2 pi fp_i (an amplifier's and a sensor's corner,
+    fp_i = 0: none), by ZOH, then `delay` whole samples of input delay (z^-delay: leading zeros
+    of b); unit DC gain, orders 2 to 4 before the delay (docs/model.md, "Extended plant").
+
+    With fp1 = fp2 = 0 and delay = 0 these are exactly second_order_coefficients' values (the
+    paper's platform, the same samples to the bit)."""
+    fn, zeta = positive("fn", fn), positive("zeta", zeta)
+    poles = tuple(non_negative_hz(name, f) for name, f in (("fp1", fp1), ("fp2", fp2)))
+    if not (float(delay) == int(delay) and 0 <= int(delay) <= MAX_DELAY):
+        raise ValueError(f"parameter delay = {delay!r}: must be a whole number of samples "
+                         f"0..{MAX_DELAY}")
+    return tuple(np.array(c) for c in _plant_coefficients(fn, zeta, poles, int(delay),
+                                                          positive("dt", dt)))
+
+
+MAX_DELAY = 3  # samples of input delay the plant's linear block takes
+
+
+def non_negative_hz(name, f):
+    f = finite(name, f)
+    if f < 0.0:
+        raise ValueError(f"parameter {name} = {f!r}: must be >= 0 Hz (0: no pole)")
+    return f
+
+
+def plant_poles(fn, zeta, poles_hz=()):
+    """The continuous poles [rad/s] of the plant's linear block: the resonance pair of (fn, zeta)
+    and the real poles -2 pi f of each f > 0 in poles_hz."""
+    wn = 2.0 * math.pi * fn
+    root = complex(zeta * zeta - 1.0) ** 0.5
+    out = [wn * (-zeta + root), wn * (-zeta - root)]
+    return out + [complex(-2.0 * math.pi * f) for f in poles_hz if f > 0.0]
+
+
+def zoh_poles(poles, dt=DT):
+    """(b, a), a[0] = 1: the exact zero-order-hold discretisation of the unit-DC all-pole
+    G(s) = prod(-p_i) / prod(s - p_i), from its step response sampled (ZOH is exact for a
+    step): G(z) = 1 + sum_i A_i (z - 1) / (z - q_i), q_i = exp(p_i dt), A_i = the residue of
+    G(s)/s at p_i. Equals scipy.signal.cont2discrete to rounding (tests) in ~50 us instead of
+    ~20 ms: identification evaluates it for every trial (fn, zeta, poles). Distinct poles only
+    (a repeated pole, zeta = 1 or fp1 = fp2, is ValueError: nudge one)."""
+    p = np.asarray(poles, dtype=complex)
+    gain = np.prod(-p)
+    q = np.exp(p * dt)
+    a = np.poly(q)
+    b = a.copy()  # the 1 (the DC term A0 = 1)
+    for i in range(len(p)):
+        others = np.delete(p, i)
+        diff = np.prod(p[i] - others)
+        if abs(diff) < 1e-9 * abs(p[i]) ** max(len(others), 1):
+            raise ValueError("zoh_poles: repeated pole (zeta = 1, or two equal corners); "
+                             "nudge one of them")
+        A = gain / (p[i] * diff)
+        b = b + A * np.polymul([1.0, -1.0], np.poly(np.delete(q, i)))
+    b, a = b.real, a.real
+    b[0] = 0.0  # strictly proper: the leading term cancels exactly (ZOH's one sample of delay)
+    return tuple(b), tuple(a)
+
+
+@functools.lru_cache(maxsize=1024)
+def _plant_coefficients(fn, zeta, poles, delay, dt):
+    if not any(poles):  # the paper's block: cont2discrete's own values, bit for bit
+        b, a = _second_order_coefficients(fn, zeta, dt)
+    else:
+        b, a = zoh_poles(plant_poles(fn, zeta, poles), dt)
+    if delay:  # z^-delay: b gains leading zeros, a trailing ones (equal lengths kept)
+        b, a = (0.0,) * delay + tuple(b), tuple(a) + (0.0,) * delay
+    return b, a
+
+
 class LinearBlock:
     """A discrete SISO linear system b(z)/a(z) with sample time dt, initial input x0, and its state."""
 
@@ -153,6 +225,12 @@ class LinearBlock:
     def second_order(cls, fn=FN_DEFAULT, zeta=ZETA_DEFAULT, dt=DT, x0=0.0):
         """G(s) = wn^2/(s^2 + 2 zeta wn s + wn^2) with wn = 2 pi fn, by ZOH."""
         return cls(*second_order_coefficients(fn, zeta, dt), dt, x0)
+
+    @classmethod
+    def plant(cls, fn=FN_DEFAULT, zeta=ZETA_DEFAULT, fp1=0.0, fp2=0.0, delay=0, dt=DT, x0=0.0):
+        """The plant's linear block: resonance, up to two real poles, input delay
+        (plant_coefficients)."""
+        return cls(*plant_coefficients(fn, zeta, fp1, fp2, delay, dt), dt, x0)
 
     def copy(self):
         """The same value (coefficients, dt, x0) with a copy of the present state."""

@@ -32,16 +32,18 @@ AMPLIFIER = {"u_min": 0.0, "u_max": 150.0}  # V: the amplifier's output range (p
 # the order of the plant's parameter tuple p (PlatformExtras' names, then dt)
 PLANT_PARAMETERS = ("u_min", "u_max", "gain_drift", "gain_drift_time", "creep_gain", "creep_tau",
                     "disturbance", "disturbance_time", "y_min", "y_max", "noise_std", "adc_lsb",
-                    "dt")
+                    "dt", "creep_gain2", "creep_tau2", "creep_gain3", "creep_tau3")
+CREEP_MODES = 3  # creep as up to three first-order modes (docs/model.md, "Creep")
 
 
 def plant_step(bw_s, bw_p, b, a, z, s, p, u):
     """Hold u[k] over one sample; returns w[k] and leaves the state at sample k+1.
 
     bw_s, bw_p: the Bouc-Wen state and parameters (bouc_wen.bw_step); b, a, z: the linear block's
-    coefficients and DF2T state; s = [creep, k]; p: the parameters in PLANT_PARAMETERS order.
+    coefficients and DF2T state; s = [creep, k, creep2, creep3]; p: the parameters in
+    PLANT_PARAMETERS order.
     """
-    u_min, u_max, gd, gd_time, creep_gain, creep_tau, _, _, _, _, _, _, dt = p
+    u_min, u_max, gd, gd_time, creep_gain, creep_tau, _, _, _, _, _, _, dt, cg2, ct2, cg3, ct3 = p
     if u > u_max:
         u = u_max
     elif u < u_min:
@@ -52,6 +54,10 @@ def plant_step(bw_s, bw_p, b, a, z, s, p, u):
         w += bw_p[0] * gd * min(t / gd_time, 1.0) * u
     if creep_gain != 0.0:
         s[0] += dt / creep_tau * (creep_gain * w - s[0])
+        if cg2 != 0.0:  # further modes only beside the first (PlatformExtras orders them so)
+            s[2] += dt / ct2 * (cg2 * w - s[2])
+            if cg3 != 0.0:
+                s[3] += dt / ct3 * (cg3 * w - s[3])
     df2t_step(b, a, z, w)
     s[1] += 1.0
     return w
@@ -60,8 +66,12 @@ def plant_step(bw_s, bw_p, b, a, z, s, p, u):
 def plant_measure(z, s, p, noise):
     """y[k] as the sensor reports it, from the state (z, s) at sample k and the standard-normal
     noise sample of k (used only when noise_std > 0)."""
-    _, _, _, _, _, _, dist, dist_time, y_min, y_max, noise_std, adc_lsb, dt = p
+    _, _, _, _, _, _, dist, dist_time, y_min, y_max, noise_std, adc_lsb, dt, cg2, _, cg3, _ = p
     y = z[0] + s[0]  # G's output due to past inputs (RBWPlant requires one sample of delay)
+    if cg2 != 0.0:
+        y += s[2]
+        if cg3 != 0.0:
+            y += s[3]
     if dist != 0.0 and s[1] * dt >= dist_time - 1e-12:
         y += dist
     if y > y_max:
@@ -107,6 +117,10 @@ class PlatformExtras:
     disturbance_time: float = 0.0  # s: ... from this time on
     creep_gain: float = 0.0       # creep reaches creep_gain * w ...
     creep_tau: float = 1.0        # s: ... with this time constant (one slow mode)
+    creep_gain2: float = 0.0      # a second and third mode beside it (docs/model.md, "Creep"):
+    creep_tau2: float = 0.1       # s   gain2 needs gain, gain3 needs gain2
+    creep_gain3: float = 0.0
+    creep_tau3: float = 0.01      # s
 
     def __post_init__(self):
         for f in fields(self):
@@ -138,7 +152,13 @@ class PlatformExtras:
         non_negative("noise_std", self.noise_std)
         non_negative("adc_lsb", self.adc_lsb)
         positive("gain_drift_time", self.gain_drift_time)
-        positive("creep_tau", self.creep_tau)
+        for i in ("", "2", "3"):
+            positive("creep_tau" + i, getattr(self, "creep_tau" + i))
+        if (self.creep_gain2 != 0.0 and self.creep_gain == 0.0) or \
+                (self.creep_gain3 != 0.0 and self.creep_gain2 == 0.0):
+            raise ValueError(f"parameters creep_gain = {self.creep_gain!r}, creep_gain2 = "
+                             f"{self.creep_gain2!r}, creep_gain3 = {self.creep_gain3!r}: a creep "
+                             "mode needs the one before it (fill creep_gain first)")
         non_negative("disturbance_time", self.disturbance_time)
 
     def as_dict(self):
@@ -162,20 +182,23 @@ class RBWPlant:
 
     @classmethod
     def from_parameters(cls, d=BW_DEFAULTS["d"], alpha=BW_DEFAULTS["alpha"],
-                        beta=BW_DEFAULTS["beta"], gamma=BW_DEFAULTS["gamma"],
-                        fn=FN_DEFAULT, zeta=ZETA_DEFAULT, dt=DT, **extras):
-        """The plant from the flat parameter names the FMU uses."""
-        return cls(BoucWen(d, alpha, beta, gamma), LinearBlock.second_order(fn, zeta, dt),
-                   PlatformExtras(**extras), dt)
+                        beta=BW_DEFAULTS["beta"], gamma=BW_DEFAULTS["gamma"], d2=0.0,
+                        fn=FN_DEFAULT, zeta=ZETA_DEFAULT, fp1=0.0, fp2=0.0, delay=0, dt=DT,
+                        **extras):
+        """The plant from the flat parameter names the FMU uses (docs/model.md): d2 the
+        asymmetry, fp1/fp2 [Hz] extra real poles and delay [samples] of the linear block."""
+        return cls(BoucWen(d, alpha, beta, gamma, d2=d2),
+                   LinearBlock.plant(fn, zeta, fp1, fp2, delay, dt), PlatformExtras(**extras), dt)
 
     # ---- state ----------------------------------------------------------------------------
     def reset(self):
         self.bw.reset()
         self.linear.reset()
         # the plant's own state s = [creep, k] and the kernels' arguments (the blocks' own lists)
-        self.s = [0.0, 0.0]
+        self.s = [0.0, 0.0, 0.0, 0.0]  # [creep, k, creep2, creep3]
         x = self.extras
-        self.p = tuple(float(getattr(x, n)) for n in PLANT_PARAMETERS[:-1]) + (float(self.dt),)
+        self.p = tuple(float(self.dt) if n == "dt" else float(getattr(x, n))
+                       for n in PLANT_PARAMETERS)
         self._args = (self.bw.s, self.bw.p, self.linear._b, self.linear._a, self.linear.z, self.s,
                       self.p)
         self._step = partial(plant_step, *self._args)  # a C-level call with the arguments bound
@@ -200,13 +223,15 @@ class RBWPlant:
 
     def get_state(self):
         return {"bw": self.bw.get_state(), "linear": self.linear.get_state(), "k": self.k,
-                "creep": self.s[0]}
+                "creep": self.s[0], "creep2": self.s[2], "creep3": self.s[3]}
 
     def set_state(self, state):
         self.bw.set_state(state["bw"])
         self.linear.set_state(state["linear"])
         self.s[1] = float(int(state["k"]))
         self.s[0] = float(state["creep"])
+        self.s[2] = float(state.get("creep2", 0.0))  # a state saved before the further modes
+        self.s[3] = float(state.get("creep3", 0.0))
         self._y = self._measure()
 
     # ---- stepping ------------------------------------------------------------------------

@@ -27,6 +27,7 @@ META = {
     "mode": ("integer", None, f"controller structure: {_modes}"),
     "d": ("real", "V/um", "inverse Bouc-Wen d' (eq. 12)"),
     "alpha": ("real", "V/um", "inverse Bouc-Wen alpha' (eq. 12)"),
+    "d2": ("real", "V/um2", "inverse's asymmetry term: u = d' r + d2 r^2 - H' (0: symmetric)"),
     "beta": ("real", "1/um", "inverse Bouc-Wen beta' (eq. 12); must exceed |gamma'|"),
     "gamma": ("real", "1/um", "inverse Bouc-Wen gamma' (eq. 12)"),
     "fn": ("real", "Hz", "natural frequency of the identified linear block (reference model, inverse)"),

@@ -22,8 +22,12 @@ META = {
     "alpha": ("um/V", "Bouc-Wen alpha (eq. 2)"),
     "beta": ("1/V", "Bouc-Wen beta (eq. 2); must exceed |gamma|"),
     "gamma": ("1/V", "Bouc-Wen gamma (eq. 2)"),
+    "d2": ("um/V2", "asymmetry: w = d*u + d2*u^2 + H (0: the paper's symmetric block)"),
     "fn": ("Hz", "natural frequency of the linear block G(s) (eq. 11)"),
     "zeta": ("1", "damping ratio of the linear block G(s)"),
+    "fp1": ("Hz", "corner of a real pole of the linear block, e.g. the amplifier's (0: none)"),
+    "fp2": ("Hz", "corner of a second real pole, e.g. the sensor's (0: none)"),
+    "delay": (None, "input delay of the linear block in whole samples (0..3)"),
     "u_min": ("V", "lower limit of the drive voltage"),
     "u_max": ("V", "upper limit of the drive voltage"),
     "noise_std": ("um", "standard deviation of the sensor noise (0: off)"),
@@ -37,6 +41,10 @@ META = {
     "disturbance_time": ("s", "time of the displacement step"),
     "creep_gain": ("1", "creep reaches creep_gain*w (0: off)"),
     "creep_tau": ("s", "time constant of the creep"),
+    "creep_gain2": ("1", "second creep mode's gain (0: off; needs creep_gain)"),
+    "creep_tau2": ("s", "second creep mode's time constant"),
+    "creep_gain3": ("1", "third creep mode's gain (0: off; needs creep_gain2)"),
+    "creep_tau3": ("s", "third creep mode's time constant"),
 }
 # an FMI start value is a finite number: +-1e30 stands for the core's unlimited travel (+-inf)
 FINITE = {"y_min": -1e30, "y_max": 1e30}

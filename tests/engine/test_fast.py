@@ -52,7 +52,9 @@ def test_every_scenario_gives_the_fmu_samples(fmu_dir):
 
 RIG = {"noise_std": 0.02, "noise_seed": 7, "adc_lsb": 0.005, "y_min": -1.0, "y_max": 30.0,
        "u_min": 0.0, "u_max": 40.0, "gain_drift": 0.1, "gain_drift_time": 0.02,
-       "disturbance": 0.5, "disturbance_time": 0.01, "creep_gain": 0.05, "creep_tau": 0.01}
+       "disturbance": 0.5, "disturbance_time": 0.01, "creep_gain": 0.05, "creep_tau": 0.01,
+       # the extended plant's parts too (docs/model.md)
+       "d2": 0.003, "fp1": 4000.0, "delay": 1, "creep_gain2": 0.02, "creep_tau2": 0.004}
 
 
 def _closed_loop(mode, algorithm="gauss-seidel", timing=""):

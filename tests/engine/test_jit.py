@@ -95,7 +95,10 @@ def test_play_and_pi_step():
 EXTRAS = [dict(),
           dict(noise_std=0.01, noise_seed=4, adc_lsb=0.003, y_min=-1.0, y_max=30.0),
           dict(gain_drift=0.1, gain_drift_time=0.02, creep_gain=0.05, creep_tau=0.01,
-               disturbance=0.4, disturbance_time=0.05, u_min=-5.0, u_max=30.0)]
+               disturbance=0.4, disturbance_time=0.05, u_min=-5.0, u_max=30.0),
+          # the extended plant (docs/model.md): asymmetry, two real poles, delay, three creep modes
+          dict(d2=0.004, fp1=3000.0, fp2=7000.0, delay=2, creep_gain=0.03, creep_tau=0.02,
+               creep_gain2=0.02, creep_tau2=0.005, creep_gain3=0.01, creep_tau3=0.001)]
 
 
 @pytest.mark.parametrize("extras", EXTRAS)

@@ -59,6 +59,19 @@ def test_plant_fmu_equals_model_core_over_1s_sine(fmu_dir, open_fmu):
     assert np.ptp(y_lib) > 35
 
 
+def test_extended_plant_fmu_equals_model_core(fmu_dir, open_fmu):
+    """Asymmetry, extra poles, delay and three creep modes are FMU parameters (docs/model.md)."""
+    ext = dict(d2=0.004, fp1=2500.0, fp2=6000.0, delay=3, creep_gain=0.03, creep_tau=0.05,
+               creep_gain2=0.02, creep_tau2=0.01, creep_gain3=0.01, creep_tau3=0.002,
+               noise_std=0.005, noise_seed=2)
+    u = 18 * np.sin(2 * np.pi * np.arange(3000) * DT * 20 + 1.5 * np.pi) + 18
+    y_fmu, w_fmu = run_plant(open_fmu(fmu_dir / "PmpPlant.fmu", "x").init(**ext), u)
+    y_lib, w_lib = RBWPlant.from_parameters(**ext).simulate(u)
+    assert np.max(np.abs(y_fmu - y_lib)) < 1e-12 and np.max(np.abs(w_fmu - w_lib)) < 1e-12
+    y_sym, _ = RBWPlant.from_parameters(noise_std=0.005, noise_seed=2).simulate(u)
+    assert np.max(np.abs(y_lib - y_sym)) > 1.0  # the parts are really on
+
+
 @pytest.mark.parametrize("mode", sorted(MODES.values()))
 def test_controller_fmu_equals_model_core_over_1s_sine(fmu_dir, open_fmu, mode):
     r = sine(1.0, 1.0)
