@@ -19,12 +19,12 @@ import tomllib
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from fmus.pmp_model.files import write_text_atomic
+from fmus.pmp_model.files import special_kind, write_text_atomic
 
 from .errors import FMUError, ScenarioError
 from .master import run as run_master
-from .results import Shortfall
-from .resultset import OutputError, read_set
+from .results import Result, Shortfall
+from .resultset import OutputError
 from .scenario import Scenario, default_build_dir
 
 # A TOML file with any of these top-level keys is a scenario (and must load)
@@ -34,19 +34,50 @@ LABELS = {"max_percent": ("MAX", "%"), "rms_um": ("RMS", "µm"), "max_abs_um": (
 
 
 def _kind(p: Path):
-    """'scenario', 'parameters' (a TOML file that is no scenario), 'set' (a result manifest) or
-    None (any other .json)."""
+    """'scenario', 'parameters' (a TOML file that is no scenario), 'set' (a result manifest, or a
+    .json beside a data file of its name that does not parse: a truncated manifest), 'special'
+    (not a regular file: never opened, a FIFO would block) or None (any other .json)."""
+    if special_kind(p) is not None:
+        return "special"
     if p.suffix == ".json":
         try:
             data = _json.loads(p.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, ValueError):
-            return None
+            beside = any(p.with_suffix(x).exists() for x in (".csv", ".mat"))
+            return "set" if beside else None  # read_set says what is wrong with it
         return "set" if isinstance(data, dict) and "files" in data and "signals" in data else None
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return "scenario"  # cannot tell: let the loader report it as failing
     return "scenario" if any(k in data for k in SCENARIO_KEYS) else "parameters"
+
+
+def _listed(manifest: Path):
+    """The file names a result manifest lists (none if it does not parse)."""
+    try:
+        files = _json.loads(manifest.read_text(encoding="utf-8")).get("files", {})
+        return {e["name"] for e in files.values() if isinstance(e, dict) and "name" in e}
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError, TypeError):
+        return set()
+
+
+def orphans(target: Path, sets):
+    """Data files (.csv, .mat) that no manifest lists, in a folder that holds result sets, or
+    beside a data file of the same name (a CSV and a MAT with no manifest: what a write killed
+    before its manifest left). Recordings in a folder of scenarios are not orphans."""
+    folders = {}
+    for m in sets:
+        folders.setdefault(m.parent, set()).update(_listed(m))
+    out = []
+    for p in sorted(q for ext in ("*.csv", "*.mat") for q in target.rglob(ext)):
+        if p.name.startswith("."):
+            continue
+        pair = p.with_suffix(".mat" if p.suffix == ".csv" else ".csv").exists()
+        if p.name not in folders.get(p.parent, ()) and (p.parent in folders or pair) \
+                and not p.with_suffix(".json").exists():
+            out.append(p)
+    return out
 
 
 def check_target(directory) -> Path:
@@ -61,8 +92,8 @@ def check_target(directory) -> Path:
 
 def files_to_check(target: Path, pattern=None):
     """[(path, kind)] under target (or target itself), filtered by an fnmatch pattern on the path
-    relative to target, the file name or its stem."""
-    if target.is_file():
+    relative to target, the file name or its stem; orphan data files are of kind 'orphan'."""
+    if target.is_file() or special_kind(target) is not None:
         found = [target]
     else:
         found = sorted([*target.rglob("*.toml"), *target.rglob("*.json")])
@@ -71,10 +102,46 @@ def files_to_check(target: Path, pattern=None):
         rel = p.relative_to(target).as_posix() if p != target else p.name
         if pattern and not any(fnmatch.fnmatchcase(x, pattern) for x in (rel, p.name, p.stem)):
             continue
+        if p.is_dir():
+            continue
         kind = _kind(p)
         if kind is not None:
             out.append((p, kind))
+    if target.is_dir():
+        for p in orphans(target, [p for p, kind in out if kind == "set"]):
+            rel = p.relative_to(target).as_posix()
+            if not pattern or any(fnmatch.fnmatchcase(x, pattern) for x in (rel, p.name, p.stem)):
+                out.append((p, "orphan"))
     return out
+
+
+def _check_set(path, entry):
+    """A result set: its files match its manifest, it is complete, and its figures meet its
+    scenario's [expect] bounds again (as Result.check() does after a run)."""
+    try:
+        res = Result.load(path)
+    except OutputError as e:
+        return [Shortfall(str(path), "result set", detail=str(e))]
+    meta = res.metadata
+    if meta.get("complete") is False:  # whole, but of a run that stopped early: not a pass
+        return [Shortfall(str(path), "result set", detail=(
+            f"incomplete ({meta.get('stopped')}): {meta.get('samples')} of "
+            f"{meta.get('samples_planned')} samples recorded"))]
+    if res.scenario is None:
+        try:
+            bounded = "expect" in tomllib.loads(meta.get("scenario_text") or "")
+        except tomllib.TOMLDecodeError:
+            bounded = True
+        return [Shortfall(str(path), "result set", detail=(
+            "its scenario could not be rebuilt from the manifest (its FMUs moved?): its "
+            "[expect] bounds were not re-checked"))] if bounded else []
+    for x in res.scenario.expect:
+        try:
+            m = res.metrics_for(x)
+        except ValueError:
+            continue  # res.check() names it
+        entry["metrics"].append({"e": x.label(), **m.as_dict(), "bounds": x.bounds()})
+    return [Shortfall(str(path), s.what, s.value, s.bound, s.detail) for s in res.check()]
 
 
 def check_one(path, kind, build_dir=None, progress=False):
@@ -86,15 +153,14 @@ def check_one(path, kind, build_dir=None, progress=False):
         entry["skipped"] = "not a scenario"
     elif kind == "set":
         entry["kind"] = "result set"
-        try:
-            meta = read_set(path, load_data=False)[0]
-        except OutputError as e:
-            found = [Shortfall(str(path), "result set", detail=str(e))]
-        else:  # whole, but of a run that stopped early: not a pass
-            if meta.get("complete") is False:
-                found = [Shortfall(str(path), "result set", detail=(
-                    f"incomplete ({meta.get('stopped')}): {meta.get('samples')} of "
-                    f"{meta.get('samples_planned')} samples recorded"))]
+        found = _check_set(path, entry)
+    elif kind == "special":
+        found = [Shortfall(str(path), "file", detail=(
+            f"is {special_kind(path)}, not a regular file: not opened, not checked"))]
+    elif kind == "orphan":
+        found = [Shortfall(str(path), "result set", detail=(
+            "a data file that no manifest lists (a write that failed or was killed before its "
+            f"manifest; expected {path.with_suffix('.json').name})"))]
     else:
         try:
             sc = Scenario.load(path, build_dir=build_dir)

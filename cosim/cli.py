@@ -5,7 +5,7 @@ Used by `pmp` (pmp/cli.py: add_run_parser / add_check_parser on its subparsers) 
     python -m cosim.cli run scenarios/x.toml -o runs --duration 0.5 --set controller.mode=3
     python -m cosim.cli check scenarios --junit report.xml --workers 2
 
-Exit status: 0 done; 1 an FMU failed mid-run or a bound was missed; 2 bad input (scenario, output
+Exit status: 0 done; 1 an FMU failed mid-run or a bound was missed (run: with --check); 2 bad input (scenario, output
 folder, a parameter an FMU rejects at initialisation: nothing was run or written); 74 a file
 could not be written during the work (a full disk, a file-size limit: files.WriteError); 130 / 143
 stopped by SIGINT / SIGTERM (the samples so far written, marked incomplete; check: no report).
@@ -119,6 +119,9 @@ def add_run_parser(subparsers, engines=None, on_rig=None):
     p.add_argument("--format", action="append", choices=list(FORMATS),
                    help="result formats (repeatable; default: csv and mat)")
     p.add_argument("--no-write", action="store_true", help="run and report, write nothing")
+    p.add_argument("--check", action="store_true",
+                   help="exit 1 if a bound of the scenario's [expect] is missed (each shortfall "
+                        "is printed either way)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
     p.add_argument("--progress", action="store_true",
                    help="show the progress line even when stderr is not a terminal")
@@ -165,8 +168,8 @@ def handle_run(args) -> int:
         print(f"{'stopped' if getattr(e, 'signum', 2) != 2 else 'interrupted'}: {e}",
               file=sys.stderr)
         return getattr(e, "exit_code", 130)
-    report(res, written=not args.no_write)
-    return 0
+    missed = report(res, written=not args.no_write)
+    return 1 if missed and getattr(args, "check", False) else 0
 
 
 def report(res, written=True):
@@ -184,8 +187,12 @@ def report(res, written=True):
         except ValueError as e:  # e.g. a run shorter than the skipped first period
             m = f"not computed ({e})"
         print(f"  e = {x.label()}: {m}")
+    missed = res.check() if res.scenario.expect else []
+    for s in missed:  # a run whose own bounds fail says so (exit 1 with --check)
+        print(f"  shortfall: {s}")
     if written:
         print("  written: " + ", ".join(str(p) for p in res.paths.values()))
+    return missed
 
 
 def add_check_parser(subparsers):

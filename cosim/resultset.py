@@ -32,7 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fmus.pmp_model.files import StagedFiles, WriteError, check_output_dir, write_text_atomic
+from fmus.pmp_model.files import (StagedFiles, WriteError, check_output_dir, special_kind,
+                                  write_text_atomic)
 
 from .errors import FMUError
 
@@ -397,6 +398,8 @@ def read_set(path, load_data=True):
     """(metadata, names, data) of a result set whose files match its manifest; OutputError if
     the manifest is missing or any file differs from it (a mixed or half-written set)."""
     manifest = manifest_of(path)
+    if special_kind(manifest) is not None:  # a FIFO would block the reader for ever
+        raise OutputError(f"{manifest}: is {special_kind(manifest)}, not a result manifest")
     try:
         meta = json.loads(manifest.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -412,7 +415,14 @@ def read_set(path, load_data=True):
                 and {"bytes", "sha256"} <= entry.keys()):
             raise OutputError(f"{manifest}: files.{fmt}: expected {{name, bytes, sha256}}, got "
                               f"{entry!r} (not a result manifest of this version)")
-        f = manifest.parent / entry["name"]
+        name = entry["name"]
+        if Path(name).name != name or name in ("", ".", ".."):  # no path out of the folder
+            raise OutputError(f"{manifest}: files.{fmt}: {name!r}: names a file outside its "
+                              "folder (a set's files are plain names beside it): the set is "
+                              "refused")
+        f = manifest.parent / name
+        if special_kind(f) is not None:
+            raise OutputError(f"{f}: is {special_kind(f)}, not a regular file: the set is refused")
         if not f.is_file():
             raise OutputError(f"{f}: missing from the set {manifest.name} lists")
         if _digest(f) != {"bytes": entry["bytes"], "sha256": entry["sha256"]}:

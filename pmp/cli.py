@@ -91,7 +91,7 @@ def fmus_named(paths):
     files = []
     for p in map(Path, paths):
         if p.is_dir():
-            files += sorted(p.rglob("*.toml"))
+            files += sorted(f for f in p.rglob("*.toml") if f.is_file())  # no FIFO: it blocks
         elif p.suffix == ".toml" and p.is_file():
             files.append(p)
     named = set()
