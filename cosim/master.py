@@ -65,7 +65,9 @@ class Master:
         far, marked incomplete), or with `.result = None` if the step loop never started."""
         sc, plan = self.sc, self.plan
         N = sc.n_steps
-        buf = np.zeros((N + 2, plan.ncols))  # row k+1 = sample k; row 0 = sample -1 (initial)
+        # row k+1 = sample k; row 0 = sample -1 (initial); with the stop-time row, one more
+        # for an input that reads an output of this step ahead (Plan.hold_feedthrough)
+        buf = np.zeros((N + 2 + sc.stop_time_row, plan.ncols))
         self.buf = buf
         at = [0]
         started = time.perf_counter()
@@ -88,7 +90,11 @@ class Master:
             error.result = None
             raise error
         n = N if error is None else at[0]
-        result = Result.from_run(sc, plan, buf, n, complete=error is None,
+        rows = n
+        if error is None and sc.stop_time_row:  # one more row: t = duration (docs/master.md)
+            plan.hold_feedthrough(buf)
+            rows = N + 1
+        result = Result.from_run(sc, plan, buf, rows, complete=error is None,
                                  stopped=None if error is None else _describe(error),
                                  guids={i.name: i.model.guid for i in self.instances},
                                  wall=time.perf_counter() - started, loop_wall=loop_wall,

@@ -19,8 +19,8 @@ from .spec import (ALGORITHMS, BOUNDS, NAME, RESERVED_NAMES, STEP_SIZE, TIMINGS,
                    reference_covers, signal_names, skip_within, type_name, typed_value,
                    unknown_keys)
 
-TOP_KEYS = ("name", "description", "duration", "step_size", "algorithm", "record", "fmu",
-            "connection", "reference", "expect")
+TOP_KEYS = ("name", "description", "duration", "step_size", "algorithm", "stop_time_row",
+            "record", "fmu", "connection", "reference", "expect")
 FMU_KEYS = ("name", "path", "parameters", "parameter_file", "parameter_prefix", "output_timing")
 CONNECTION_KEYS = ("from", "to")
 REFERENCE_KEYS = ("kind", "name", "to", "ahead")
@@ -78,6 +78,8 @@ class Parser:
         if out["algorithm"] not in ALGORITHMS:
             raise self.err("algorithm", f"{out['algorithm']!r} is not one of "
                            f"{', '.join(ALGORITHMS)}")
+        out["stop_time_row"] = self.typed(data.get("stop_time_row", False), "stop_time_row",
+                                          (bool,), "true or false")
         fmus = self.fmus(data.get("fmu"))
         by_name = {f.name: f for f in fmus}
         connected: dict = {}

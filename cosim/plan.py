@@ -251,7 +251,7 @@ class Plan:
         N = self.sc.n_steps
         for n in self.nodes:
             if n.kind == Kind.REF:
-                buf[1:, n.col] = r
+                buf[1:N + 2, n.col] = r
                 buf[0, n.col] = r[0]
             elif n.kind == Kind.AHEAD:
                 buf[1:N + 1, n.col] = r[1:]
@@ -259,6 +259,20 @@ class Plan:
                 buf[0, n.col] = r[0]
             elif n.kind == Kind.CONST:
                 buf[:, n.col] = n.value
+
+    def hold_feedthrough(self, buf):
+        """The stop-time row (scenario key stop_time_row): buffer row N + 1 already holds every
+        state output after the last step (sample N), the reference r[N] and the held inputs; a
+        feedthrough output (and a feedthrough local) has no sample N, since no step N is taken:
+        it holds its value of the last step, as a host that reads the outputs after the last
+        fmi2DoStep (fmusim, fmpy) writes it. An input that reads an output of its step ahead
+        (Gauss-Seidel, from a state output of an FMU listed earlier) holds that output's sample
+        N: buffer row N + 2, which the master allocates for it."""
+        N = self.sc.n_steps
+        for n in self.nodes:
+            if n.kind.from_fmu and not n.offset:
+                buf[N + 1, n.col] = buf[N, n.col]
+        buf[N + 2] = buf[N + 1]
 
     def node(self, name) -> Node:
         """The node (column) that holds signal `name`."""

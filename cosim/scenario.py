@@ -4,6 +4,7 @@
     duration = 1.0                  # s, a whole number of steps
     step_size = 1e-4                # s, optional (10 kHz)
     algorithm = "gauss-seidel"      # or "jacobi"
+    stop_time_row = false           # true: one more row, t = duration (docs/master.md)
     record = ["plant.*", "r"]       # optional; default: the reference, every input and output
 
     [[fmu]]                         # stepped in the order listed
@@ -74,6 +75,7 @@ class Scenario:
     expect: tuple = ()
     step_size: float = STEP_SIZE
     algorithm: str = "gauss-seidel"
+    stop_time_row: bool = False  # the row at t = duration: the outputs after the last step
     description: str = ""
     base_dir: Path = Path(".")
     build_dir: Path | None = None

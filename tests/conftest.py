@@ -96,3 +96,18 @@ def fmusim():
         if os.environ.get("CI") == "true":
             pytest.fail(f"fmusim cannot be built: {exc}")
         pytest.skip(f"fmusim cannot be built: {exc}")
+
+
+@pytest.fixture(scope="session")
+def reference_fmus():
+    """{model: path} of the Reference FMUs (VanDerPol, BouncingBall, Dahlquist, Stair; FMI 2.0),
+    built once from ../shared/hosts/reference-fmus-0.0.39 into ~/.cache/pmp-cosim. Under CI=true
+    a failed build FAILS the test, else it skips."""
+    import os
+    from tests.fmus import reference_fmus as ref
+    try:
+        return ref.build()
+    except (RuntimeError, OSError) as exc:
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"the Reference FMUs cannot be built: {exc}")
+        pytest.skip(f"the Reference FMUs cannot be built: {exc}")

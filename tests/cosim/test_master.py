@@ -417,3 +417,61 @@ def test_a_signal_while_loading_writes_nothing(scenario, tmp_path, monkeypatch):
     assert e.value.result is None and e.value.exit_code == 143
     assert str(e.value) == "stopped by SIGTERM before the first step: nothing recorded"
     assert not (tmp_path / "out").exists()
+
+
+def test_stop_time_row_is_one_more_row_at_the_duration(scenario):
+    """stop_time_row = true (docs/master.md): N + 1 rows, the last at t = duration: a state
+    output after the last step (sample N), a feedthrough output held at its last value (no step
+    N is taken), the reference r[N]. Rows 0..N-1 are the default run's, bit for bit."""
+    base = run(scenario(PROBE.format(timing="", more="")))
+    res = run(scenario("stop_time_row = true\n" + PROBE.format(timing="", more="")))
+    s, n = res.signals, base.n
+    assert base.n == 20 and res.n == n + 1 and res.t[-1] == pytest.approx(0.002, abs=1e-15)
+    for name, column in base.signals.items():
+        np.testing.assert_array_equal(s[name][:n], column)
+    assert s["probe.prev"][n] == s["r"][n - 1] == 18.0  # state: x of the last step
+    assert s["probe.steps"][n] == n  # the local after N steps
+    assert s["probe.echo"][n] == s["probe.echo"][n - 1]  # feedthrough: held
+    assert s["r"][n] == base.scenario.reference.signal.sample(n + 1, 1e-4, 0.002)[n]
+    assert res.complete
+
+
+PLANT_FIRST = """
+stop_time_row = true
+duration = 0.003
+algorithm = "{algorithm}"
+[[fmu]]
+name = "plant"
+path = "CosimFxPlant.fmu"
+[[fmu]]
+name = "controller"
+path = "CosimFxPControl.fmu"
+[fmu.parameters]
+kp = 0.5
+[[connection]]
+from = "plant.y"
+to = "controller.y"
+[[connection]]
+from = "controller.u"
+to = "plant.u"
+[reference]
+kind = "sine"
+amplitude = 18.0
+frequency = 100.0
+to = "controller.r"
+"""
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_stop_time_row_of_a_loop_whose_input_reads_a_state_output_ahead(scenario, algorithm):
+    """The plant listed first: under Gauss-Seidel the controller reads y of the same step (an
+    input one row ahead of its source); its stop-time row holds y[N]."""
+    res = run(scenario(PLANT_FIRST.format(algorithm=algorithm)))
+    y, yc = res.signals["plant.y"], res.signals["controller.y"]
+    n = res.n - 1
+    assert n == 30 and np.ptp(y) > 0.1
+    if algorithm == "gauss-seidel":
+        np.testing.assert_array_equal(yc[:n], y[1:n + 1])
+        assert yc[n] == y[n]  # held: no y[N + 1] without a step N
+    else:
+        np.testing.assert_array_equal(yc, y)
