@@ -66,7 +66,7 @@ class ZohStore:
             path = self._file()
             path.parent.mkdir(parents=True, exist_ok=True)
             write_text_atomic(path, json.dumps(entries))
-        except OSError:
+        except (OSError, ValueError):  # ValueError: a cache folder others can write (loopgen)
             pass
 
 

@@ -22,19 +22,49 @@ import hashlib
 import importlib.util
 import os
 import re
+import stat
 import sys
 from pathlib import Path
 
 CHUNK = 200_000  # steps per compiled call: Ctrl-C is seen between calls (about 10 ms)
 
 
+class CacheError(ValueError):
+    """An engine cache folder that others could write: one line naming it."""
+
+
 def cache_dir():
-    """$PMP_ENGINE_CACHE, else $XDG_CACHE_HOME/pmp-cosim/engine (default ~/.cache)."""
+    """$PMP_ENGINE_CACHE, else $XDG_CACHE_HOME/pmp-cosim/engine (default ~/.cache): made private
+    (0700) if missing. The engine imports the loop modules it finds there and numba unpickles
+    its index and compiled code from its __pycache__, so a folder that is not the user's own, or
+    that group or others can write, is refused (CacheError): code planted there would run."""
     given = os.environ.get("PMP_ENGINE_CACHE")
     if given:
-        return Path(given)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "pmp-cosim" / "engine"
+        path = Path(given)
+    else:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        path = Path(base) / "pmp-cosim" / "engine"
+    where = f"PMP_ENGINE_CACHE={given}: " if given else ""
+    try:
+        path.mkdir(mode=0o700, parents=True, exist_ok=True)
+    except OSError as e:
+        raise CacheError(f"{where}{path}: cannot make the engine cache ({e.strerror or e})") \
+            from None
+    for folder in (path, path / "__pycache__"):
+        try:
+            st = os.lstat(folder)
+        except FileNotFoundError:
+            continue
+        if stat.S_ISLNK(st.st_mode) or st.st_uid != os.geteuid() or st.st_mode & 0o022:
+            why = ("is a link" if stat.S_ISLNK(st.st_mode) else
+                   f"belongs to uid {st.st_uid}" if st.st_uid != os.geteuid() else
+                   f"is writable by {'group and others' if st.st_mode & 0o002 else 'its group'} "
+                   f"(mode {stat.S_IMODE(st.st_mode):04o})")
+            raise CacheError(
+                f"{where}{folder}: the engine cache {why}; the engine runs code from it, so it "
+                f"must be your own and private: chmod 700 it, or set PMP_ENGINE_CACHE to a "
+                "folder of your own (docs/scale.md)")
+    return path
 
 
 @functools.lru_cache(maxsize=None)
@@ -119,8 +149,7 @@ def compiled(text):
     key = hashlib.sha256((kernels_digest() + text).encode()).hexdigest()[:20]
     if key in _loaded:
         return _loaded[key]
-    folder = cache_dir()
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = cache_dir()  # refused before anything is read from it
     path = folder / f"loop_{key}.py"
     if not path.exists() or path.read_text() != text:
         from fmus.pmp_model.files import write_text_atomic  # the one atomic write
