@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import errno
 import fcntl
 import hashlib
 import io
@@ -26,6 +27,7 @@ import json
 import math
 import os
 import re
+import stat
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -82,7 +84,7 @@ class SetLock:
 
     def __enter__(self):
         for _ in range(10):  # bounded: each retry means another writer just finished
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+            fd = self._open()
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -100,10 +102,28 @@ class SetLock:
             os.close(fd)
         else:
             raise OutputError(f"{self.path}: could not be locked (it keeps being replaced)")
-        os.write(fd, f"{os.getpid()}\n".encode())
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         self.fd = fd
         remove_stale(self.out_dir, self.stem)
         return self
+
+    def _open(self):
+        """The lock file, never through a link (O_NOFOLLOW) and never a file with other names
+        (a hard link to someone's file would get our PID written over its first bytes)."""
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+        except OSError as e:
+            why = "is a link" if e.errno == errno.ELOOP else (e.strerror or str(e))
+            raise OutputError(f"{self.path}: {why}; a result set's lock is a plain file this "
+                              "project makes: remove it and run again") from None
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+            os.close(fd)
+            raise OutputError(f"{self.path}: is not a plain file of its own (a link or another "
+                              "kind of file); a result set's lock is made by this project: "
+                              "remove it and run again")
+        return fd
 
     def __exit__(self, *exc):
         if self.fd is not None:

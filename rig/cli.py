@@ -14,6 +14,7 @@ from fmus.pmp_model.files import check_output_file, write_text_atomic
 
 from .backends import make_backend
 from .config import BACKENDS, load_config, rig_options
+from .log import LogError
 from .server import BackendError, RigServer, install_signal_handlers
 
 
@@ -40,6 +41,9 @@ def serve(args):
     except BackendError as exc:  # a device failing mid-run is no bad input: exit 1, after 0 V
         _say(f"error: {exc}; output 0 V, stopped")
         return 1
+    except LogError as exc:  # a full log disk: no bad input either; the log named, after 0 V
+        _say(f"error: {exc.filename}: {exc.strerror}; output 0 V, stopped")
+        return 74  # an I/O failure during the work (files.WriteError's code)
     c = server.slave.counters
     _say(f"stopped: {server.log.runs} run(s), {c.total_dropped()} datagram(s) dropped {c.dropped or ''}, "
          f"{sum(c.nacked.values())} NACKed, {server.watchdog_fired} watchdog trip(s)")

@@ -11,7 +11,9 @@ unflushed rows. Columns (docs/rig.md, "The log"):
     y        um measured after the sample
     event    blank for a sample; start, stop, deregister, watchdog (with the silence in ms), ...
 """
+import contextlib
 import os
+import secrets
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -36,32 +38,65 @@ class SampleLog:
         self.close()
         self.runs += 1
         stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
-        self.path = self.dir / f"rig-{stamp}-{os.getpid()}-{self.runs}.csv"
-        self.fh = open(self.path, "w", encoding="utf-8", newline="\n")
+        self.path, self.fh = _create(self.dir, f"rig-{stamp}-{os.getpid()}-{self.runs}")
         for line in header:
-            self.fh.write(f"# {line}\n")
-        self.fh.write("k,wall_s,u_cmd,u,y,event\n")
+            self._write(f"# {line}\n")
+        self._write("k,wall_s,u_cmd,u,y,event\n")
         self.t0 = time.monotonic()
         self.n = 0
         return self.path
 
+    def _write(self, text, flush=False):
+        """One write; a failing one (a full disk, `ulimit -f`) closes the log and raises LogError
+        naming it (once: later samples are not logged)."""
+        try:
+            self.fh.write(text)
+            if flush:
+                self.fh.flush()
+        except OSError as exc:
+            fh, self.fh = self.fh, None
+            with contextlib.suppress(OSError):
+                fh.close()
+            raise LogError(exc.errno, f"{exc.strerror or exc} (the rig's sample log)",
+                           str(self.path)) from None
+
     def sample(self, k, u_cmd, u, y):
         if self.fh is None:
             return
-        self.fh.write(f"{k},{time.monotonic() - self.t0:.6f},{u_cmd!r},{u!r},{y!r},\n")
         self.n += 1
-        if self.n % self.FLUSH == 0:
-            self.fh.flush()
+        self._write(f"{k},{time.monotonic() - self.t0:.6f},{u_cmd!r},{u!r},{y!r},\n",
+                    flush=self.n % self.FLUSH == 0)
 
     def event(self, k, u, y, text):
         if self.fh is None:
             return
         if "," in text or '"' in text:  # quoted as CSV quotes (RFC 4180): "srt end: N samples, M late"
             text = '"' + text.replace('"', '""') + '"'
-        self.fh.write(f"{k},{time.monotonic() - self.t0:.6f},,{u!r},{y!r},{text}\n")
-        self.fh.flush()
+        self._write(f"{k},{time.monotonic() - self.t0:.6f},,{u!r},{y!r},{text}\n", flush=True)
 
     def close(self):
         if self.fh is not None:
-            self.fh.close()
-            self.fh = None
+            fh, self.fh = self.fh, None
+            try:
+                fh.close()
+            except OSError as exc:  # the last rows could not be written
+                raise LogError(exc.errno, f"{exc.strerror or exc} (the rig's sample log)",
+                               str(self.path)) from None
+
+
+class LogError(OSError):
+    """The rig's sample log could not be written: names the file."""
+
+
+def _create(folder, stem):
+    """A new log file, created with O_EXCL | O_NOFOLLOW: a file or a link planted under the
+    (predictable) name is never opened or truncated; the log takes another name beside it."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW
+    for n in range(100):
+        path = folder / (f"{stem}.csv" if n == 0 else f"{stem}-{secrets.token_hex(3)}.csv")
+        try:
+            fd = os.open(path, flags, 0o666)
+        except FileExistsError:
+            continue
+        return path, os.fdopen(fd, "w", encoding="utf-8", newline="\n")
+    raise LogError(f"{folder}: no new log file could be created there (all names taken)")

@@ -246,8 +246,10 @@ class RigServer:
                                f"server stopped ({why}) in {P.state_name(self.slave.state)}: 0 V, run incomplete")
             self.backend.close()
         finally:
-            self.log.close()
-            self.sock.close()
+            try:
+                self.log.close()
+            finally:
+                self.sock.close()
 
 
 def install_signal_handlers(server):

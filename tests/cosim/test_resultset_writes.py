@@ -90,3 +90,37 @@ def test_a_fifo_or_device_in_place_of_a_result_file_is_refused(loop, tmp_path, c
     assert f"{target}: is {what}, not a regular file" in err
     assert sorted(p.name for p in out.iterdir()) == ["loop.csv"]  # nothing run, nothing written
     assert (target.is_fifo() if kind == "fifo" else os.path.realpath(target) == "/dev/null")
+
+
+@pytest.mark.parametrize("how", ["symlink", "hardlink"])
+def test_a_lock_file_that_is_a_link_is_refused_and_its_target_untouched(loop, tmp_path, capsys,
+                                                                        how):
+    out = tmp_path / "out"
+    out.mkdir()
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious data here\n")
+    (out / ".loop.lock").symlink_to(victim) if how == "symlink" else os.link(victim,
+                                                                              out / ".loop.lock")
+    assert main(["run", str(loop(0.01)), "-o", str(out), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert f"{out}/.loop.lock: is " in err and "remove it and run again" in err
+    assert victim.read_text() == "precious data here\n"  # no PID written over it
+    assert sorted(p.name for p in out.iterdir()) == [".loop.lock"]
+
+
+def test_an_output_file_that_is_a_fifo_or_device_is_written_through(tmp_path):
+    import threading
+
+    from pmp.cli import main as pmp_main
+    null = tmp_path / "null"
+    null.symlink_to("/dev/null")  # `-o /dev/null`, without touching the machine's own
+    assert pmp_main(["rig", "describe", "-o", str(null)]) == 0
+    assert os.path.realpath(null) == "/dev/null" and null.is_char_device()
+    fifo = tmp_path / "desc.fifo"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()))
+    reader.start()
+    assert pmp_main(["rig", "describe", "-o", str(fifo)]) == 0
+    reader.join(30)
+    assert fifo.is_fifo() and got[0].startswith(b"<?xml") and b"dcpSlaveDescription" in got[0]
