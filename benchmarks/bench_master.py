@@ -10,6 +10,10 @@ frozen mu, the plant with its noise), FMUs from --build-dir, else
 fmus.build.default_build_dir() (built there by ensure_fmus when missing), every input and output recorded (the file names no `record`), its duration replaced by
 --duration (default 2 s, so the timing is stable; --duration 0 keeps the file's).
 
+--libcosim: also the scenario exported as loop.ssp (`pmp export`), stepped by the master
+(`pmp run loop.ssp`: Jacobi) and by DNV's libcosim (libcosimpy, simulate_until, no observer),
+interleaved, step loops only (loading and initialisation outside both): µs a step side by side.
+
 Master: `cosim.Master(sc).run()`, Gauss-Seidel at 10 kHz. Floor: the same fmi2 calls in the same
 order with the same value counts, on the same FMUs (same ctypes prototypes, same parameters set
 before initialization), against fixed preallocated arrays, with no recording, no status checks,
@@ -156,6 +160,8 @@ def main(argv=None):
                     help="simulated seconds per run (default 2; 0: the scenario's own)")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--breakdown", action="store_true", help="also time each call on its own")
+    ap.add_argument("--libcosim", action="store_true",
+                    help="also the master against libcosim on the scenario's loop.ssp")
     args = ap.parse_args(argv)
     if args.fixtures or (args.plant and args.controller):
         if args.fixtures:
@@ -201,6 +207,36 @@ def main(argv=None):
         print("  each call alone (µs):")
         for inst, fname, n, us in breakdown(sc, master.calls):
             print(f"    {inst:12s} {fname:12s} {n:2d} values  {us:6.2f}")
+    if args.libcosim:
+        against_libcosim(sc, args.repeat)
+
+
+def against_libcosim(sc, repeat):
+    """The master and libcosim on the same loop.ssp, step loops only, interleaved."""
+    import tempfile
+
+    from cosim import ssp
+    from pmp.export import loop_of, write
+    from tests.pmp import libcosim_host as lc
+    m, c = [], []
+    with tempfile.TemporaryDirectory(prefix="bench_master_") as tmp:
+        path = write(loop_of(sc, Path(tmp)), Path(tmp) / "loop.ssp")
+        pkg = ssp.load(path)
+        for _ in range(repeat):
+            res = Master(pkg, progress=False).run()
+            m.append(pkg.duration / res.metadata["real_time_factor"])
+            ex = lc.execution(path, pkg.step_size)
+            t0 = time.perf_counter()
+            assert ex.simulate_until(lc.nanoseconds(pkg.duration))
+            c.append(time.perf_counter() - t0)
+            del ex  # frees its FMU instances before the next round
+    n = pkg.n_steps
+    print(f"  the same loop.ssp ({n} steps, Jacobi), step loop, best/median of {repeat}:")
+    print(f"    pmp master         {1e6 * min(m) / n:7.1f} µs/step (median "
+          f"{1e6 * statistics.median(m) / n:.1f})")
+    print(f"    libcosim           {1e6 * min(c) / n:7.1f} µs/step (median "
+          f"{1e6 * statistics.median(c) / n:.1f})")
+    print(f"    ratio libcosim/master {min(c) / min(m):6.2f}")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,9 @@ A package written here holds
   sec. 5.6: names below a system are dot paths to its elements' connectors; what fmpy's
   `set_parameters` expects). Both carry identical values, so the precedence of the higher level
   (sec. 5.2.3) cannot matter to any reader. DefaultExperiment (startTime,
-  stopTime) and an annotation `org.pmp-cosim.experiment` with what SSP 1.0 has no field for:
+  stopTime; inside it libcosim's annotation `com.opensimulationplatform` naming its fixed-step
+  algorithm and base step) and an annotation `org.pmp-cosim.experiment` with what SSP 1.0 has no
+  field for:
   the step size and the order (always Jacobi: every component reads the previous step's outputs);
 - resources/*.fmu: the FMUs.
 
@@ -38,7 +40,10 @@ from .scenario import Scenario
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
       "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
-      "pmp": "https://pmp-cosim.org/ssp/experiment"}
+      "pmp": "https://pmp-cosim.org/ssp/experiment",
+      # libcosim's annotation of DefaultExperiment: its algorithm and step (docs/export.md)
+      "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations"}
+OSP_ANNOTATION = "com.opensimulationplatform"
 ANNOTATION = "org.pmp-cosim.experiment"
 SYSTEM = "loop"
 TYPES = ("Real", "Integer", "Boolean", "String")
@@ -94,8 +99,14 @@ def system_structure(sc, components, connections, parameters) -> bytes:
         ET.SubElement(cons, _q("ssd", "Connection"), startElement=a, startConnector=x,
                       endElement=b, endConnector=y)
     _parameter_binding(system, models, parameters, qualified=True)
-    ET.SubElement(root, _q("ssd", "DefaultExperiment"), startTime="0.0",
-                  stopTime=repr(sc.duration))
+    de = ET.SubElement(root, _q("ssd", "DefaultExperiment"), startTime="0.0",
+                       stopTime=repr(sc.duration))
+    # libcosim takes its algorithm from here; without it libcosimpy's from_ssp_file with no step
+    # of its own crashed the process (SIGSEGV). Its fixed-step algorithm is Jacobi, as ours.
+    osp_note = ET.SubElement(ET.SubElement(de, _q("ssd", "Annotations")), _q("ssc", "Annotation"),
+                             type=OSP_ANNOTATION)
+    ET.SubElement(ET.SubElement(osp_note, _q("osp", "Algorithm")), _q("osp", "FixedStepAlgorithm"),
+                  baseStepSize=repr(sc.step_size))
     notes = ET.SubElement(root, _q("ssd", "Annotations"))
     note = ET.SubElement(notes, _q("ssc", "Annotation"), type=ANNOTATION)
     ET.SubElement(note, _q("pmp", "Experiment"), stepSize=repr(sc.step_size),

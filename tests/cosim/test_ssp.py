@@ -98,6 +98,18 @@ def test_each_component_carries_the_same_values_by_connector_name(loop, tmp_path
     assert _bindings(ssd.system.elements[0])["mode"] == ("Integer", "2")
 
 
+def test_libcosims_algorithm_annotation_names_the_step(loop, tmp_path):
+    """libcosim reads its algorithm and step from DefaultExperiment's com.opensimulationplatform
+    annotation (none: libcosimpy's from_ssp_file crashed the process)."""
+    from xml.etree import ElementTree as ET
+    with zipfile.ZipFile(write(loop, tmp_path / "held.ssp")) as z:
+        root = ET.fromstring(z.read("SystemStructure.ssd"))
+    alg = root.find("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation"
+                    "[@type='com.opensimulationplatform']/osp:Algorithm/osp:FixedStepAlgorithm",
+                    ssp.NS)
+    assert float(alg.get("baseStepSize")) == loop.step_size == 1e-4
+
+
 def test_a_component_binding_alone_reads_back_and_the_system_level_wins(loop, tmp_path):
     path = write(loop, tmp_path / "held.ssp")
     drop_system = lambda s: s[:s.index("<ssd:ParameterBindings>")] + s[s.index("<ssd:Elements>"):]

@@ -24,7 +24,8 @@ def nanoseconds(h):
 
 
 def execution(path, step_size):
-    """An execution of a .ssp, an OspSystemStructure.xml or one .fmu (as instance `loop`)."""
+    """An execution of a .ssp or an OspSystemStructure.xml (at the step each names), or of one
+    .fmu (as instance `loop`, at step_size)."""
     path = str(path)
     if path.endswith(".xml"):
         return CosimExecution.from_osp_config_file(path)
@@ -32,7 +33,8 @@ def execution(path, step_size):
         ex = CosimExecution.from_step_size(nanoseconds(step_size))
         ex.add_local_slave(CosimLocalSlave(fmu_path=path, instance_name=FMU_INSTANCE))
         return ex
-    return CosimExecution.from_ssp_file(path, step_size=nanoseconds(step_size))
+    # the package's own step: its DefaultExperiment's com.opensimulationplatform annotation
+    return CosimExecution.from_ssp_file(path)
 
 
 def outputs(ex, single_fmu):
@@ -58,6 +60,8 @@ def run(path, n_steps, step_size):
     for j in range(n_steps):
         assert ex.step(1), f"libcosim failed at step {j + 1}"
         rows[j] = [obs.last_real_values(i, [vr])[0] for i, vr in vars_.values()]
+    # the step libcosim took (a package's own, read from its file): n steps of exactly h
+    assert ex.status().current_time == n_steps * nanoseconds(step_size)
     return {name: rows[:, c] for c, name in enumerate(vars_)}
 
 
