@@ -194,22 +194,7 @@ def check(directory, json=False, *, build_dir=None, stream=None, progress=False,
     files = files_to_check(target, pattern)
     jobs = [(p, kind, build_dir, progress) for p, kind in files]
     if workers > 1 and len(jobs) > 1:
-        # spawn: a fresh interpreter per worker (no FMU library state copied by fork)
-        ctx = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-            # the workers start (at the first submit) with Ctrl-C ignored, which exec keeps:
-            # it is the parent's to handle, not a traceback from a worker's imports; a run in
-            # progress still stops, by its own trap (cosim.master.SignalTrap)
-            old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-            try:
-                futures = [pool.submit(check_one, *job) for job in jobs]
-            finally:
-                signal.signal(signal.SIGINT, old)
-            try:
-                report = [f.result() for f in futures]
-            except KeyboardInterrupt:  # Ctrl-C: the running runs stop too; start no more
-                pool.shutdown(cancel_futures=True)
-                raise
+        report = in_processes(check_one, jobs, workers)
     else:
         report = [check_one(*job) for job in jobs]
     for entry in report:
@@ -229,6 +214,52 @@ def check(directory, json=False, *, build_dir=None, stream=None, progress=False,
     else:
         write_text(stream, report, shortfalls, n_checked)
     return shortfalls
+
+
+def in_processes(fn, jobs, workers):
+    """[fn(*job)] in `workers` processes, in the jobs' order. A worker that dies (the OOM killer,
+    a crash in an FMU) breaks the pool: the jobs it took down are run again, each in a process of
+    its own, and one that kills its own process too is a failed entry naming it (lost_entry);
+    the report is still made."""
+    # spawn: a fresh interpreter per worker (no FMU library state copied by fork)
+    ctx = multiprocessing.get_context("spawn")
+    report = [None] * len(jobs)
+    broken = _pool_run(fn, jobs, range(len(jobs)), workers, ctx, report)
+    for i in broken:
+        if _pool_run(fn, jobs, [i], 1, ctx, report):
+            report[i] = lost_entry(jobs[i][0])
+    return report
+
+
+def _pool_run(fn, jobs, which, workers, ctx, report):
+    """Run jobs[i] for i in `which` into report[i]; returns the i whose process pool broke."""
+    broken = []
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+        # the workers start (at the first submit) with Ctrl-C ignored, which exec keeps: it is
+        # the parent's to handle, not a traceback from a worker's imports; a run in progress
+        # still stops, by its own trap (cosim.master.SignalTrap)
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            futures = {i: pool.submit(fn, *jobs[i]) for i in which}
+        finally:
+            signal.signal(signal.SIGINT, old)
+        try:
+            for i, f in futures.items():
+                try:
+                    report[i] = f.result()
+                except concurrent.futures.process.BrokenProcessPool:
+                    broken.append(i)
+        except KeyboardInterrupt:  # Ctrl-C: the running runs stop too; start no more
+            pool.shutdown(cancel_futures=True)
+            raise
+    return broken
+
+
+def lost_entry(path):
+    return {"scenario": str(path), "ok": False, "metrics": [], "time_s": 0.0,
+            "shortfalls": [Shortfall(str(path), "error", detail=(
+                "its worker process died while checking it (killed, e.g. by the OOM killer, or "
+                "crashed), and again when run alone")).as_dict()]}
 
 
 def figures(m):

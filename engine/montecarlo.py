@@ -102,7 +102,9 @@ def run_study(path, build_dir=None, workers=None, scheduler=None, progress=None)
                    runs[i:i + size] for i in range(0, len(runs), size)}
         rows, reason = sw.collect(client, futures, len(runs) * len(scs), lost, progress)
     if reason is not None:  # the study is one figure: an interrupted one is not shown
-        raise KeyboardInterrupt(reason)
+        stop = KeyboardInterrupt(reason)
+        stop.exit_code = 143 if reason.startswith("SIGTERM") else 130  # 128 + the signal
+        raise stop
     rows.sort(key=lambda r: (r["plant"], r["controller"], r["frequency_hz"]))
     return rows, study
 

@@ -28,13 +28,17 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 # the imports below come after the line above on purpose
 import argparse  # noqa: E402
+import contextlib  # noqa: E402
+import errno  # noqa: E402
 import functools  # noqa: E402
+import signal  # noqa: E402
 import sys  # noqa: E402
 import tomllib  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from cosim.cli import add_check_parser, add_run_parser  # noqa: E402
 from cosim.errors import FMUError  # noqa: E402
+from cosim.master import Interrupted  # noqa: E402
 from cosim.ranges import HOOKS  # noqa: E402
 from engine.engines import RUN_ENGINES  # noqa: E402
 from fmus.build import (FMUS, build_all, default_build_dir, ensure_fmus,  # noqa: E402
@@ -195,15 +199,40 @@ def make_parser():
     return parser
 
 
+def _sigterm(signum, frame):
+    """SIGTERM (a CI timeout, `kill`) ends every command as Ctrl-C does, by an exception, so that
+    it says so and exits 143; a command with a trap of its own (a run, a sweep, the rig) sets it
+    while it runs."""
+    stop = Interrupted(signum)
+    stop.args = (f"stopped by {stop.signame}",)
+    raise stop
+
+
+# an I/O failure during the work, not bad input: a full disk, a quota, a file-size limit, EIO
+IO_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO}
+
+
 def main(argv=None):
     parser = make_parser()
     args = parser.parse_args(argv)
+    with contextlib.suppress(ValueError):  # ValueError: not the main thread (main() in a test)
+        signal.signal(signal.SIGTERM, _sigterm)
     try:
         return args.func(args) or 0
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    except (ValueError, OSError) as exc:  # bad input, named in one line
+    except KeyboardInterrupt as exc:
+        code, text = getattr(exc, "exit_code", 130), str(exc)
+        if code == 143 and "SIGTERM" not in text:
+            text = "stopped by SIGTERM" + (f" ({text})" if text else "")
+        print(f"pmp {args.command}: {text or 'interrupted'}", file=sys.stderr)
+        return code
+    except OSError as exc:
+        if exc.errno in IO_ERRNOS:  # named, with its own code (files.WriteError's)
+            print(f"pmp {args.command}: error: {exc.filename or 'writing'}: {exc.strerror}",
+                  file=sys.stderr)
+            return WriteError.exit_code
+        print(f"pmp {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:  # bad input, named in one line
         print(f"pmp {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except FMUError as exc:  # an FMU failed while running

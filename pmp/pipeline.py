@@ -10,14 +10,18 @@
 4. compare: Tables 1-3, Fig. 15 and robustness with the rig as the platform, the identified model
    in Table 1 and the identified controllers everywhere (on the fast engine too).
 """
+import contextlib
+import datetime
+import os
 import sys
 from pathlib import Path
 
 from cosim import Scenario
+from cosim.resultset import SetLock
 from engine.engines import run_with
 from fmus.build import ensure_fmus
 from fmus.pmp_model import RBWPlant
-from fmus.pmp_model.files import atomic_open, check_output_dir, dumps_toml
+from fmus.pmp_model.files import atomic_open, check_output_dir, dumps_toml, write_text_atomic
 from fmus.pmp_model.recording import write_csv
 from pmp.experiments import EXCITATIONS, FMUS
 from pmp.paper import RESULT_NAMES, Comparison, report
@@ -115,6 +119,32 @@ def pipeline(out_dir="pipeline", build_dir=None, rig=None, as_json=False, stream
     return cmp
 
 
+UNFINISHED = "unfinished.txt"
+
+
+def marked(out_dir, work):
+    """`work()` with the folder locked (one pipeline at a time) and marked unfinished while it
+    runs: `unfinished.txt` says when it started and, if it was stopped (SIGTERM, Ctrl-C, an
+    error), why; it is removed only when the pipeline is done. A killed pipeline leaves it too."""
+    out = Path(out_dir)
+    check_outputs(out)
+    out.mkdir(parents=True, exist_ok=True)
+    mark = out / UNFINISHED
+    with SetLock(out, "pipeline"):
+        started = (f"pmp pipeline (pid {os.getpid()}) started "
+                   f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%dT%H:%M:%SZ}")
+        write_text_atomic(mark, started + "; not finished: its files may be of an earlier "
+                          "pipeline or missing\n")
+        try:
+            done = work()
+        except BaseException as e:
+            with contextlib.suppress(OSError):
+                write_text_atomic(mark, f"{started}; stopped: {str(e) or type(e).__name__}\n")
+            raise
+        mark.unlink(missing_ok=True)
+        return done
+
+
 def _assignment(text):
     name, sep, value = text.partition("=")
     if not sep:
@@ -144,6 +174,6 @@ def add_pipeline_parser(sub):
                         "(repeatable)")
     p.add_argument("--json", action="store_true",
                    help="print the comparison as JSON on stdout (progress goes to stderr)")
-    p.set_defaults(func=lambda a: pipeline(a.out, a.build_dir, dict(map(_assignment, a.rig)),
-                                           a.json) and 0)
+    p.set_defaults(func=lambda a: marked(a.out, lambda: pipeline(
+        a.out, a.build_dir, dict(map(_assignment, a.rig)), a.json)) and 0)
     return p

@@ -84,3 +84,18 @@ def test_a_fifo_named_toml_is_a_shortfall_not_a_hang(scenario, tmp_path, capsys)
     assert found[0].detail == "is a FIFO, not a regular file: not opened, not checked"
     assert main(["check", str(d / "pipe.toml")]) == 1
     capsys.readouterr()
+
+
+def dies_on_b(name):
+    """A check job in a worker process: 'b' kills its own process, as the OOM killer would."""
+    if name == "b":
+        os._exit(137)
+    return {"scenario": name, "ok": True}
+
+
+def test_a_worker_lost_in_check_workers_is_a_failed_row_and_the_report_is_made():
+    from cosim.check import in_processes
+    report = in_processes(dies_on_b, [("a",), ("b",), ("c",), ("d",)], 2)
+    assert [e["scenario"] for e in report] == ["a", "b", "c", "d"]
+    assert [e["ok"] for e in report] == [True, False, True, True]
+    assert "its worker process died while checking it" in report[1]["shortfalls"][0]["detail"]
