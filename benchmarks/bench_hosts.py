@@ -33,9 +33,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the libcosim and fmusim helpers live in the test tree
 
+from fmpy import simulate_fmu  # noqa: E402
+from fmpy.ssp.simulation import simulate_ssp  # noqa: E402
+from fmpy.ssp.ssd import read_ssd  # noqa: E402
+
 from cosim import Master, Scenario, run, ssp  # noqa: E402
 from fmus.build import ensure_fmus  # noqa: E402
 from pmp.export import jacobi, loop_of, write  # noqa: E402
+from tests.fmus import fmusim as host  # noqa: E402
+from tests.pmp import libcosim_host as lc  # noqa: E402
 
 DEFAULT_SCENARIO = ROOT / "scenarios/tracking/sine_100hz_ibw_mrac.toml"
 HOSTS = ("master", "fmpy-ssp", "libcosim-ssp", "libcosim-osp", "libcosim-fmu", "fmusim-fmu",
@@ -52,8 +58,6 @@ def master_run(path, sc, duration):
 def fmpy_ssp_run(path, sc, duration):
     """simulate_ssp's row j holds the outputs after step j: the master's sample j + 1 for state
     outputs, sample j for feedthrough ones: shifted to the master's rows here (docs/export.md)."""
-    from fmpy.ssp.simulation import simulate_ssp
-    from fmpy.ssp.ssd import read_ssd
     pset = read_ssd(str(path)).system.parameterBindings[0].parameterValues[0]
     r = simulate_ssp(str(path), stop_time=duration, step_size=sc.step_size, parameter_set=pset)
     return len(r), {"plant.y": np.concatenate([[np.nan], r["plant.y"]]),
@@ -61,7 +65,6 @@ def fmpy_ssp_run(path, sc, duration):
 
 
 def libcosim_run(path, sc, duration):
-    from tests.pmp import libcosim_host as lc
     n = round(duration / sc.step_size)
     return n, _after_step_rows(lc.run(path, n, sc.step_size), sc)
 
@@ -82,7 +85,6 @@ def _after_step_rows(out, sc):
 
 
 def fmusim_run(path, sc, duration):
-    from tests.fmus import fmusim as host
     with tempfile.TemporaryDirectory() as tmp:
         code, cols, said = host.run(host.build(), path, Path(tmp) / "out.csv", duration,
                                     interval=sc.step_size)
@@ -92,7 +94,6 @@ def fmusim_run(path, sc, duration):
 
 
 def fmpy_fmu_run(path, sc, duration):
-    from fmpy import simulate_fmu
     r = simulate_fmu(str(path), stop_time=duration, output_interval=sc.step_size)
     return fmu_host_rows({n: r[n] for n in r.dtype.names}, sc)
 
@@ -106,7 +107,6 @@ RUNNERS = {"master": ("ssp", master_run), "fmpy-ssp": ("ssp", fmpy_ssp_run),
 # --- timing ---------------------------------------------------------------------------------------
 def libcosim_wall(path, sc, duration):
     """libcosim stepping on its own (simulate_until, no observer): what an OSP user pays."""
-    from tests.pmp import libcosim_host as lc
     t0 = time.perf_counter()
     ex = lc.execution(path, sc.step_size)
     assert ex.simulate_until(lc.nanoseconds(duration))

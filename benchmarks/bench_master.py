@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
+import tempfile
 import time
 from ctypes import addressof, c_double, c_int, c_uint
 from pathlib import Path
@@ -37,9 +38,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # --fixtures imports the test tree, which is not installed
 
-from cosim import Master, Scenario  # noqa: E402
+from cosim import Master, Scenario, ssp  # noqa: E402
 from cosim.fmu import FmuInstance, read_model_info  # noqa: E402
 from fmus.build import ensure_fmus  # noqa: E402
+from pmp.export import loop_of, write  # noqa: E402
 
 
 DEFAULT_SCENARIO = ROOT / "scenarios/tracking/sine_100hz_ibw_mrac.toml"
@@ -213,10 +215,7 @@ def main(argv=None):
 
 def against_libcosim(sc, repeat):
     """The master and libcosim on the same loop.ssp, step loops only, interleaved."""
-    import tempfile
-
-    from cosim import ssp
-    from pmp.export import loop_of, write
+    # only --libcosim needs libcosimpy (a test dependency, loaded by the test tree's helper)
     from tests.pmp import libcosim_host as lc
     m, c = [], []
     with tempfile.TemporaryDirectory(prefix="bench_master_") as tmp:
