@@ -111,3 +111,11 @@ def reference_fmus():
         if os.environ.get("CI") == "true":
             pytest.fail(f"the Reference FMUs cannot be built: {exc}")
         pytest.skip(f"the Reference FMUs cannot be built: {exc}")
+
+
+@pytest.fixture(scope="session")
+def foreign_stage_fmu(tmp_path_factory):
+    """ForeignStage.fmu: the hidden stage family's plant FMU (tests/fixtures/foreign_stage), not
+    built from the model core; `stage` (default 9, every effect) picks one. Built once a session."""
+    from tests.fixtures.foreign_stage.build import build
+    return build(tmp_path_factory.mktemp("foreign_stage"))

@@ -2,7 +2,7 @@
 t = k*DT as a recording scenario feeds them to the rig: helpers for the identification tests."""
 import numpy as np
 
-from cosim.references import Chirp, Sine
+from cosim.references import Chirp, Sine, Triangle
 from fmus.pmp_model.linear import DT
 from pmp.experiments import IDENT_SINE, IDENT_SINE_DURATION, IDENT_SWEEP, IDENT_SWEEP_DURATION
 
@@ -31,3 +31,15 @@ def sweep(f0, f1, duration, amplitude=18.0, offset=18.0):
     """(t, u) of a linear sweep f0..f1 Hz over `duration`."""
     return _sampled(Chirp(amplitude=amplitude, frequency=f0, frequency_end=f1, offset=offset,
                           duration=duration), duration)
+
+
+# The unseen runs a model is judged on (issue 8's and 16's acceptance): sines and triangles of
+# 0..36 V from rest, {frequency [Hz]: duration [s]} (one period skipped, then >= 1 s / 5).
+VALIDATION = {1: 2.0, 10: 0.3, 50: 0.1, 100: 0.05}
+WAVES = {"sine": Sine, "triangle": Triangle}
+
+
+def validation_inputs(amplitude=18.0):
+    """{(wave, f): (t, u)} of the unseen sines and triangles, 0..2*amplitude V from 0 V."""
+    return {(wave, f): _sampled(cls(amplitude=amplitude, frequency=f), seconds)
+            for wave, cls in WAVES.items() for f, seconds in VALIDATION.items()}

@@ -1,0 +1,190 @@
+"""The hidden stage family (stages.py) and its plant FMU: checks that need no identification.
+
+The family is what issue 16's identification is judged against, so it is checked on its own:
+deterministic per seed, each effect where its recipe says and nowhere else, the equations it
+states (logarithmic and Kelvin-Voigt creep, whole-sample delay), converged in its sub-steps, and
+ForeignStage.fmu (tests/fixtures/foreign_stage) giving the Python simulation's samples through
+the project's master. How well an identified model predicts the family is
+benchmarks/bench_identify_stages.py's and the extended identification's acceptance tests'.
+"""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from cosim import Scenario, run
+
+from . import stage_runs
+from .excitations import ident_sweep, sine
+from .stage_sim import BW_SUBSTEPS, DT, SUBSTEPS
+from .stages import ADC_LSB, INSIDE, OUTSIDE, RECIPES, draw, family, log_creep_modes
+
+STAGES = family()
+
+
+def _drive():
+    """0.12 s: 100 Hz and 10 Hz content, jumps of up to 1.1 V a sample."""
+    return np.concatenate([sine(100.0, 0.05)[1], sine(10.0, 0.07)[1][::-1]])
+
+
+def test_the_family_has_ten_stages_four_inside_the_extended_class():
+    assert len(STAGES) == 10
+    assert [s.index for s in STAGES if s.inside] == [0, 1, 2, 3]
+    for s in STAGES:
+        assert set(s.effects) <= INSIDE | OUTSIDE
+        assert s.inside == (not set(s.effects) & OUTSIDE)
+    assert set().union(*(set(s.effects) for s in STAGES)) == INSIDE | OUTSIDE  # each one used
+    with pytest.raises(ValueError, match="stage index 10: accepted are 0..9"):
+        draw(10)
+
+
+@pytest.mark.parametrize("index", range(len(RECIPES)))
+def test_each_effect_is_where_the_recipe_says_and_in_its_range(index):
+    s = STAGES[index]
+    has = set(s.effects).__contains__
+    assert 500 <= s.fn <= 1500 and 0.3 <= s.zeta <= 0.8
+    assert (s.f_amp > 0) == has("amplifier pole") and (s.f_amp == 0 or 1e3 <= s.f_amp <= 5e3)
+    assert (s.f_sensor > 0) == has("sensor pole") and (s.f_sensor == 0 or 2e3 <= s.f_sensor <= 8e3)
+    whole, frac = int(s.delay), s.delay - int(s.delay)
+    assert 0 <= s.delay < 3 + 1e-12 and (frac > 0) == has("fractional delay")
+    assert (frac * 16).is_integer()
+    assert (s.d2 != 0) == has("quadratic") and (s.c3 != 0) == has("cubic")
+    assert (s.kappa != 0) == has("asymmetric hysteresis") and s.beta - abs(s.kappa) > abs(s.gamma)
+    assert bool(s.creep_gains) == has("creep (exponential)") and len(s.creep_gains) <= 3
+    assert 0.02 <= sum(s.creep_gains) <= 0.05 or not s.creep_gains
+    assert (s.log_creep != 0) == has("creep (logarithmic)")
+    assert 0.003 <= s.noise_white <= 0.008
+    assert (s.noise_coloured > 0) == has("coloured noise")
+
+
+def test_stages_are_deterministic_per_seed():
+    u = _drive()
+    assert draw(9) == STAGES[9] and draw(9).vector().tolist() == STAGES[9].vector().tolist()
+    y = STAGES[9].simulate(u)
+    assert np.array_equal(y, draw(9).simulate(u))
+    m = STAGES[9].measure(y, seed=5)
+    assert np.array_equal(m, STAGES[9].measure(y, seed=5))
+    assert not np.array_equal(m, STAGES[9].measure(y, seed=6))
+    assert draw(3) != draw(4)
+
+
+@pytest.mark.parametrize("index", [0, 4, 5, 6, 7, 9])
+def test_halving_the_step_changes_y_by_under_a_thousandth_of_the_noise(index):
+    """Jump and amplifier-pole integration, log creep, the asymmetric branch, fractional delay."""
+    s = STAGES[index]
+    u = _drive()
+    y = s.simulate(u)
+    fine = s.simulate(u, substeps=2 * SUBSTEPS, bw_substeps=2 * BW_SUBSTEPS)
+    assert np.max(np.abs(fine - y)) < 1e-3 * s.noise_white
+    assert np.ptp(y) > 10.0  # a real response, not a flat line
+
+
+def test_the_log_creep_quadrature_follows_log10_within_0p2_percent():
+    for t0 in (1e-3, 2e-2):
+        rates, weights = log_creep_modes(t0)
+        t = np.geomspace(0.1 * t0, 10.0, 300)
+        approx = ((1.0 - np.exp(-np.outer(t, rates))) * weights).sum(axis=1)
+        exact = np.log10(1.0 + t / t0)
+        assert np.max(np.abs(approx / exact - 1.0)) < 2e-3
+        assert np.max(np.abs(approx - exact)) < 5e-3
+
+
+def _step_response_of_creep(stage, n, volts=20.0):
+    """(stage without delay, its creep, its y without creep) after a step of `volts` at 0."""
+    s = dataclasses.replace(stage, delay=0.0)
+    u = np.full(n, volts)
+    still = dataclasses.replace(s, log_creep=0.0,
+                                creep_gains=tuple(0.0 for _ in s.creep_gains)).simulate(u)
+    return s, s.simulate(u) - still, still
+
+
+def test_log_creep_is_c_log10_of_time_per_volt_of_step():
+    stage, creep, _ = _step_response_of_creep(STAGES[5], 20000)
+    t = np.arange(20000) * DT
+    expected = stage.log_creep * 20.0 * np.log10(1.0 + t / stage.log_t0)
+    k = np.array([10, 100, 1000, 19999])
+    assert np.allclose(creep[k], expected[k], rtol=3e-3)
+
+
+def test_kelvin_voigt_creep_reaches_its_gains_times_w_with_its_time_constants():
+    stage, creep, still = _step_response_of_creep(STAGES[2], 3000)  # three modes, 27-280 ms
+    w = still[-1]  # the static output after the step: G and the sensor pole have settled
+    t = np.arange(3000) * DT
+    expected = w * sum(g * (1.0 - np.exp(-t / tau))
+                       for g, tau in zip(stage.creep_gains, stage.creep_taus))
+    assert np.allclose(creep, expected, rtol=1e-6, atol=1e-9)
+    assert creep[-1] > 0.01 * w  # a few percent: visible
+
+
+def test_a_whole_sample_delay_shifts_the_output_exactly():
+    s = dataclasses.replace(STAGES[1], delay=2.0)
+    u = _drive()
+    y0 = dataclasses.replace(s, delay=0.0).simulate(u)
+    assert np.allclose(s.simulate(u)[2:], y0[:-2], rtol=0, atol=1e-12)
+
+
+def test_the_measurement_noise_is_the_white_coloured_and_adc_level():
+    s = STAGES[9]
+    y = s.simulate(ident_sweep(1.0)[1])
+    e = s.measure(y, seed=3) - y
+    expected = np.sqrt(s.noise_white ** 2 + s.noise_coloured ** 2 + ADC_LSB ** 2 / 12)
+    assert np.sqrt(np.mean(e ** 2)) == pytest.approx(expected, rel=0.15)
+    assert np.allclose(np.round(((s.measure(y, 3) + 10.0) / ADC_LSB)),
+                       (s.measure(y, 3) + 10.0) / ADC_LSB, atol=1e-6)  # on the ADC's grid
+
+
+def test_the_true_stage_predicts_its_own_validation_runs_at_the_noise_floor():
+    """The judging code's zero: predicting y_true gives exactly 1 x the noise."""
+    ratios = stage_runs.prediction_ratios(3, STAGES[3].simulate)
+    assert len(ratios) == 8 and all(r == pytest.approx(1.0, abs=1e-12) for r in ratios.values())
+
+
+def test_the_plant_fmu_gives_the_python_simulation_through_the_master(foreign_stage_fmu,
+                                                                     tmp_path):
+    path = tmp_path / "foreign.toml"
+    path.write_text(f'''duration = 0.08
+record = ["plant.u", "plant.y", "plant.y_true"]
+
+[[fmu]]
+name = "plant"
+path = "{foreign_stage_fmu}"
+[fmu.parameters]
+stage = 9
+noise_seed = 11
+
+[reference]
+kind = "chirp"
+amplitude = 18.0
+frequency = 20.0
+frequency_end = 200.0
+to = "plant.u"
+''')
+    res = run(Scenario.load(path), progress=False)
+    u = res.signals["plant.u"]
+    truth = STAGES[9].simulate(u)
+    assert np.ptp(truth) > 5.0
+    assert np.max(np.abs(res.signals["plant.y_true"] - truth)) <= 1e-9
+    assert np.max(np.abs(res.signals["plant.y"] - STAGES[9].measure(truth, seed=11))) <= 1e-9
+
+
+def test_the_plant_fmu_steps_whole_samples_only(foreign_stage_fmu, open_fmu):
+    one, three = (open_fmu(foreign_stage_fmu, name).init(stage=4) for name in ("a", "b"))
+    for k in range(3):
+        one.set(u=12.0)
+        one.s.doStep(k * DT, DT)
+    three.set(u=12.0)
+    three.s.doStep(0.0, 3 * DT)
+    assert one.get("y_true", "y") == three.get("y_true", "y")
+    assert one.get("y_true")[0] == pytest.approx(STAGES[4].simulate(np.full(4, 12.0))[3],
+                                                 abs=1e-12)
+    with pytest.raises(Exception):
+        three.s.doStep(3 * DT, 1.5 * DT)
+    assert any("not a whole number of the stage's 0.0001 s samples" in m
+               for _, m in three.messages)
+
+
+def test_the_plant_fmu_refuses_a_stage_outside_the_family(foreign_stage_fmu, open_fmu):
+    f = open_fmu(foreign_stage_fmu)
+    with pytest.raises(Exception):
+        f.init(stage=10)
+    assert any("parameter stage = 10: accepted are 0..9" in m for _, m in f.messages)
