@@ -154,6 +154,12 @@ SCENARIO_ARGS = {
 }
 
 
+def _on_rig(sc, address, **kw):
+    """`pmp run --on-rig HOST:PORT`: the closed loop on the rig (docs/rig.md, "Target mode")."""
+    from rig.onrig import run_on_rig  # why: the target profile loads only for --on-rig
+    return run_on_rig(sc, address, **kw)
+
+
 def make_parser():
     parser = argparse.ArgumentParser(prog="pmp", description=__doc__.split("\n\n")[0],
                                      epilog=__doc__.split("\n\n", 2)[2],
@@ -186,7 +192,8 @@ def make_parser():
                         "or `pmp pipeline`) instead of the default platform")
     p.set_defaults(func=_tune)
 
-    run_parser = functools.partial(add_run_parser, engines=RUN_ENGINES)  # --engine fmu|fast
+    # --engine fmu|fast, --real-time, --on-rig HOST:PORT
+    run_parser = functools.partial(add_run_parser, engines=RUN_ENGINES, on_rig=_on_rig)
     for add in (run_parser, add_check_parser, add_identify_parser, add_sweep_parser,
                 add_export_parser):
         p = add(sub)

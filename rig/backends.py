@@ -10,6 +10,8 @@
 In SRT the server's software clock paces sim and replay; a backend with `paced_by_hardware`
 (nidaqmx) waits for its own sample clock inside apply() instead.
 """
+import time
+
 from fmus.pmp_model import RBWPlant
 from fmus.pmp_model.recording import DEFAULT_COLUMNS, DT, load_recording
 
@@ -17,12 +19,19 @@ from .nidaqmx_backend import NidaqmxBackend, check_nidaqmx_config
 
 
 class SimBackend:
-    """The model core's RBW plant with every rig effect; defaults are PmpPlant.fmu's."""
+    """The model core's RBW plant with every rig effect; defaults are PmpPlant.fmu's.
+
+    Test hook (--set stall_at=K --set stall_ms=M): apply() of sample K of every run blocks for M
+    ms, as a device or a preempted loop would (tests/rig/test_target.py)."""
     name = "sim"
 
     def __init__(self, parameters):
-        self.parameters = dict(parameters)
+        hooks = ("stall_at", "stall_ms")
+        self.stall_at = int(parameters.get("stall_at", 0)) or None
+        self.stall_s = float(parameters.get("stall_ms", 0)) * 1e-3
+        self.parameters = {k: v for k, v in parameters.items() if k not in hooks}
         self.plant = RBWPlant.from_parameters(**self.parameters)
+        self.k = 0
 
     def describe(self):
         shown = ", ".join(f"{k}={v!r}" for k, v in sorted(self.parameters.items())) or "PmpPlant.fmu defaults"
@@ -30,8 +39,12 @@ class SimBackend:
 
     def reset(self):
         self.plant = RBWPlant.from_parameters(**self.parameters)
+        self.k = 0
 
     def apply(self, u):
+        if self.k == self.stall_at and self.stall_s:
+            time.sleep(self.stall_s)
+        self.k += 1
         self.plant.step(u)
         return self.plant.output()
 

@@ -2,7 +2,7 @@
 
     pmp rig serve --backend sim|replay|nidaqmx [--host 127.0.0.1] [--port 8080] [--config rig.toml]
                   [--set NAME=VALUE ...] [--parameters identified.toml] [--watchdog-ms MS]
-                  [--log-dir DIR] [--duration S]
+                  [--log-dir DIR] [--duration S] [--late-burst N] [--cpu C] [--rt-priority P]
     pmp rig describe [--host H] [--port P] [--config rig.toml] -o rig.xml
 """
 import argparse
@@ -78,6 +78,11 @@ def add_rig_parser(subparsers):
                    help="master silence that stops the rig while running (default 500)")
     s.add_argument("--log-dir", dest="log_dir", default=None, help="sample log folder (default rig-logs)")
     s.add_argument("--duration", type=float, default=None, help="stop serving after S seconds")
+    s.add_argument("--late-burst", dest="late_burst", type=int, default=None,
+                   help="target mode: late samples in a row that stop the rig (0 V; default 200)")
+    s.add_argument("--cpu", type=int, default=None, help="target mode: pin the loop to this CPU")
+    s.add_argument("--rt-priority", dest="rt_priority", type=int, default=None,
+                   help="target mode: SCHED_FIFO priority 1..99 (default 0: not asked)")
     s.set_defaults(func=serve)
     d = sub.add_parser("describe", help="write the rig's DCP slave description")
     d.add_argument("--host", default=None, help="the rig's address in the description (default 127.0.0.1)")

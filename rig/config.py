@@ -2,7 +2,8 @@
 on top, checked whole before anything is driven. Every error is one ValueError line naming the
 file (or option), the key and what is accepted.
 
-    [rig]            backend, host, port, watchdog_ms, release_ms, u_min, u_max, log_dir
+    [rig]            backend, host, port, watchdog_ms, release_ms, u_min, u_max, log_dir,
+                     late_burst, spin_us, cpu, rt_priority (target mode's loop)
     [sim]            plant parameters by PmpPlant.fmu's names (d, alpha, ..., noise_std, ...)
     [replay]         file, column_t, column_u, column_y
     [nidaqmx]        see rig/nidaqmx_backend.py
@@ -20,6 +21,8 @@ from fmus.start_values import from_parameter_file
 BACKENDS = ("sim", "replay", "nidaqmx")
 SIM_PARAMETERS = tuple([n for n in inspect.signature(RBWPlant.from_parameters).parameters
                         if n not in ("cls", "dt", "extras")] + [f.name for f in fields(PlatformExtras)])
+# the sim backend's test hook (rig/backends.py): a stall of stall_ms in the sample stall_at
+SIM_HOOKS = ("stall_at", "stall_ms")
 # PmpPlant.fmu's kinds: the extras' integer fields (noise_seed) are Integer, the rest Real
 SIM_KINDS = {n: "real" for n in SIM_PARAMETERS} | {
     f.name: "integer" for f in fields(PlatformExtras) if f.type in (int, "int")}
@@ -35,6 +38,10 @@ class RigConfig:
     u_min: float = AMPLIFIER["u_min"]  # V: drive limits, enforced whatever the master sends
     u_max: float = AMPLIFIER["u_max"]
     log_dir: str = "rig-logs"
+    late_burst: int = 200         # target mode: this many late samples in a row: 0 V, error state
+    spin_us: float = 50.0         # target mode: the last µs before a deadline are spun, not slept
+    cpu: int = -1                 # target mode: pin the loop to this CPU (-1: any)
+    rt_priority: int = 0          # target mode: SCHED_FIFO priority 1..99 (0: not asked)
     sim: dict = field(default_factory=dict)
     replay: dict = field(default_factory=dict)
     nidaqmx: dict = field(default_factory=dict)
@@ -58,6 +65,7 @@ class RigConfig:
             raise ValueError(f"{src}: rig.watchdog_ms and rig.release_ms must be > 0")
         if not self.u_min < self.u_max:
             raise ValueError(f"{src}: rig.u_min = {self.u_min!r} must be < rig.u_max = {self.u_max!r}")
+        self._check_loop(src)
         if not (self.u_min <= 0.0 <= self.u_max):
             raise ValueError(f"{src}: rig.u_min..u_max = {self.u_min!r}..{self.u_max!r} V must contain "
                              "0 V, the safe output the watchdog drives")
@@ -66,11 +74,27 @@ class RigConfig:
         return self
 
 
+    def _check_loop(self, src):
+        for name, lo, hi in (("late_burst", 1, 10**9), ("cpu", -1, 4095), ("rt_priority", 0, 99)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"{src}: rig.{name} = {v!r}: a whole number {lo}..{hi}")
+        v = self.spin_us
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1000:
+            raise ValueError(f"{src}: rig.spin_us = {v!r}: a number of µs 0..1000")
+        self.spin_us = float(v)
+
+
 def check_sim_parameters(params, where):
     for name in params:
-        if name not in SIM_PARAMETERS:
+        if name not in SIM_PARAMETERS and name not in SIM_HOOKS:
             raise ValueError(f"{where}: sim parameter {name!r} is unknown; accepted are "
-                             f"{', '.join(SIM_PARAMETERS)}")
+                             f"{', '.join(SIM_PARAMETERS)} (and the test hook {', '.join(SIM_HOOKS)})")
+    for name in SIM_HOOKS:
+        v = params.get(name, 0)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < 1e9:
+            raise ValueError(f"{where}: sim {name} = {v!r}: a number >= 0 (test hook)")
+    params = {k: v for k, v in params.items() if k not in SIM_HOOKS}
     try:
         RBWPlant.from_parameters(**params)
     except (TypeError, ValueError) as exc:
@@ -145,7 +169,8 @@ def plant_table(path):
 
 def rig_options(args, cfg):
     """Apply the command line (host, port, backend, --parameters, --set) to a loaded config."""
-    for name in ("backend", "host", "port", "watchdog_ms", "log_dir"):
+    for name in ("backend", "host", "port", "watchdog_ms", "log_dir", "late_burst", "cpu",
+                 "rt_priority"):
         v = getattr(args, name, None)
         if v is not None:
             setattr(cfg, name, v)

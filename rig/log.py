@@ -60,11 +60,14 @@ class SampleLog:
             raise LogError(exc.errno, f"{exc.strerror or exc} (the rig's sample log)",
                            str(self.path)) from None
 
-    def sample(self, k, u_cmd, u, y):
+    def sample(self, k, u_cmd, u, y, wall=None):
+        """wall: the sample's start (s since the run started; default now)."""
         if self.fh is None:
             return
+        if wall is None:
+            wall = time.monotonic() - self.t0
         self.n += 1
-        self._write(f"{k},{time.monotonic() - self.t0:.6f},{u_cmd!r},{u!r},{y!r},\n",
+        self._write(f"{k},{wall:.6f},{float(u_cmd)!r},{float(u)!r},{float(y)!r},\n",
                     flush=self.n % self.FLUSH == 0)
 
     def event(self, k, u, y, text):

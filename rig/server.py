@@ -14,6 +14,8 @@ whatever the master does:
 
 NRT: one STC_do_step(n) = n samples. SRT: the rig clocks itself at 10 kHz once RUNNING (software
 clock, or the DAQ's sample clock), applies the last u received and sends y after every sample.
+Target mode (an SRT run configured with a controller and a reference, rig/target.py): the rig
+runs the closed loop itself and streams the samples back in blocks.
 """
 import signal
 import socket
@@ -23,6 +25,7 @@ from fmus.pmp_dcp import Slave, rig_info
 from fmus.pmp_dcp import pdu as P
 from fmus.pmp_model.linear import DT  # the platform's one sample time
 
+from . import target as T
 from .log import SampleLog
 
 class BackendError(RuntimeError):
@@ -39,10 +42,34 @@ class _Hooks:
     def __init__(self, server):
         self.s = server
 
+    def check(self):
+        """STC_prepare: a target configuration (controller parameters, reference, the record
+        output) is decoded and its controller made now; the DCP error code if it cannot run."""
+        s = self.s
+        s.target = None
+        slave = s.slave
+        record = [d for d, vr in slave.outputs.items() if vr == T.RECORD_VR]
+        if not slave.parameters and not record:
+            return 0
+        if not slave.parameters or not record or slave.op_mode != P.OP_SRT:
+            s.say("target mode refused: it needs SRT, the controller's parameters and the record output")
+            return P.E_INCOMPLETE
+        try:
+            values, n, r = T.decode_configuration(slave.parameters)
+            s.target = T.TargetLoop(values, n, r, slave.steps[record[0]])
+        except ValueError as exc:
+            s.say(f"target mode refused: {exc}")
+            return P.E_PAYLOAD
+        finally:  # making the controller's loop may take seconds (its first compile): not silence
+            slave.last_rx = time.monotonic()
+        s.target_data_id = record[0]
+        return 0
+
     def configure(self):
         s = self.s
         s.backend.reset()
         s.k, s.u = 0, 0.0
+        s.target_ran = False
         path = s.log.start([f"pmp rig: {s.backend.describe()}",
                             f"master {s.slave.master[0]}:{s.slave.master[1]}, op mode "
                             f"{P.OP_MODE_NAMES.get(s.slave.op_mode, '?')}, u limits {s.cfg.u_min!r}..{s.cfg.u_max!r} V, "
@@ -56,11 +83,7 @@ class _Hooks:
         u = cfg.u_max if u_cmd > cfg.u_max else cfg.u_min if u_cmd < cfg.u_min else u_cmd
         if u != u:  # NaN from a master: the safe value
             u = 0.0
-        try:
-            y = s.backend.apply(u)
-        except Exception as exc:  # the device's own error type: named in one line, not a traceback
-            text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-            raise BackendError(f"{s.backend.name} backend failed at sample {s.k}: {text}") from exc
+        y = s.apply(u, s.k)
         s.log.sample(s.k, u_cmd, u, y)
         s.k += 1
         s.u = u
@@ -81,13 +104,17 @@ class RigServer:
     def __init__(self, cfg, backend, say=None):
         self.cfg, self.backend = cfg, backend
         self.say = say or (lambda text: None)
-        self.slave = Slave(rig_info(cfg.port), _Hooks(self))
+        info = rig_info(cfg.port)
+        info.parameters = {vr: kind for vr, (_, kind) in T.PARAMETERS.items()}  # target mode
+        info.block_vr = T.RECORD_VR
+        self.slave = Slave(info, _Hooks(self))
         self.log = SampleLog(cfg.log_dir)
         self.k, self.u = 0, 0.0
         self.stopping = False       # then why: a signal's name or --duration
         self.watchdog_fired = 0
         self.sent_errors = 0
         self.srt = {"ticks": 0, "misses": 0, "misses_1ms": 0, "max_late_s": 0.0}
+        self.target, self.target_ran, self.target_data_id = None, False, None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((cfg.host, cfg.port))
@@ -97,6 +124,14 @@ class RigServer:
                              "choose another --port or --host") from None
 
     # ---- plumbing ---------------------------------------------------------------------------
+    def apply(self, u, k):
+        """The backend's one call a sample (NRT, SRT and target mode alike)."""
+        try:
+            return self.backend.apply(u)
+        except Exception as exc:  # the device's own error type: named in one line, not a traceback
+            text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise BackendError(f"{self.backend.name} backend failed at sample {k}: {text}") from exc
+
     def _send(self, out):
         for data, addr in out:
             try:
@@ -165,8 +200,12 @@ class RigServer:
         end = None if duration is None else time.monotonic() + duration
         try:
             while not self.stopping:
-                if self.slave.running_realtime:
+                if self.slave.running_realtime and self.target is None:
                     self._realtime()
+                    continue
+                if self.slave.running_realtime and not self.target_ran:
+                    self.target_ran = True
+                    self.target.run(self)
                     continue
                 now = time.monotonic()
                 if end is not None and now >= end:
@@ -236,6 +275,47 @@ class RigServer:
                       f"srt end: {tick} samples in {elapsed:.6f} s, {stats['misses']} late by more "
                       f"than one sample, {stats['misses_1ms']} by more than 1 ms, max late "
                       f"{stats['max_late_s'] * 1e6:.0f} us")
+
+    # ---- target mode (rig/target.py calls these from its loop) ---------------------------------
+    def poll(self):
+        """Handle every datagram already queued (the master's heartbeat, STC_stop, ...)."""
+        sock = self.sock
+        sock.setblocking(False)
+        try:
+            while True:
+                try:
+                    data, addr = sock.recvfrom(65536)
+                except (BlockingIOError, InterruptedError):
+                    return
+                except OSError:
+                    continue
+                self._handle(data, addr)
+        finally:
+            sock.setblocking(True)
+
+    def send_block(self, rows):
+        """One DAT of the record output: the rows as little-endian float64s."""
+        slave, d = self.slave, self.target_data_id
+        addr = slave.target_net.get(d)
+        if addr is None:
+            return
+        seq = slave.dat_out_seq.get(d, 0)
+        slave.dat_out_seq[d] = (seq + 1) & 0xFFFF
+        self._send([(P.encode_dat(seq, d, ()) + rows.astype("<f8").tobytes(), addr)])
+
+    def target_fault(self, reason, watchdog=False):
+        """A late burst or the watchdog in target mode: 0 V, ERROR_HANDLING -> ERROR_RESOLVED."""
+        if watchdog:
+            self.watchdog_fired += 1
+        self.say(f"{reason}; output 0 V, ERROR_RESOLVED")
+        self._send(self.slave.fault(reason))
+        self.slave.last_rx = time.monotonic()
+
+    def end_target(self, text):
+        """The target run's N samples are done: 0 V until the master stops the rig."""
+        self.backend.safe()
+        self.slave.u = self.u = 0.0
+        self.log.event(self.k, 0.0, self.backend.output(), f"{text}: 0 V")
 
     def close(self):
         try:

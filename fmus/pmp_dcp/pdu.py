@@ -32,7 +32,7 @@ STATE_NAMES = ("ALIVE", "CONFIGURATION", "PREPARING", "PREPARED", "CONFIGURING",
 OP_HRT, OP_SRT, OP_NRT = 0, 1, 2
 OP_MODE_NAMES = {OP_HRT: "HRT", OP_SRT: "SRT", OP_NRT: "NRT"}
 SCOPE_INIT_RUN, SCOPE_INIT, SCOPE_RUN = 0, 1, 2
-FLOAT64 = 9
+UINT32, INT32, FLOAT64, BINARY = 2, 6, 9, 11   # DCP data types (DCPLib's DcpDataType)
 UDP_IPV4 = 0
 
 # ---- error codes (DCP 1.0 table 33, as DCPLib uses them) ----------------------------------
@@ -47,6 +47,7 @@ ERRORS = {
     0x2013: "INVALID_SEQUENCE_ID", 0x3004: "INCOMPLETE_CONFIG_NW_INFO_INPUT",
     0x3005: "INCOMPLETE_CONFIG_NW_INFO_OUTPUT", 0x3007: "INCOMPLETE_CONFIG_SCOPE",
     0x3008: "INCOMPLETE_CONFIG_STEPS", 0x3009: "INCOMPLETE_CONFIG_TIME_RESOLUTION",
+    0x300A: "INCOMPLETE_CONFIGURATION",
     0x4003: "NOT_SUPPORTED_VARIABLE_STEPS", 0x4005: "NOT_SUPPORTED_PDU",
 }
 E_NOT_ALLOWED, E_LENGTH, E_MAJOR, E_MINOR, E_NETWORK = 0x1003, 0x2001, 0x2005, 0x2006, 0x2007
@@ -54,6 +55,7 @@ E_OP_MODE, E_SCOPE, E_DATA_TYPE, E_START_TIME, E_STATE_ID = 0x2008, 0x200A, 0x20
 E_STEPS, E_TIME_RES, E_TRANSPORT, E_UUID, E_VR, E_SEQ = 0x200E, 0x200F, 0x2010, 0x2011, 0x2012, 0x2013
 E_NW_INPUT, E_NW_OUTPUT, E_SCOPE_MISSING, E_STEPS_MISSING, E_TIME_RES_MISSING = (
     0x3004, 0x3005, 0x3007, 0x3008, 0x3009)
+E_PAYLOAD, E_INCOMPLETE = 0x2009, 0x300A
 E_UNSUPPORTED = 0x4005
 
 
@@ -99,6 +101,10 @@ for _t, (_n, _fmt, _fields) in _LAYOUTS.items():
     _KINDS[_t] = (_n, struct.Struct(_fmt), namedtuple(_n, _fields))
 Dat = namedtuple("DAT_input_output", "type seq data_id payload")
 _DAT_HEAD = struct.Struct("<BHH")
+# CFG_parameter: type, seq, receiver, parameter_vr u64, source_data_type u8, then the value
+# (DCPLib's DcpPduCfgParameter: the configuration from byte 13 to the end of the datagram)
+CfgParameter = namedtuple("CFG_parameter", "type seq receiver parameter_vr source_data_type configuration")
+_PARAM_HEAD = struct.Struct("<BHBQB")
 
 NAMES = {t: k[0] for t, k in _KINDS.items()}
 NAMES.update({DAT_INPUT_OUTPUT: "DAT_input_output", DAT_PARAMETER: "DAT_parameter",
@@ -124,6 +130,11 @@ class PduError(ValueError):
 def encode(type_id, *fields):
     """The bytes of one PDU from its fields after the type (in the layout's order)."""
     return _KINDS[type_id][1].pack(type_id, *fields)
+
+
+def encode_parameter(seq, receiver, vr, data_type, configuration):
+    """CFG_parameter setting parameter vr to `configuration` (the value's little-endian bytes)."""
+    return _PARAM_HEAD.pack(CFG_PARAMETER, seq & 0xFFFF, receiver, vr, data_type) + bytes(configuration)
 
 
 def encode_dat(seq, data_id, values):
@@ -152,6 +163,11 @@ def decode(data):
         return Dat(t, head[1], head[2], bytes(data[5:]))
     kind = _KINDS.get(t)
     seq = struct.unpack_from("<H", data, 1)[0] if len(data) >= 3 and t in CONTROL else None
+    if t == CFG_PARAMETER:
+        if len(data) < _PARAM_HEAD.size:
+            raise PduError(f"CFG_parameter of {len(data)} bytes (at least {_PARAM_HEAD.size})",
+                           E_LENGTH if seq is not None and len(data) >= 4 else None, t, seq)
+        return CfgParameter(*_PARAM_HEAD.unpack_from(data), bytes(data[_PARAM_HEAD.size:]))
     if kind is None:
         if t in NAMES:  # a DCP PDU this profile does not support: NACK it (DCPLib: 0x4005)
             raise PduError(f"{NAMES[t]} is not supported", E_UNSUPPORTED if seq is not None else None, t, seq)

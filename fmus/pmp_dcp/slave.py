@@ -9,7 +9,8 @@ Every accepted request is acked before its state notifications (DCP 1.0 section 
 
 The model hooks (an object): `configure()` resets the model at STC_configure; `step(u)` holds u
 over one sample and returns y after it; `output()` is y now; `safe(reason)` drives the output to
-its safe value (STC_stop, STC_deregister, a fault).
+its safe value (STC_stop, STC_deregister, a fault); optional `check()` gives the DCP error code
+of a configuration the model cannot run (0: fine), asked at STC_prepare after the slave's own.
 """
 import time
 
@@ -19,7 +20,7 @@ from . import pdu as P
 _INF = {P.INF_STATE, P.INF_ERROR}
 _DAT = {P.DAT_INPUT_OUTPUT}
 _CFG = {P.CFG_TIME_RES, P.CFG_STEPS, P.CFG_INPUT, P.CFG_OUTPUT, P.CFG_CLEAR, P.CFG_SCOPE,
-        P.CFG_TARGET_NETWORK_INFORMATION, P.CFG_SOURCE_NETWORK_INFORMATION}
+        P.CFG_TARGET_NETWORK_INFORMATION, P.CFG_SOURCE_NETWORK_INFORMATION, P.CFG_PARAMETER}
 ALLOWED = {
     P.ALIVE: {P.STC_REGISTER, P.INF_STATE},
     P.CONFIGURATION: {P.STC_DEREGISTER, P.STC_PREPARE} | _CFG | _INF,
@@ -47,13 +48,18 @@ _STC_WITH_STATE = {P.STC_REGISTER, P.STC_DEREGISTER, P.STC_PREPARE, P.STC_CONFIG
 
 
 class SlaveInfo:
-    """What the slave description declares: uuid, value references, resolution, op modes, ports."""
+    """What the slave description declares: uuid, value references, resolution, op modes, ports;
+    and the target profile's extension (docs/rig.md, "Target mode"): parameters {vr: DCP data
+    type} that CFG_parameter may set, and block_vr, an output of blocks of up to max_block samples
+    (CFG_steps of its data id = the samples per block)."""
 
     def __init__(self, uuid, port, u_vr=2, y_vr=1, resolution=(1, 10000),
-                 op_modes=(P.OP_NRT, P.OP_SRT), max_steps=1000000):
+                 op_modes=(P.OP_NRT, P.OP_SRT), max_steps=1000000, parameters=None,
+                 block_vr=None, max_block=1000):
         self.uuid, self.uuid_raw = uuid, P.uuid_bytes(uuid)
         self.port, self.u_vr, self.y_vr = port, u_vr, y_vr
         self.resolution, self.op_modes, self.max_steps = tuple(resolution), tuple(op_modes), max_steps
+        self.parameters, self.block_vr, self.max_block = dict(parameters or {}), block_vr, max_block
 
 
 class Counters:
@@ -91,6 +97,7 @@ class Slave:
         self.source_net, self.target_net = {}, {}  # data_id -> (ip, port)
         self.dat_out_seq = {}
         self.dat_in_seq = {}
+        self.parameters = {}                    # vr -> [configuration bytes] (binary: each chunk)
         self.exit_point = P.RUNNING
 
     # ---- outgoing ---------------------------------------------------------------------------
@@ -109,7 +116,7 @@ class Slave:
     def send_outputs(self, out, scope_ok):
         y = self.model.output()
         for data_id, vr in self.outputs.items():
-            if data_id in self.target_net and scope_ok(self.scopes.get(data_id)):
+            if vr == self.info.y_vr and data_id in self.target_net and scope_ok(self.scopes.get(data_id)):
                 seq = self.dat_out_seq.get(data_id, 0)
                 self.dat_out_seq[data_id] = (seq + 1) & 0xFFFF
                 out.append((P.encode_dat(seq, data_id, (y,)), self.target_net[data_id]))
@@ -219,11 +226,17 @@ class Slave:
             if msg.source_data_type != P.FLOAT64:
                 return P.E_DATA_TYPE
         elif t == P.CFG_OUTPUT:
-            if msg.source_vr != info.y_vr or msg.pos != 0:
+            if msg.source_vr not in (info.y_vr, info.block_vr) or msg.pos != 0:
                 return P.E_VR
         elif t == P.CFG_STEPS:
-            if msg.steps != 1:  # y is sent after every sample
+            # y is sent after every sample (checked at STC_prepare); a block output: its samples
+            if not 1 <= msg.steps <= (info.max_block if info.block_vr is not None else 1):
                 return P.E_STEPS
+        elif t == P.CFG_PARAMETER:
+            if msg.parameter_vr not in info.parameters:
+                return P.E_VR
+            if msg.source_data_type != info.parameters[msg.parameter_vr]:
+                return P.E_DATA_TYPE
         elif t == P.CFG_SCOPE:
             if msg.scope > 2:
                 return P.E_SCOPE
@@ -242,10 +255,13 @@ class Slave:
             return P.E_NW_OUTPUT
         if any(d not in self.steps for d in self.outputs):
             return P.E_STEPS_MISSING
+        if any(self.steps[d] != 1 for d, vr in self.outputs.items() if vr == self.info.y_vr):
+            return P.E_STEPS
         # no CFG_time_res needed (never 0x3009): the description's resolution is fixed and recommended
         if any(d not in self.scopes for d in list(self.inputs) + list(self.outputs)):
             return P.E_SCOPE_MISSING
-        return 0
+        check = getattr(self.model, "check", None)  # the model's own: a target configuration
+        return check() if check is not None else 0
 
     def _act(self, out, msg, addr):
         t, ntf = msg.type, self._ntf
@@ -319,6 +335,11 @@ class Slave:
             self.source_net[msg.data_id] = (P.int_to_ip(msg.ip), msg.port)
         elif t == P.CFG_TARGET_NETWORK_INFORMATION:
             self.target_net[msg.data_id] = (P.int_to_ip(msg.ip), msg.port)
+        elif t == P.CFG_PARAMETER:
+            chunks = self.parameters.setdefault(msg.parameter_vr, [])
+            if msg.source_data_type != P.BINARY:
+                chunks.clear()  # a scalar: the last value given counts
+            chunks.append(msg.configuration)
 
     # ---- driven by the server's clock ---------------------------------------------------------
     @property

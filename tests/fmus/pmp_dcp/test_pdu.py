@@ -77,7 +77,8 @@ def test_ip_is_a_host_order_integer():
     (bytes([0x03, 4, 0, 1, 1, 0]), P.E_LENGTH, 4),      # STC_prepare one byte long
     (bytes([0x07, 4]), None, None),                     # too short to read a seq
     (bytes([0xF0, 1, 0]), None, None),                  # DAT without data_id
-    (bytes([0x27, 4, 0, 1, 0, 0]), P.E_UNSUPPORTED, 4), # CFG_parameter: not in this profile
+    (bytes([0x27, 4, 0, 1, 0, 0]), P.E_LENGTH, 4),      # CFG_parameter shorter than its 13 bytes
+    (bytes([0x2A, 4, 0, 1, 0, 0]), P.E_UNSUPPORTED, 4), # CFG_logging: not in this profile
 ])
 def test_malformed(raw, code, seq):
     with pytest.raises(P.PduError) as info:
@@ -90,3 +91,11 @@ def test_dat_payload_not_float64():
     with pytest.raises(P.PduError) as info:
         P.dat_values(msg)
     assert info.value.code == 0x2009
+
+
+def test_cfg_parameter_round_trip():
+    raw = P.encode_parameter(7, 1, 105, P.FLOAT64, b"\x00" * 7 + b"\x40")
+    assert len(raw) == 13 + 8 and raw[:4] == bytes([0x27, 7, 0, 1])
+    msg = P.decode(raw)
+    assert (msg.seq, msg.receiver, msg.parameter_vr, msg.source_data_type) == (7, 1, 105, P.FLOAT64)
+    assert msg.configuration == b"\x00" * 7 + b"\x40"

@@ -209,3 +209,37 @@ def test_a_masters_pdu_sent_to_the_slave_is_dropped(type_id):
     assert slave.handle(raw, MASTER) == [] and slave.state == P.RUNNING
     assert slave.counters.dropped == {f"{P.pdu_name(type_id)} sent to the slave": 1}
     assert kinds(d.stc(P.STC_DO_STEP, 1))[-1] == (P.NTF_STATE_CHANGED, P.COMPUTED)
+
+
+def test_cfg_parameter_of_the_target_profile():
+    """CFG_parameter: only the vrs the info declares, in their data type; binary chunks add up,
+    a scalar's last value counts; the model's check() answers STC_prepare."""
+    model = Lag()
+    info = rig_info(PORT)
+    info.parameters, info.block_vr = {100: P.FLOAT64, 91: P.BINARY}, 10
+    slave = Slave(info, model)
+    d = Driver(slave)
+    register(d, P.OP_SRT)
+
+    def param(vr, kind, raw):
+        s = d.seq
+        d.seq += 1
+        return [(P.decode(b), a) for b, a in slave.handle(P.encode_parameter(s, 1, vr, kind, raw), d.addr)]
+
+    assert nack_code(param(7, P.FLOAT64, b"\0" * 8))[0] == P.E_VR
+    assert nack_code(param(100, P.INT32, b"\0" * 4))[0] == P.E_DATA_TYPE
+    assert kinds(param(100, P.FLOAT64, b"\1" * 8)) == [(P.RSP_ACK, None)]
+    param(100, P.FLOAT64, b"\2" * 8)
+    param(91, P.BINARY, b"a")
+    param(91, P.BINARY, b"b")
+    assert slave.parameters == {100: [b"\2" * 8], 91: [b"a", b"b"]}
+    # the block output: steps > 1 allowed for it, y's must stay 1
+    assert kinds(d.send(P.CFG_OUTPUT, 3, 0, 10)) == [(P.RSP_ACK, None)]
+    assert nack_code(d.send(P.CFG_OUTPUT, 4, 0, 11))[0] == P.E_VR
+    d.send(P.CFG_STEPS, 10, 3)
+    d.send(P.CFG_SCOPE, 3, 2)
+    d.send(P.CFG_TARGET_NETWORK_INFORMATION, 3, 0, MASTER[1], 0x7F000001)
+    model.check = lambda: P.E_PAYLOAD
+    assert nack_code(d.stc(P.STC_PREPARE))[0] == P.E_PAYLOAD
+    model.check = lambda: 0
+    assert kinds(d.stc(P.STC_PREPARE))[-1] == (P.NTF_STATE_CHANGED, P.PREPARED)
