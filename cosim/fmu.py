@@ -13,6 +13,7 @@ import logging
 import os
 import shutil
 import sys
+import zipfile
 from collections import deque
 from ctypes import CFUNCTYPE, PYFUNCTYPE, c_double, c_int, c_size_t, c_void_p
 from dataclasses import dataclass
@@ -57,6 +58,9 @@ class ModelInfo:
     fmi_version: str
     variables: dict  # name -> Variable, in model description order
     dependencies: dict  # output name -> tuple of input names, or None = depends on all inputs
+    # why the FMU cannot run on this machine (no shared library for this platform, or one not
+    # named after the model identifier: FMI 2.0 sec. 2.3), or None
+    binary_problem: str | None = None
 
     def names(self, causality=None, types=None):
         return [v.name for v in self.variables.values()
@@ -112,6 +116,27 @@ def _number(text):
         return None
 
 
+def binary_problem(path, identifier):
+    """None if the FMU holds `binaries/<platform>/<modelIdentifier><ext>` for this machine (FMI
+    2.0 sec. 2.3; fmpy's platform names), else one line saying what it holds instead."""
+    import fmpy  # why here: its platform names only (fmpy is loaded already by the imports above)
+    want = f"binaries/{fmpy.platform}/{identifier}{fmpy.sharedLibraryExtension}"
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return None  # read_model_description has read it: nothing more to say here
+    if want in names:
+        return None
+    have = sorted(n for n in names if n.startswith("binaries/") and not n.endswith("/"))
+    return (f"{path}: no shared library {want} for this machine (model identifier "
+            f"{identifier!r}); the FMU holds " + (", ".join(have[:4]) + (" ..." if len(have) > 4
+                                                                         else "")
+                                                if have else "no binaries")
+            + ": rebuild it for this platform (pmp build) or name the library after the model "
+            "identifier")
+
+
 def read_model_info(path) -> ModelInfo:
     """Parse an FMU's model description once per (path, mtime, size)."""
     path = Path(path).resolve()
@@ -143,7 +168,8 @@ def read_model_info(path) -> ModelInfo:
         if v.causality == "output" and name not in deps:
             deps[name] = None
     info = ModelInfo(path, md.guid, md.modelName, md.coSimulation.modelIdentifier,
-                     md.fmiVersion, variables, deps)
+                     md.fmiVersion, variables, deps,
+                     binary_problem(path, md.coSimulation.modelIdentifier))
     _MD_CACHE[key] = info
     return info
 

@@ -161,6 +161,8 @@ class Parser:
         if not str(model.fmi_version).startswith("2."):
             raise self.err(f"{where}.path", f"{path}: FMI {model.fmi_version}; this master runs "
                            "FMI 2.0 co-simulation FMUs")
+        if model.binary_problem:  # before the run, not fmpy's traceback from the temp folder
+            raise self.err(f"{where}.path", model.binary_problem)
         params, pfile = self.file_parameters(t, where, name, model)
         table = self.typed(t.get("parameters", {}), f"{where}.parameters", (dict,),
                            "a table of variable = value")

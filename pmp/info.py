@@ -9,6 +9,7 @@ are all 0 at their start values: PID modes need kp, ki or kd, MRAC modes need mu
 from __future__ import annotations
 
 import re
+import sys
 from pathlib import Path
 
 from cosim.fmu import read_model_info
@@ -84,6 +85,10 @@ def _info(args):
         raise ValueError(f"{path}: {what}; an FMU file (.fmu) is expected")
     for line in describe(path):
         print(line)
+    problem = read_model_info(path).binary_problem
+    if problem:  # the description reads, but the FMU cannot run here
+        print(f"pmp info: error: {problem}", file=sys.stderr)
+        return 1
     return 0
 
 
