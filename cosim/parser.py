@@ -9,6 +9,7 @@ import fnmatch
 import math
 from pathlib import Path
 
+from fmus.pmp_model._check import shown
 from fmus.pmp_model.files import read_fmu_tables
 
 from . import references
@@ -45,7 +46,7 @@ class Parser:
     def typed(self, value, key, types, what):
         ok = isinstance(value, types) and not (isinstance(value, bool) and bool not in types)
         if not ok:
-            raise self.err(key, f"expected {what}, got {value!r} ({type_name(value)})")
+            raise self.err(key, f"expected {what}, got {shown(value)} ({type_name(value)})")
         return value
 
     def string_list(self, value, key, what="a string or a list of strings"):
@@ -53,7 +54,7 @@ class Parser:
             return (value,)
         if isinstance(value, list) and all(isinstance(x, str) for x in value):
             return tuple(value)
-        raise self.err(key, f"expected {what}, got {value!r} ({type_name(value)})")
+        raise self.err(key, f"expected {what}, got {shown(value)} ({type_name(value)})")
 
     def known(self, names, limit=14):
         return "signals: " + ", ".join(names[:limit]) + (", ..." if len(names) > limit else "")
@@ -356,7 +357,7 @@ class Parser:
             if k in t:
                 v = self.typed(t[k], f"{where}.{k}", (int, float), "a number")
                 if not (math.isfinite(v) and v >= 0):
-                    raise self.err(f"{where}.{k}", f"{v!r}: expected a finite number >= 0")
+                    raise self.err(f"{where}.{k}", f"{shown(v)}: expected a finite number >= 0")
                 vals[k] = float(v)
         self.complete_expectation(where, vals, reference)
         return Expectation(index=j, **vals)

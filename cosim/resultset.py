@@ -60,7 +60,8 @@ def check_out_dir(out_dir, stem=None, formats=FORMATS) -> Path:
     """Before a run: the output folder is, or can be made as, a writable folder, and no file of
     the set `stem` is a folder (fmus.pmp_model.files.check_output_dir); then the folder is made.
     Raises OutputError."""
-    names = [f"{stem}{tag}.{ext}" for tag in ("", INCOMPLETE, UNSAVED) for ext in (*formats, "json")] \
+    names = [f"{stem}{tag}.{ext}" for tag in ("", INCOMPLETE, UNSAVED)
+             for ext in (*formats, "json")] \
         if stem is not None else ()
     try:
         p = check_output_dir(out_dir, names)

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import references
+from fmus.pmp_model._check import shown
+
 from .errors import ScenarioError
 from .fmu import ModelInfo
 
@@ -112,7 +114,7 @@ def unknown_keys(source, where, table, accepted):
 def duration(source, key, value, h):
     """A run length: finite, > 0, a whole number of steps of h."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(source, key, f"expected a number of seconds, got {value!r} "
+        raise ScenarioError(source, key, f"expected a number of seconds, got {shown(value)} "
                             f"({type_name(value)})")
     d = float(value)
     if not math.isfinite(d):
@@ -164,7 +166,8 @@ def typed_value(source, where, model: ModelInfo, var: str, value, hint=""):
               "String": (lambda x: isinstance(x, str), "a string", str)}
     ok, what, conv = checks[v.type]
     if not ok(value):
-        raise ScenarioError(source, where, f"{var} is {v.type}: expected {what}, got {value!r} "
+        raise ScenarioError(source, where, f"{var} is {v.type}: expected {what}, got "
+                            f"{shown(value)} "
                             f"({type_name(value)})")
     if v.type == "Integer" and not -2**31 <= value < 2**31:
         raise ScenarioError(source, where, f"{var} is Integer: {value} is out of 32-bit range")

@@ -22,7 +22,7 @@ from math import expm1, log1p  # module globals: one lookup less per sample (num
 
 import numpy as np
 
-from ._check import finite
+from ._check import finite, shown
 
 # The paper's identified values (section 2.2 and 3.1).
 BW_DEFAULTS = {"d": 1.0988, "alpha": -0.5257, "beta": 1.0185, "gamma": -0.2077}
@@ -124,7 +124,7 @@ def check_bw_parameters(d, alpha, beta, gamma, n=1.0, prefix=""):
             f"parameter {prefix}beta = {beta!r}: must be > |{prefix}gamma| = {abs(gamma)!r} "
             "(otherwise the hysteresis state H is unbounded)")
     if n < 1.0:
-        raise ValueError(f"parameter {prefix}n = {n!r}: must be >= 1")
+        raise ValueError(f"parameter {prefix}n = {shown(n)}: must be >= 1")
     return d, alpha, beta, gamma, n
 
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, asdict, fields
 
 import numpy as np
 
-from ._check import finite, non_negative, positive
+from ._check import finite, non_negative, positive, shown
 from .bouc_wen import BW_DEFAULTS, BoucWen, bw_step
 from .linear import DT, FN_DEFAULT, ZETA_DEFAULT, LinearBlock, df2t_step
 
@@ -132,22 +132,22 @@ class PlatformExtras:
                 except (TypeError, ValueError, OverflowError):
                     whole = False
                 if not whole:
-                    raise ValueError(f"parameter noise_seed = {v!r}: must be a whole number")
+                    raise ValueError(f"parameter noise_seed = {shown(v)}: must be a whole number")
                 if seed < 0:
-                    raise ValueError(f"parameter noise_seed = {v!r}: must be >= 0")
+                    raise ValueError(f"parameter noise_seed = {shown(v)}: must be >= 0")
                 self.noise_seed = seed
             elif f.name in ("y_min", "y_max"):
                 x = float(v)
                 if math.isnan(x):
-                    raise ValueError(f"parameter {f.name} = {v!r}: must not be NaN")
+                    raise ValueError(f"parameter {f.name} = {shown(v)}: must not be NaN")
                 setattr(self, f.name, x)
             else:
                 setattr(self, f.name, finite(f.name, v))
         if not self.u_min < self.u_max:
-            raise ValueError(f"parameters u_min = {self.u_min!r}, u_max = {self.u_max!r}: "
+            raise ValueError(f"parameters u_min = {shown(self.u_min)}, u_max = {shown(self.u_max)}: "
                              "u_min must be < u_max")
         if not self.y_min < self.y_max:
-            raise ValueError(f"parameters y_min = {self.y_min!r}, y_max = {self.y_max!r}: "
+            raise ValueError(f"parameters y_min = {shown(self.y_min)}, y_max = {shown(self.y_max)}: "
                              "y_min must be < y_max")
         non_negative("noise_std", self.noise_std)
         non_negative("adc_lsb", self.adc_lsb)
@@ -156,8 +156,8 @@ class PlatformExtras:
             positive("creep_tau" + i, getattr(self, "creep_tau" + i))
         if (self.creep_gain2 != 0.0 and self.creep_gain == 0.0) or \
                 (self.creep_gain3 != 0.0 and self.creep_gain2 == 0.0):
-            raise ValueError(f"parameters creep_gain = {self.creep_gain!r}, creep_gain2 = "
-                             f"{self.creep_gain2!r}, creep_gain3 = {self.creep_gain3!r}: a creep "
+            raise ValueError(f"parameters creep_gain = {shown(self.creep_gain)}, creep_gain2 = "
+                             f"{shown(self.creep_gain2)}, creep_gain3 = {shown(self.creep_gain3)}: a creep "
                              "mode needs the one before it (fill creep_gain first)")
         non_negative("disturbance_time", self.disturbance_time)
 
