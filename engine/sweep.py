@@ -278,11 +278,13 @@ def client(workers=None, scheduler=None):
         return
     import dask  # why: as above
     kw = {"n_workers": workers} if workers else {}
-    # dashboard_address ":0": the scheduler's HTTP server (health, metrics) takes a free port;
+    # loopback only (issue 20.4): the scheduler, the workers and the scheduler's HTTP server
+    # (health, metrics: dashboard_address, a free port) listen on 127.0.0.1, not the network;
     # no worker profiler: its stack sampling every 10 ms costs a fast sweep run a quarter of its
     # time (0.40 -> 0.30 ms), for a dashboard view this cluster does not serve
     with dask.config.set({"distributed.worker.profile.enabled": False}), \
-            LocalCluster(threads_per_worker=1, processes=True, dashboard_address=":0",
+            LocalCluster(threads_per_worker=1, processes=True, host="127.0.0.1",
+                         dashboard_address="127.0.0.1:0",
                          worker_dashboard_address=None, silence_logs=logging.ERROR, **kw) as lc, \
             Client(lc) as c:
         yield c

@@ -6,6 +6,8 @@
     pmp rig describe [--host H] [--port P] [--config rig.toml] -o rig.xml
 """
 import argparse
+import ipaddress
+import socket
 import sys
 from pathlib import Path
 
@@ -26,6 +28,14 @@ def serve(args):
     cfg = rig_options(args, load_config(args.config))
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration {args.duration!r}: seconds > 0")
+    if not is_loopback(cfg.host):  # DCP over UDP has no authentication: the network drives it
+        risk = (f"--host {cfg.host} listens beyond this machine: anyone who can reach udp "
+                f"{cfg.host}:{cfg.port} can drive the rig's output ({cfg.u_min:g}..{cfg.u_max:g} "
+                "V; DCP has no authentication)")
+        if not getattr(args, "allow_remote", False):
+            raise ValueError(f"{risk}; serve on 127.0.0.1, or pass --allow-remote on a network "
+                             "you trust")
+        _say(f"warning: {risk}")
     backend = make_backend(cfg)
     try:
         server = RigServer(cfg, backend, say=_say)
@@ -48,6 +58,19 @@ def serve(args):
     _say(f"stopped: {server.log.runs} run(s), {c.total_dropped()} datagram(s) dropped {c.dropped or ''}, "
          f"{sum(c.nacked.values())} NACKed, {server.watchdog_fired} watchdog trip(s)")
     return 0
+
+
+def is_loopback(host):
+    """True if every address `host` names is a loopback one (127.0.0.0/8, ::1)."""
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        pass
+    try:
+        infos = socket.getaddrinfo(host, None)
+    except OSError:
+        return False  # the bind says what is wrong with it
+    return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
 
 
 def describe(args):
@@ -78,6 +101,9 @@ def add_rig_parser(subparsers):
                    help="master silence that stops the rig while running (default 500)")
     s.add_argument("--log-dir", dest="log_dir", default=None, help="sample log folder (default rig-logs)")
     s.add_argument("--duration", type=float, default=None, help="stop serving after S seconds")
+    s.add_argument("--allow-remote", action="store_true",
+                   help="serve on an address other than loopback (anyone on that network can "
+                        "drive the rig: DCP has no authentication)")
     s.add_argument("--late-burst", dest="late_burst", type=int, default=None,
                    help="target mode: late samples in a row that stop the rig (0 V; default 200)")
     s.add_argument("--cpu", type=int, default=None, help="target mode: pin the loop to this CPU")

@@ -28,6 +28,14 @@ def _table(rows):
     return [{k: None if v != v else v for k, v in r.items() if k != "wall_s"} for r in rows]
 
 
+def _listening():
+    """(ip, port) of every TCP socket this process and its children listen on."""
+    import psutil
+    me = psutil.Process()
+    return {(c.laddr.ip, c.laddr.port) for p in [me, *me.children(recursive=True)]
+            for c in p.net_connections("tcp") if c.status == psutil.CONN_LISTEN}
+
+
 def test_two_workers_give_the_table_of_this_process(fmu_dir):
     import dask  # why: as in engine.sweep
     sc = Scenario.load(SCENARIOS / "tracking" / "sine_100hz_ibw_mrac.toml", build_dir=fmu_dir)
@@ -36,6 +44,10 @@ def test_two_workers_give_the_table_of_this_process(fmu_dir):
     here = sw.run_batch(sc, runs, "fast", sw.METRICS)
     with sw.client(2) as c:
         assert set(c.run(dask.config.get, "distributed.worker.profile.enabled").values()) == {False}
+        # nothing listens beyond loopback (issue 20.4): the scheduler, the workers, the
+        # scheduler's HTTP server (/health, /status) are all on 127.0.0.1
+        assert _listening() and all(ip == "127.0.0.1" for ip, _ in _listening()), _listening()
+        assert c.dashboard_link.startswith("http://127.0.0.1:")
         rows, complete, reason = sw.execute(c, sc, runs, "fast", sw.METRICS)
     assert complete and reason is None and len(rows) == 40
     assert _table(rows) == _table(here)

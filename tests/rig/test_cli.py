@@ -72,3 +72,22 @@ def test_serve_listens_on_loopback_unless_told(tmp_path):
 def test_describe_errors_name_the_option(tmp_path, capsys):
     assert main(["rig", "describe", "--port", "0", "-o", str(tmp_path / "rig.xml")]) == 2
     assert capsys.readouterr().err.strip() == "pmp rig: error: command line: rig.port = 0: a whole number 1..65535"
+
+
+def test_a_host_beyond_loopback_needs_allow_remote_and_is_warned_of(tmp_path):
+    """--host 0.0.0.0 serves an unauthenticated rig to the network (issue 20.4): refused in one
+    line unless --allow-remote, and then a warning naming the risk."""
+    from rig.cli import is_loopback
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("10.1.2.3")
+    port = str(free_port())
+    p = run_serve("--host", "0.0.0.0", "--port", port, "--log-dir", str(tmp_path / "logs"))
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    line = p.stderr.strip()
+    assert line.count("\n") == 0 and "--host 0.0.0.0 listens beyond this machine" in line
+    assert "(0..150 V; DCP has no authentication)" in line and "--allow-remote" in line
+    assert not (tmp_path / "logs").exists()  # refused before anything started
+    p = run_serve("--host", "0.0.0.0", "--port", port, "--allow-remote", "--log-dir",
+                  str(tmp_path / "logs"))
+    assert p.returncode == 0, p.stderr
+    assert "pmp rig: warning: --host 0.0.0.0 listens beyond this machine" in p.stderr
