@@ -21,6 +21,8 @@ import itertools
 import logging
 import math
 import re
+import socket
+import struct
 import time
 from dataclasses import dataclass, field
 
@@ -34,6 +36,7 @@ from fmus.pmp_model import MODE_NAMES
 METRICS = ("max_percent", "rms_um", "max_abs_um")
 DEFAULT_METRICS = ("max_percent", "rms_um")
 WORKER_WAIT = 60.0  # s: how long a sweep waits for the first worker of an existing cluster
+CONNECT_WAIT = 10.0  # s: how long an address may take to answer as a Dask scheduler
 _NUM = r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*"
 _GRID = re.compile(r"^\s*([A-Za-z_][\w.\[\]]*)\s*=" + _NUM + ":" + _NUM + r":\s*(\d+)\s*$")
 _VARY = re.compile(r"^\s*([A-Za-z_][\w.\[\]]*)\s*=\s*(normal|uniform)\s*\(" + _NUM + ","
@@ -263,17 +266,25 @@ def run_batch(sc, runs, engine, metrics):
 
 
 @contextlib.contextmanager
-def client(workers=None, scheduler=None):
+def client(workers=None, scheduler=None, worker_wait=WORKER_WAIT, say=None):
     """A Dask client: the given scheduler address, or a LocalCluster of `workers` processes (one
-    thread each: numba and the FMUs hold the GIL; the nanny gives each one BLAS thread)."""
+    thread each: numba and the FMUs hold the GIL; the nanny gives each one BLAS thread).
+
+    Every wait on a remote end is bounded: the address must answer as a Dask scheduler within
+    CONNECT_WAIT s (probe_scheduler; a plain HTTP server there used to hang the client for ever),
+    and a cluster with no worker is said so (`say`) and given up after `worker_wait` s."""
     from dask.distributed import Client, LocalCluster  # why: dask loads only where sweeps run
     if scheduler:
-        with Client(scheduler, timeout="10s") as c:
+        probe_scheduler(scheduler)
+        with Client(scheduler, timeout=f"{CONNECT_WAIT:g}s") as c:
+            if not c.scheduler_info().get("workers") and say is not None:
+                say(f"the scheduler at {scheduler} has no worker yet; waiting up to "
+                    f"{worker_wait:g} s for one (--worker-wait)")
             try:  # a cluster without workers would leave the sweep waiting for ever
-                c.wait_for_workers(1, timeout=WORKER_WAIT)
+                c.wait_for_workers(1, timeout=worker_wait)
             except TimeoutError:
                 raise TimeoutError(f"no worker joined the scheduler at {scheduler} within "
-                                   f"{WORKER_WAIT:g} s (start one: dask worker {scheduler})") from None
+                                   f"{worker_wait:g} s (start one: dask worker {scheduler})") from None
             yield c
         return
     import dask  # why: as above
@@ -288,6 +299,38 @@ def client(workers=None, scheduler=None):
                          worker_dashboard_address=None, silence_logs=logging.ERROR, **kw) as lc, \
             Client(lc) as c:
         yield c
+
+
+def probe_scheduler(address, timeout=None):
+    """Raise OSError (one line) unless `address` (tcp://HOST:PORT) answers as a Dask scheduler
+    within `timeout` s: a scheduler speaks first, a message of a few frames (8 bytes of length,
+    8 of frame count); something else (an HTTP server waits for a request, SSH sends a banner)
+    would leave dask's handshake waiting for ever. Other schemes (tls://) go to dask as given."""
+    timeout = CONNECT_WAIT if timeout is None else timeout
+    scheme, _, rest = str(address).rpartition("://")
+    if scheme not in ("", "tcp"):
+        return
+    host, _, port = rest.rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout) as sock:
+            sock.settimeout(timeout)
+            head = b""
+            while len(head) < 16:
+                got = sock.recv(16 - len(head))
+                if not got:
+                    break
+                head += got
+    except ValueError:
+        raise OSError(f"--scheduler {address}: expected tcp://HOST:PORT") from None
+    except socket.timeout:
+        raise OSError(f"--scheduler {address}: no Dask scheduler answered within {timeout:g} s "
+                      "(something listens there but says nothing: not a Dask scheduler?)") from None
+    except OSError as e:
+        raise OSError(f"--scheduler {address}: cannot connect ({e.strerror or e})") from None
+    total, frames = struct.unpack("<QQ", head) if len(head) == 16 else (0, 0)
+    if not (16 < total < 1 << 24 and 1 <= frames <= 64):
+        raise OSError(f"--scheduler {address}: not a Dask scheduler (it answered "
+                      f"{head[:16]!r}); start one with: dask scheduler")
 
 
 # runs a task at most, by engine: a fast run is about 0.3 ms and a task's round trip through the

@@ -54,6 +54,9 @@ def add_sweep_parser(subparsers):
     p.add_argument("--workers", type=int, metavar="N", help="N local worker processes")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="an existing Dask scheduler (dask scheduler / dask worker)")
+    p.add_argument("--worker-wait", type=float, default=sw.WORKER_WAIT, metavar="S",
+                   help="with --scheduler: how long to wait for a first worker before giving up "
+                        f"(default {sw.WORKER_WAIT:g} s)")
     p.add_argument("--build-dir", help="where relative FMU paths are looked up first")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=handle_sweep)
@@ -102,7 +105,7 @@ def _sigterm_as_interrupt():
 
 def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", metrics=None,
           out_dir="sweep", workers=None, scheduler=None, build_dir=None, progress=None,
-          stream=sys.stdout):
+          stream=sys.stdout, worker_wait=sw.WORKER_WAIT):
     """Plan, run and write a sweep; returns (rows, meta, paths)."""
     grids = [g if isinstance(g, sw.Grid) else sw.parse_grid(g) for g in grids]
     vary = [v if isinstance(v, sw.Vary) else sw.parse_vary(v) for v in vary]
@@ -112,6 +115,8 @@ def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", met
         raise ValueError(f"{scenario}: no [expect]: a sweep reports the metrics of its [expect]")
     if workers is not None and workers < 1:
         raise ValueError(f"--workers {workers}: must be >= 1")
+    if not worker_wait > 0:
+        raise ValueError(f"--worker-wait {worker_wait}: seconds > 0")
     check_output_dir(out_dir, ("runs.csv", "runs.parquet", "summary.csv", "summary.json"))
     runs = sw.plan(sc, grids, monte_carlo, vary, seed)
     cols = sw.metric_columns(sc, metrics)
@@ -124,7 +129,7 @@ def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", met
     with SetLock(out, "sweep"), _sigterm_as_interrupt():  # one sweep at a time in a folder
         table.remove_temps(out)
         try:
-            with sw.client(workers, scheduler) as client:
+            with sw.client(workers, scheduler, worker_wait, say=_say) as client:
                 meta["workers"] = len(client.scheduler_info().get("workers", {}))
                 rows, complete, reason = sw.execute(
                     client, sc, runs, engine, metrics,
@@ -139,6 +144,10 @@ def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", met
                             extra=lambda st, tag: figures(st, tag, rows, cols, grids))
     _report(rows, meta, cols, paths, stream)
     return rows, meta, paths
+
+
+def _say(text):
+    print(f"[sweep] {text}", file=sys.stderr, flush=True)
 
 
 def _report(rows, meta, cols, paths, stream):
@@ -212,15 +221,17 @@ def handle_sweep(args):
     try:
         rows, meta, _ = sweep(args.scenario, args.grid, args.monte_carlo, args.vary, args.seed,
                               args.engine, args.metric, args.out, args.workers, args.scheduler,
-                              args.build_dir, progress=False if args.quiet else None)
+                              args.build_dir, progress=False if args.quiet else None,
+                              worker_wait=args.worker_wait)
     except (ScenarioError, OutputError, ValueError, FileNotFoundError) as e:
         print(f"pmp sweep: error: {e}", file=sys.stderr)
         return 2
     except WriteError as e:  # the runs were done, their table could not be written
         print(f"pmp sweep: error: {e}", file=sys.stderr)
         return e.exit_code
-    except OSError as e:  # e.g. no scheduler at --scheduler
-        print(f"pmp sweep: error: {args.scheduler or 'local cluster'}: {e}", file=sys.stderr)
+    except OSError as e:  # e.g. no scheduler at --scheduler, or no worker there in time
+        where = "" if str(e).startswith("--scheduler") else f"{args.scheduler or 'local cluster'}: "
+        print(f"pmp sweep: error: {where}{e}", file=sys.stderr)
         return 2
     return 0 if meta["complete"] else (143 if str(meta["stopped"]).startswith("SIGTERM") else 130)
 

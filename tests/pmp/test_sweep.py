@@ -226,3 +226,57 @@ def test_a_second_sweep_into_a_folder_fails_at_once(fmu_dir, tmp_path):
             sweep(SCENARIO, ["controller.mu=1:8:2"], engine="fmu", out_dir=tmp_path, workers=1,
                   build_dir=fmu_dir, progress=False)
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing written
+
+
+@pytest.mark.parametrize("says", [None, b"SSH-2.0-OpenSSH_9.6\r\n"])
+def test_a_scheduler_address_that_is_no_dask_scheduler_fails_within_the_deadline(says):
+    """An HTTP server (says nothing until asked) or an SSH server (a banner) at --scheduler: one
+    line within the deadline, not a client waiting for ever (issue 20.7)."""
+    import socket
+    import threading
+    srv = socket.create_server(("127.0.0.1", 0))
+    conns = []
+
+    def serve():
+        c, _ = srv.accept()
+        conns.append(c)
+        if says:
+            c.sendall(says)
+    threading.Thread(target=serve, daemon=True).start()
+    address = f"tcp://127.0.0.1:{srv.getsockname()[1]}"
+    t0 = time.monotonic()
+    with pytest.raises(OSError) as e:
+        sw.probe_scheduler(address, timeout=1.0)
+    assert time.monotonic() - t0 < 5
+    said = str(e.value)
+    assert said.startswith(f"--scheduler {address}: ")
+    assert ("not a Dask scheduler (it answered b'SSH-2.0" in said if says else
+            "no Dask scheduler answered within 1 s" in said)
+    srv.close()
+    for c in conns:
+        c.close()
+
+
+def test_a_scheduler_without_workers_says_so_and_gives_up_after_the_deadline(fmu_dir, tmp_path,
+                                                                             capsys):
+    sfile = tmp_path / "scheduler.json"
+    with open(tmp_path / "dask.log", "wb") as log:
+        p = _start(["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                    "--scheduler-file", str(sfile)], log)
+        try:
+            deadline = time.monotonic() + 60
+            while not sfile.exists() and time.monotonic() < deadline:
+                time.sleep(0.2)
+            address = json.loads(sfile.read_text())["address"]
+            sw.probe_scheduler(address)  # a real one passes the probe
+            t0 = time.monotonic()
+            with pytest.raises(TimeoutError, match=r"no worker joined the scheduler at .* within "
+                                                   r"1\.5 s"):
+                sweep(SCENARIO, ["controller.mu=1:8:2"], engine="fmu", out_dir=tmp_path / "o",
+                      scheduler=address, build_dir=fmu_dir, progress=False, worker_wait=1.5)
+            assert time.monotonic() - t0 < 20
+            assert "has no worker yet; waiting up to 1.5 s for one (--worker-wait)" in \
+                capsys.readouterr().err
+        finally:
+            p.terminate()
+            p.wait(timeout=20)
