@@ -12,7 +12,8 @@ pinned to the other core (`while True: pass`), side by side in one run:
 - target: `pmp run rig/sine_10hz_ibw_mrac.toml --on-rig` against `pmp rig serve --backend sim`
   with the loop pinned to --cpu at --rt-priority (controller + backend in the rig's loop);
 - master --real-time: the same scenario through the master paced to the wall clock (this
-  process pinned to --cpu), PmpBridge.fmu in op_mode "srt" against `pmp rig serve`.
+  process pinned to --cpu at --rt-priority), PmpBridge.fmu in op_mode "srt" against `pmp rig
+  serve` (whose own SRT clock is not pinned).
 
 Printed for each: late samples (started more than one period after the deadline), lateness
 p50/p99/p999/max and the u->y latency (a sample's start to its y in hand: target, the rig's
@@ -36,7 +37,7 @@ from cosim import Scenario, run  # noqa: E402
 from cosim.realtime import realtime_process, timing_report  # noqa: E402
 from engine.realtime import bare_loop  # noqa: E402
 from fmus.build import ensure_fmus  # noqa: E402
-from rig.onrig import run_on_rig  # noqa: E402
+from rig.onrig import RigRunError, run_on_rig  # noqa: E402
 
 SCENARIO = ROOT / "scenarios" / "rig" / "sine_10hz_ibw_mrac.toml"
 
@@ -85,7 +86,7 @@ def cpu_load(cpu):
 
 
 @contextlib.contextmanager
-def pinned(cpu):
+def pinned(cpu):  # noqa: D401 (the collecting master of the target path)
     old = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {cpu})
     try:
@@ -102,17 +103,23 @@ def floor(n, cpu, rt_priority):
 def target(sc, tmp, cpu, rt_priority, other):
     with rig(tmp, "--cpu", str(cpu), "--rt-priority", str(rt_priority)) as port:
         with pinned(other):  # the collecting master off the loop's core
-            return run_on_rig(sc, f"127.0.0.1:{port}").metadata["real_time"]
+            try:
+                return run_on_rig(sc, f"127.0.0.1:{port}").metadata["real_time"]
+            except RigRunError as e:  # the samples so far, and why
+                print(f"  (target run ended early: {e})")
+                return e.result.metadata["real_time"]
 
 
-def master(sc, tmp, cpu):
+def master(sc, tmp, cpu, rt_priority):
     with rig(tmp) as port:
         bridged = sc.with_parameters({"plant.port": port, "plant.op_mode": "srt"})
-        with pinned(cpu):
+        with realtime_process(cpu, rt_priority):  # the master's process as the target's loop
             return run(bridged, progress=False, real_time=True).metadata["real_time"]
 
 
 def row(label, rt):
+    if not rt["samples"]:
+        return f"{label:32s} no samples"
     lat, busy = rt["lateness_us"], rt.get("busy_us")
     pct = 100.0 * rt["late_samples"] / max(1, rt["samples"])
     uy = f"{busy['p50']:8.1f} {busy['p99']:8.1f} {busy['max']:9.1f}" if busy else f"{'-':>8} {'-':>8} {'-':>9}"
@@ -144,7 +151,8 @@ def main(argv=None):
             with cpu_load(load):
                 print(row(f"floor before ({tag})", floor(n, args.cpu, args.rt_priority)), flush=True)
                 print(row(f"target ({tag})", target(sc, tmp, args.cpu, args.rt_priority, other)), flush=True)
-                print(row(f"master --real-time ({tag})", master(sc, tmp, args.cpu)), flush=True)
+                print(row(f"master --real-time ({tag})", master(sc, tmp, args.cpu, args.rt_priority)),
+                      flush=True)
                 print(row(f"floor after ({tag})", floor(n, args.cpu, args.rt_priority)), flush=True)
 
 

@@ -115,6 +115,16 @@ def _libc():
     return ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
 
 
+_locked = []   # the note of the one mlockall of this process
+
+
+def lock_memory():
+    """mlockall once a process (it takes a while: every page is faulted in); its note."""
+    if not _locked:
+        _locked.append(_lock_memory(_libc())[1])
+    return _locked[0]
+
+
 def _lock_memory(libc):
     soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
     # MCL_FUTURE under a finite RLIMIT_MEMLOCK would make later allocations fail: only without one
@@ -146,9 +156,10 @@ def _affinity(cpu):
 
 
 @contextlib.contextmanager
-def realtime_process(cpu=None, rt_priority=0, lock_memory=True):
+def realtime_process(cpu=None, rt_priority=0, lock=True):
     """The loop's process for the time of the block: garbage collector off (after one collection),
-    memory locked (mlockall), timer slack 1 ns, pinned to `cpu`, SCHED_FIFO at rt_priority (0:
+    memory locked (mlockall, once a process: `lock_memory()` beforehand keeps its time out of the
+    block), timer slack 1 ns, pinned to `cpu`, SCHED_FIFO at rt_priority (0:
     not asked). Yields the list of what was done and what was not permitted (one line each, for
     the log); the scheduler, affinity and gc are given back afterwards (memory stays locked)."""
     notes = []
@@ -157,8 +168,8 @@ def realtime_process(cpu=None, rt_priority=0, lock_memory=True):
     was_enabled = gc.isenabled()
     gc.disable()
     notes.append("gc off")
-    if lock_memory:
-        notes.append(_lock_memory(libc)[1])
+    if lock:
+        notes.append(lock_memory())
     if libc.prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0) != 0:
         notes.append("timer slack: not permitted")
     old_policy = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None

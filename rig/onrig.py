@@ -33,6 +33,7 @@ from . import target as T
 
 Y_DATA, RECORD_DATA = 2, 3
 HEARTBEAT_S = 0.02
+RCVBUF = 16 << 20
 PREPARE_S = 120.0   # the rig compiles (or loads) the controller's loop at STC_prepare
 
 
@@ -96,8 +97,11 @@ class TargetMaster(DcpMaster):
     def start_target(self, values, r, n, block):
         """Register and configure the rig with the controller and the reference; run it; y[0]."""
         self.open()
+        # room for seconds of blocks (the kernel caps it at net.core.rmem_max): a master that is
+        # descheduled for a while loses none
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF)
         ip = P.ip_to_int(self.local[0])
-        self.rows, self.row_seq, self.lost, self.beats = [], None, 0, set()
+        self.rows, self.row_seq, self.lost, self.beats, self.got = [], None, 0, set(), 0
         seq = self._request(P.STC_REGISTER, P.ALIVE, P.uuid_bytes(self.uuid), P.OP_SRT, 1, 0)
         self._expect("STC_register(SRT) -> CONFIGURATION", {seq}, P.CONFIGURATION)
         acks = [self._request(P.CFG_TIME_RES, *self.resolution),
@@ -143,6 +147,7 @@ class TargetMaster(DcpMaster):
             self.lost += (msg.seq - self.row_seq - 1) & 0xFFFF
         self.row_seq = msg.seq
         self.rows.append(np.frombuffer(msg.payload, dtype="<f8").reshape(-1, T.ROW))
+        self.got += len(self.rows[-1])
         return False
 
     def collect(self, n):
@@ -167,7 +172,7 @@ class TargetMaster(DcpMaster):
             msg = self._decode(data, "the rig's samples")
             if msg.type == P.DAT_INPUT_OUTPUT:
                 self._take_dat(msg, "taking the rig's samples")
-                got, last = sum(len(b) for b in self.rows), time.monotonic()
+                got, last = self.got, time.monotonic()
                 if self.lost:
                     self.fail(f"{self.lost} block(s) of samples lost before sample {got}", "unexpected")
             elif msg.type == P.NTF_STATE_CHANGED:

@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from cosim.realtime import Pacer, realtime_process
+from cosim.realtime import Pacer, lock_memory, realtime_process
 from engine import loopgen, models
 from fmus.pmp_dcp import pdu as P
 from fmus.pmp_model import Controller
@@ -148,6 +148,7 @@ class TargetLoop:
         self.sent = 0
         self.done = 0
         self.ended = None   # why the loop ended before N samples (None: it ran them all)
+        lock_memory()  # now (STC_prepare), not when the loop starts: it faults in every page
         # compiled (or loaded) for these argument types now, not in the loop's first sample
         self.loop(np.zeros((2, len(_COL))), 0, 1, *[a.copy() if isinstance(a, np.ndarray) else a
                                                    for a in self.args])
@@ -164,15 +165,15 @@ class TargetLoop:
         y = backend.output()
         clock = time.monotonic_ns
         with realtime_process(None if cfg.cpu < 0 else cfg.cpu, cfg.rt_priority) as notes:
-            for note in notes:
-                s.log.event(0, 0.0, y, f"target: {note}")
-            s.say("target loop: " + "; ".join(notes))
-            t0 = pacer.start(2 * PERIOD_NS)
-            s.log.event(0, 0.0, y, f"target start: {self.n} samples, deadline k at wall_s "
-                        f"{t0 * 1e-9 - s.log.t0:.6f} + k * {DT}")
+            self._start(s, pacer, notes, y)
             late_hw = getattr(backend, "late", 0)
             for k in range(self.n):
-                start = clock() if hw else pacer.wait(k)
+                if hw:  # the DAQ's clock paces apply(); deadlines from the first sample on
+                    start = clock()
+                    if k == 0:
+                        pacer.t0 = start
+                else:
+                    start = pacer.wait(k)
                 buf[k + 1, 2] = y
                 loop(buf, k, k + 1, *args)
                 u, e, ym, kc = buf[k + 1, 3:7]
@@ -182,12 +183,14 @@ class TargetLoop:
                 y = s.apply(ua, k)
                 busy = clock() - start
                 lateness = start - pacer.deadline(k)
-                rows[k] = (k, y, u, ua, e, ym, kc, lateness, busy)
-                s.k, s.u, self.done = k + 1, ua, k + 1
-                if hw:
+                if hw:  # the driver's late samples (wait_for_next_sample_clock) count as late
                     late, late_hw = backend.late != late_hw, backend.late
+                    if late and lateness <= PERIOD_NS:
+                        lateness = PERIOD_NS + 1
                 else:
                     late = lateness > PERIOD_NS
+                rows[k] = (k, y, u, ua, e, ym, kc, lateness, busy)
+                s.k, s.u, self.done = k + 1, ua, k + 1
                 burst = burst + 1 if late else 0
                 if burst >= burst_limit:
                     self._flush(s, pacer)
@@ -210,6 +213,15 @@ class TargetLoop:
                                           f"watchdog_ms {cfg.watchdog_ms:g}; last master PDU before "
                                           f"sample {last_rx_k})", watchdog=True)
         s.end_target(f"target end: {self.n} samples")
+
+    def _start(self, s, pacer, notes, y):
+        """Log what the loop's process got, set deadline 0 two periods from now and log it."""
+        for note in notes:
+            s.log.event(0, 0.0, y, f"target: {note}")
+        s.say("target loop: " + "; ".join(notes))
+        t0 = pacer.start(2 * PERIOD_NS)
+        s.log.event(0, 0.0, y, f"target start: {self.n} samples, deadline k at wall_s "
+                    f"{t0 * 1e-9 - s.log.t0:.6f} + k * {DT}")
 
     def _flush(self, s, pacer):
         """Send the samples since the last block (one DAT of the record) and log them."""

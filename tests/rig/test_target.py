@@ -43,8 +43,9 @@ def test_target_run_equals_the_fmu_run_and_reports_its_timing(fmu_dir, rig_serve
     fmu = run(twin.with_duration(0.05), progress=False)
     assert res.n == fmu.n == 500
     assert [n for n in fmu.names if n != "plant.w"] == res.names   # the FMU run's signal names
-    for name in res.names:
-        assert np.max(np.abs(res.signals[name] - fmu.signals[name])) <= 1e-9, name
+    for name in res.names:  # plant.y to 1e-9; the controller's own signals to 1e-12
+        tol = 1e-9 if name.startswith("plant.") else 1e-12
+        assert np.max(np.abs(res.signals[name] - fmu.signals[name])) <= tol, name
     assert np.ptp(res.signals["plant.y"]) > 2.0
     meta = json.loads((tmp_path / "o" / "rig_sine_10hz_ibw_mrac.json").read_text())
     rt = meta["real_time"]
