@@ -38,7 +38,7 @@ def effects(stage):
 
 def one_line(exc):
     text = " ".join(str(exc).split())
-    return f"{type(exc).__name__}: {text}"[:160]
+    return (text if isinstance(exc, str) else f"{type(exc).__name__}: {text}")[:160]
 
 
 def run_stage(index, hyper):

@@ -6,6 +6,7 @@ the 5 s 1..100 Hz sweep), measured on the stage; the model is then judged on uns
 noise RMS (measured - true), the first period skipped as Table 1 does (<= 2: at the noise floor).
 Simulations are cached per process: the benchmark and the tests draw each only once.
 """
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -14,7 +15,7 @@ from fmus.pmp_model.recording import Recording
 
 from .excitations import ident_sine, ident_sweep, validation_inputs
 from .stage_sim import DT
-from .stages import draw
+from .stages import OUTSIDE, draw
 
 IDENT_SEEDS = {"sine": 100, "sweep": 101}        # noise seeds of the identification pair
 VALIDATION_SEED = {"sine": 1000, "triangle": 1500}  # + f: the validation runs' noise seeds
@@ -66,3 +67,22 @@ def prediction_ratios(index, predict):
         e = (np.asarray(predict(u), dtype=float) - measured)[skip:]
         out[(wave, f)] = float(np.sqrt(np.mean(e * e)) / noise)
     return out
+
+
+def extended_model_parameters(stage):
+    """The stage in the extended plant's flat parameters (RBWPlant.from_parameters' names,
+    docs/model.md) for a stage inside the class; ValueError naming the effects for the others.
+
+    The sensor pole is fp1, the whole-sample delay `delay`, the Kelvin-Voigt modes creep_gain*
+    with creep_tau* = dt / (1 - exp(-dt / tau)): the model's Euler step of a mode,
+    c += dt/tau' (g w - c), is the exact step of the continuous one with that tau'."""
+    if not stage.inside:
+        raise ValueError(f"stage {stage.index}: effects outside the extended class: "
+                         + ", ".join(e for e in stage.effects if e in OUTSIDE))
+    p = dict(d=stage.d, alpha=stage.alpha, beta=stage.beta, gamma=stage.gamma, d2=stage.d2,
+             fn=stage.fn, zeta=stage.zeta, fp1=stage.f_sensor, delay=int(stage.delay))
+    for i, (g, tau) in enumerate(zip(stage.creep_gains, stage.creep_taus)):
+        suffix = str(i + 1) if i else ""
+        p["creep_gain" + suffix] = g
+        p["creep_tau" + suffix] = DT / -math.expm1(-DT / tau)
+    return p

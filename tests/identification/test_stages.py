@@ -8,11 +8,13 @@ the project's master. How well an identified model predicts the family is
 benchmarks/bench_identify_stages.py's and the extended identification's acceptance tests'.
 """
 import dataclasses
+import inspect
 
 import numpy as np
 import pytest
 
 from cosim import Scenario, run
+from fmus.pmp_model import PlatformExtras, RBWPlant
 
 from . import stage_runs
 from .excitations import ident_sweep, sine
@@ -20,6 +22,8 @@ from .stage_sim import BW_SUBSTEPS, DT, SUBSTEPS
 from .stages import ADC_LSB, INSIDE, OUTSIDE, RECIPES, draw, family, log_creep_modes
 
 STAGES = family()
+EXTENDED = ({"d2", "fp1", "delay"} <= set(inspect.signature(RBWPlant.from_parameters).parameters)
+            and "creep_gain3" in {f.name for f in dataclasses.fields(PlatformExtras)})
 
 
 def _drive():
@@ -137,6 +141,25 @@ def test_the_true_stage_predicts_its_own_validation_runs_at_the_noise_floor():
     """The judging code's zero: predicting y_true gives exactly 1 x the noise."""
     ratios = stage_runs.prediction_ratios(3, STAGES[3].simulate)
     assert len(ratios) == 8 and all(r == pytest.approx(1.0, abs=1e-12) for r in ratios.values())
+
+
+@pytest.mark.skipif(not EXTENDED, reason="the model core has no extended plant parameters "
+                    "(d2, fp1, delay, creep_gain2/3) to express the stage in")
+@pytest.mark.parametrize("index", [0, 1, 2, 3])
+def test_an_inside_stage_is_the_extended_model_with_its_true_parameters(index):
+    """What 'inside the class' means: the model core with the stage's own numbers predicts
+    the unseen runs at the noise floor (the creep seeing the delayed w, which the model's does
+    not, is the 2 % left on stage 1)."""
+    values = stage_runs.extended_model_parameters(STAGES[index])
+    ratios = stage_runs.prediction_ratios(
+        index, lambda u: RBWPlant.from_parameters(**values).simulate(u)[0])
+    assert max(ratios.values()) < 1.05, ratios
+
+
+def test_a_stage_outside_the_class_has_no_extended_model_parameters():
+    with pytest.raises(ValueError, match="stage 9: effects outside the extended class: "
+                                         "amplifier pole, fractional delay"):
+        stage_runs.extended_model_parameters(STAGES[9])
 
 
 def test_the_plant_fmu_gives_the_python_simulation_through_the_master(foreign_stage_fmu,
