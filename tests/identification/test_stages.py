@@ -190,6 +190,48 @@ to = "plant.u"
     assert np.max(np.abs(res.signals["plant.y"] - STAGES[9].measure(truth, seed=11))) <= 1e-9
 
 
+def test_the_plant_fmu_closes_the_loop_with_the_project_controller(foreign_stage_fmu, fmu_dir,
+                                                                    tmp_path):
+    """IBW + PID on stage 9 at 100 Hz: the controller's u[k] saw y[k], which the stage made from
+    u[0..k-1] only (no feedthrough), the samples equal to the Python simulation's."""
+    path = tmp_path / "loop.toml"
+    path.write_text(f'''duration = 0.03
+record = ["plant.u", "plant.y", "r"]
+
+[[fmu]]
+name = "controller"
+path = "{fmu_dir / 'PmpController.fmu'}"
+[fmu.parameters]
+mode = 1
+
+[[fmu]]
+name = "plant"
+path = "{foreign_stage_fmu}"
+[fmu.parameters]
+noise_seed = 4
+
+[[connection]]
+from = "plant.y"
+to = "controller.y"
+
+[[connection]]
+from = "controller.u"
+to = "plant.u"
+
+[reference]
+kind = "sine"
+amplitude = 18.0
+frequency = 100.0
+to = "controller.r"
+ahead = "controller.r_next"
+''')
+    res = run(Scenario.load(path), progress=False)
+    u, y = res.signals["plant.u"], res.signals["plant.y"]
+    assert np.ptp(u) > 20.0  # the loop drives the stage
+    assert np.max(np.abs(y - STAGES[9].measure(STAGES[9].simulate(u), seed=4))) <= 1e-9
+    assert np.sqrt(np.mean((y - res.signals["r"])[100:] ** 2)) < 5.0  # and tracks, roughly
+
+
 def test_the_plant_fmu_steps_whole_samples_only(foreign_stage_fmu, open_fmu):
     one, three = (open_fmu(foreign_stage_fmu, name).init(stage=4) for name in ("a", "b"))
     for k in range(3):
