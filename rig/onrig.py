@@ -248,15 +248,22 @@ def run_on_rig(sc, address, progress=None, block=T.BLOCK, **_):
     try:
         y0 = m.start_target(values, r, sc.n_steps, block)
         m.collect(sc.n_steps)
-    except DcpMasterError as exc:
+    except (DcpMasterError, KeyboardInterrupt) as exc:  # Ctrl-C: the rig is stopped (0 V) too
         error = exc
     finally:
         _stop(m)
+    interrupted = isinstance(error, KeyboardInterrupt)
     if y0 is None:
+        if interrupted:
+            raise error
         raise RigRunError(str(error))
     rows = m.record()[:sc.n_steps]
-    res = _result(sc, plan, r, rows, y0, initial, error is None, None if error is None else
-                  f"rig: {error}", time.perf_counter() - started)
+    stopped = None if error is None else "KeyboardInterrupt" if interrupted else f"rig: {error}"
+    res = _result(sc, plan, r, rows, y0, initial, error is None, stopped, time.perf_counter() - started)
+    if interrupted:
+        error.args = (f"interrupted after {len(rows)} of {sc.n_steps} samples",)
+        error.result = res
+        raise error
     if error is not None:
         raise RigRunError(f"{error}{_why(rows)}", res)
     return res

@@ -301,7 +301,7 @@ class RigServer:
             return
         seq = slave.dat_out_seq.get(d, 0)
         slave.dat_out_seq[d] = (seq + 1) & 0xFFFF
-        self._send([(P.encode_dat(seq, d, ()) + rows.astype("<f8").tobytes(), addr)])
+        self._send([(P.encode_dat(seq, d, ()) + rows.astype("<f8", copy=False).tobytes(), addr)])
 
     def target_fault(self, reason, watchdog=False):
         """A late burst or the watchdog in target mode: 0 V, ERROR_HANDLING -> ERROR_RESOLVED."""

@@ -36,6 +36,7 @@ ROW = 9
 BLOCK = 10          # samples a block: 1 ms at 10 kHz
 CHUNK = 1024        # reference samples a CFG_parameter
 PERIOD_NS = round(DT * 1e9)
+LOG_MARGIN_NS = 20_000   # a log row is written only this long before a deadline's spin starts
 CONTROLLER = tuple(n for n in inspect.signature(Controller.from_parameters).parameters
                    if n not in ("cls", "dt"))
 _DEFAULTS = {n: p.default for n, p in inspect.signature(Controller.from_parameters).parameters.items()}
@@ -145,7 +146,7 @@ class TargetLoop:
         self.buf[1:n + 2, _COL["r"]] = r
         self.buf[1:n + 1, _COL["r_next"]] = r[1:]
         self.rows = np.zeros((n, ROW))
-        self.sent = 0
+        self.sent = self.logged = 0
         self.done = 0
         self.ended = None   # why the loop ended before N samples (None: it ran them all)
         lock_memory()  # now (STC_prepare), not when the loop starts: it faults in every page
@@ -155,64 +156,77 @@ class TargetLoop:
 
     def run(self, server):
         s, cfg = server, server.cfg
-        backend, slave = s.backend, s.slave
-        hw = getattr(backend, "paced_by_hardware", False)
         pacer = Pacer(PERIOD_NS, self.n, int(cfg.spin_us * 1e3))
+        with realtime_process(None if cfg.cpu < 0 else cfg.cpu, cfg.rt_priority) as notes:
+            self._start(s, pacer, notes, s.backend.output())
+            try:
+                outcome = self._samples(s, pacer)
+            finally:  # the rows the loop had no time to log
+                self._log_rows(s, pacer)
+        if outcome is None:
+            s.end_target(f"target end: {self.n} samples")
+        elif outcome[0] == "fault":
+            self.ended = outcome[1]
+            s.target_fault(outcome[1], outcome[2])
+        else:
+            self.ended = outcome[1]
+
+    def _samples(self, s, pacer):
+        """The loop: None after N samples, ("fault", reason, watchdog) or ("ended", why)."""
+        cfg, backend, slave = s.cfg, s.backend, s.slave
+        hw = getattr(backend, "paced_by_hardware", False)
         loop, args, buf, rows, block = self.loop, self.args, self.buf, self.rows, self.block
         u_min, u_max, burst_limit = cfg.u_min, cfg.u_max, cfg.late_burst
         wd_samples = max(1, round(cfg.watchdog_ms * 1e-3 / DT))
         last_rx, last_rx_k, burst = slave.last_rx, 0, 0
         y = backend.output()
         clock = time.monotonic_ns
-        with realtime_process(None if cfg.cpu < 0 else cfg.cpu, cfg.rt_priority) as notes:
-            self._start(s, pacer, notes, y)
-            late_hw = getattr(backend, "late", 0)
-            for k in range(self.n):
-                if hw:  # the DAQ's clock paces apply(); deadlines from the first sample on
-                    start = clock()
-                    if k == 0:
-                        pacer.t0 = start
-                else:
-                    start = pacer.wait(k)
-                buf[k + 1, 2] = y
-                loop(buf, k, k + 1, *args)
-                u, e, ym, kc = buf[k + 1, 3:7]
-                ua = u_max if u > u_max else u_min if u < u_min else u
-                if ua != ua:
-                    ua = 0.0
-                y = s.apply(ua, k)
-                busy = clock() - start
-                lateness = start - pacer.deadline(k)
-                if hw:  # the driver's late samples (wait_for_next_sample_clock) count as late
-                    late, late_hw = backend.late != late_hw, backend.late
-                    if late and lateness <= PERIOD_NS:
-                        lateness = PERIOD_NS + 1
-                else:
-                    late = lateness > PERIOD_NS
-                rows[k] = (k, y, u, ua, e, ym, kc, lateness, busy)
-                s.k, s.u, self.done = k + 1, ua, k + 1
-                burst = burst + 1 if late else 0
-                if burst >= burst_limit:
-                    self._flush(s, pacer)
-                    return self._fault(s, f"late burst ({burst} samples in a row started more than "
-                                          f"one period late, late_burst {burst_limit}; last "
-                                          f"{lateness / 1e3:.0f} us)")
-                if self.done % block and self.done != self.n:
-                    continue
-                self._flush(s, pacer)
-                if self.done == self.n:
-                    break   # the master's STC_stop is handled by the server's loop
-                s.poll()
-                if slave.state != P.RUNNING:
-                    self.ended = f"{P.state_name(slave.state)} at sample {self.done}"
-                    return
-                if slave.last_rx != last_rx:
-                    last_rx, last_rx_k = slave.last_rx, k
-                elif k - last_rx_k > wd_samples:
-                    return self._fault(s, f"watchdog (master silent {k - last_rx_k} samples > "
-                                          f"watchdog_ms {cfg.watchdog_ms:g}; last master PDU before "
-                                          f"sample {last_rx_k})", watchdog=True)
-        s.end_target(f"target end: {self.n} samples")
+        late_hw = getattr(backend, "late", 0)
+        slack = pacer.spin_ns + LOG_MARGIN_NS
+        for k in range(self.n):
+            if hw:  # the DAQ's clock paces apply(); deadlines from the first sample on
+                start = clock()
+                if k == 0:
+                    pacer.t0 = start
+            else:
+                start = pacer.wait(k)
+            buf[k + 1, 2] = y
+            loop(buf, k, k + 1, *args)
+            u, e, ym, kc = buf[k + 1, 3:7]
+            ua = u_max if u > u_max else u_min if u < u_min else u
+            if ua != ua:
+                ua = 0.0
+            y = s.apply(ua, k)
+            busy = clock() - start
+            lateness = start - pacer.deadline(k)
+            if hw:  # the driver's late samples (wait_for_next_sample_clock) count as late
+                late, late_hw = backend.late != late_hw, backend.late
+                if late and lateness <= PERIOD_NS:
+                    lateness = PERIOD_NS + 1
+            else:
+                late = lateness > PERIOD_NS
+            rows[k] = (k, y, u, ua, e, ym, kc, lateness, busy)
+            s.k, s.u, self.done = k + 1, ua, k + 1
+            self._log_rows(s, pacer, pacer.deadline(k + 1) - slack)
+            burst = burst + 1 if late else 0
+            if burst >= burst_limit:
+                self._send(s)
+                return ("fault", f"late burst ({burst} samples in a row started more than one "
+                        f"period late, late_burst {burst_limit}; last {lateness / 1e3:.0f} us)", False)
+            if self.done % block and self.done != self.n:
+                continue
+            self._send(s)
+            if self.done == self.n:
+                return None   # the master's STC_stop is handled by the server's loop
+            s.poll()
+            if slave.state != P.RUNNING:
+                return ("ended", f"{P.state_name(slave.state)} at sample {self.done}")
+            if slave.last_rx != last_rx:
+                last_rx, last_rx_k = slave.last_rx, k
+            elif k - last_rx_k > wd_samples:
+                return ("fault", f"watchdog (master silent {k - last_rx_k} samples > watchdog_ms "
+                        f"{cfg.watchdog_ms:g}; last master PDU before sample {last_rx_k})", True)
+        return None
 
     def _start(self, s, pacer, notes, y):
         """Log what the loop's process got, set deadline 0 two periods from now and log it."""
@@ -223,18 +237,21 @@ class TargetLoop:
         s.log.event(0, 0.0, y, f"target start: {self.n} samples, deadline k at wall_s "
                     f"{t0 * 1e-9 - s.log.t0:.6f} + k * {DT}")
 
-    def _flush(self, s, pacer):
-        """Send the samples since the last block (one DAT of the record) and log them."""
+    def _send(self, s):
+        """Send the samples since the last block: one DAT of the record."""
         a, b = self.sent, self.done
-        if b <= a:
-            return
-        s.send_block(self.rows[a:b])
-        t0 = pacer.t0 * 1e-9 - s.log.t0
-        for row in self.rows[a:b]:
-            k = int(row[0])
-            s.log.sample(k, row[2], row[3], row[1], wall=t0 + (k * PERIOD_NS + row[7]) * 1e-9)
-        self.sent = b
+        if b > a:
+            s.send_block(self.rows[a:b])
+            self.sent = b
 
-    def _fault(self, s, reason, watchdog=False):
-        self.ended = reason
-        s.target_fault(reason, watchdog)
+    def _log_rows(self, s, pacer, until=None):
+        """The samples run but not yet logged go to the log (wall_s: each one's start), while the
+        clock is before `until` (ns; None: all): the loop logs in its slack before a deadline's
+        spin, not in a sample's time."""
+        t0 = pacer.t0 * 1e-9 - s.log.t0
+        clock, rows = time.monotonic_ns, self.rows
+        while self.logged < self.done and (until is None or clock() < until):
+            row = rows[self.logged]
+            k = self.logged
+            s.log.sample(k, row[2], row[3], row[1], wall=t0 + (k * PERIOD_NS + row[7]) * 1e-9)
+            self.logged += 1
