@@ -43,8 +43,11 @@ class Comparison:
     """Runs the experiments and holds their figures: rows of dicts, and the recordings."""
 
     def __init__(self, build_dir=None, scenarios=SCENARIOS, parameters=None, gains=None,
-                 progress=False, engine="fmu"):
+                 progress=False, engine="fmu", platform=None):
         self.engine = engine  # "fmu" (the master) or "fast" (engine.fast: the same samples)
+        # pmp.plant_fmu.PlantFMU in the virtual platform's place (through the master), or None
+        self.platform = platform
+        self.skipped = []  # (scenario, why): a robustness run the platform cannot take
         self.build_dir = Path(build_dir) if build_dir else default_build_dir()
         self.scenarios = Path(scenarios)
         self.parameters = parameters or {}  # {"fmu.variable": value} applied to every run
@@ -55,12 +58,23 @@ class Comparison:
         self.monte_carlo = None  # pmp.sweep.MonteCarlo: the robustness study, when compare runs it
 
     def _run(self, rel, overrides=None, controller=None):
+        """(scenario, result) of one experiment; (scenario, None) when the platform of its
+        own lacks the run's perturbation parameters (noted in self.skipped)."""
         sc = Scenario.load(self.scenarios / rel, build_dir=self.build_dir)
+        if self.platform is not None:
+            lacks = self.platform.lacks(sc)
+            if lacks:
+                self.skipped.append((sc.name, f"the {self.platform.label} has no parameter "
+                                              f"{', '.join(lacks)}"))
+                return sc, None
+            sc = self.platform.swap(sc)
         gains = {f"controller.{k}": v for k, v in self.gains.get(controller, {}).items()}
         values = {k: v for k, v in {**self.parameters, **gains, **(overrides or {})}.items()
                   if k.split(".")[0] in {f.name for f in sc.fmus}}
         if values:
             sc = sc.with_parameters(values)
+        if self.platform is not None:  # a foreign FMU: through the master only
+            return sc, self.platform.alias(run(sc, progress=self.progress))
         if self.engine == "fmu":
             return sc, run(sc, progress=self.progress)
         return sc, run_with(sc, self.engine, progress=self.progress)[0]
@@ -92,6 +106,8 @@ class Comparison:
             for name in names:
                 for c in CONTROLLERS:
                     sc, res = self._run(file(name, c), controller_parameters, c)
+                    if res is None:
+                        continue
                     self.recordings[(name, c)] = res
                     exp = sc.expect[0] if sc.expect else None
                     m = res.metrics(actual="plant.y", skip=exp.skip if exp else None)
@@ -125,7 +141,8 @@ class Comparison:
             if not rows:
                 continue
             methods = list(dict.fromkeys(r["method"] for r in rows))
-            out.append(f"{titles[table]} -- MAX error (%)/RMS error (um); virtual platform "
+            where = self.platform.label if self.platform is not None else "virtual platform"
+            out.append(f"{titles[table]} -- MAX error (%)/RMS error (um); {where} "
                        "[paper, real rig]")
             width = 28 if paper else 15
             out.append("freq    " + "".join(f"{LABELS[m]:<{width}}" for m in methods))
@@ -154,6 +171,7 @@ class Comparison:
                     f"{by[c]['max_error_percent']:.2f}/{by[c]['rms_error_um']:.4f}".ljust(15)
                     for c in CONTROLLERS if c in by))
             out.append("")
+        out += [f"skipped {name}: {why}" for name, why in self.skipped]
         if self.monte_carlo is not None:
             out.append(self.monte_carlo.table_text())
         return "\n".join(out)

@@ -1,4 +1,5 @@
-"""`pmp pipeline`: the whole paper from one command, on the virtual platform as the rig.
+"""`pmp pipeline`: the whole paper from one command, on the virtual platform as the rig (with
+--plant FMU, --bridge HOST:PORT or --recordings DIR: on a stage of your own, pmp.stage_pipeline).
 
 1. record: the rig (PmpPlant.fmu with 10 nm sensor noise, any parameter changed by --rig) is
    driven (on the fast engine, engine.fast: the same samples as the master) by the identification excitations of pmp.experiments (the sine
@@ -25,7 +26,9 @@ from fmus.pmp_model.files import atomic_open, check_output_dir, dumps_toml, writ
 from fmus.pmp_model.recording import write_csv
 from pmp.experiments import EXCITATIONS, FMUS
 from pmp.paper import RESULT_NAMES, Comparison, report
+from pmp.plant_fmu import parse_signals
 from pmp.stage import controller_parameters, tuning_inputs
+from pmp.stage_pipeline import stage_pipeline
 from pmp.tuning import gains_only, tune_all, write_gains
 
 RIG = {"noise_std": 0.01, "noise_seed": 5}  # the virtual rig's sensor noise while recording
@@ -86,8 +89,10 @@ def check_outputs(out_dir):
     check_output_dir(out / "recordings", tuple(f"{n}.csv" for n in EXCITATIONS))
 
 
-def pipeline(out_dir="pipeline", build_dir=None, rig=None, as_json=False, stream=None):
-    """Record, identify, tune and compare (see the module docstring); returns the Comparison."""
+def pipeline(out_dir="pipeline", build_dir=None, rig=None, as_json=False, stream=None,
+             identify_options=None):
+    """Record, identify, tune and compare (see the module docstring); returns the Comparison.
+    identify_options: RBWIdentification's (popsize, maxiter, rng), its defaults if not given."""
     # numba (CMTPDE's fitness) is heavy: loaded only when the pipeline runs, not for `pmp --help`
     from identification import identify
 
@@ -103,7 +108,7 @@ def pipeline(out_dir="pipeline", build_dir=None, rig=None, as_json=False, stream
           f"({', '.join(f'{k}={v}' for k, v in rig.items()) or 'default rig'}) ...", file=log)
     sine, sweep = record(out / "recordings", build_dir, rig, scenarios)
     print("2/4 identifying ...", file=log)
-    ident = identify(sine, sweep)
+    ident = identify(sine, sweep, **(identify_options or {}))
     ident.write(out / "params.toml")
     print(ident.summary(), file=log)
     print("3/4 tuning the feedback gains on the identified model ...", file=log)
@@ -160,20 +165,63 @@ def _assignment(text):
     return "noise_seed", int(v)
 
 
+def _run(a):
+    """The default path (the virtual rig, --rig) or a stage of your own (pmp.stage_pipeline)."""
+    given = [f for f, v in (("--plant", a.plant), ("--bridge", a.bridge),
+                            ("--recordings", a.recordings)) if v is not None]
+    if len(given) > 1:
+        raise ValueError(f"{given[0]} and {given[1]}: give one source (--plant FMU, --bridge "
+                         "HOST:PORT or --recordings DIR)")
+    if a.signals is not None and a.plant is None:
+        raise ValueError("--signals: names the variables of a --plant FMU (the bridge's are u, y)")
+    if a.rig and given:
+        raise ValueError(f"--rig: sets the virtual rig, which {given[0]} replaces")
+    options = {"popsize": a.popsize, "maxiter": a.maxiter, "rng": a.seed}
+    if not given:
+        rig = dict(map(_assignment, a.rig))
+        return marked(a.out, lambda: pipeline(a.out, a.build_dir, rig, a.json,
+                                              identify_options=options)) and 0
+    signals = parse_signals(a.signals) if a.signals is not None else None
+    marked(a.out, lambda: stage_pipeline(
+        a.out, a.build_dir, plant=a.plant, bridge=a.bridge, recordings=a.recordings,
+        signals=signals, as_json=a.json, timeout_ms=a.timeout_ms, identify_options=options))
+    return 0
+
+
 def add_pipeline_parser(sub):
-    p = sub.add_parser("pipeline", help="record excitation data, identify, build the controllers, compare",
+    p = sub.add_parser("pipeline", help="record excitation data, identify, build the controllers, "
+                                        "compare (the virtual rig, a plant FMU, a rig or files)",
                        description=__doc__.split("\n\n")[0])
     p.add_argument("-o", "--out", default="pipeline", metavar="DIR",
                    help="output folder: recordings/, params.toml, gains.toml, comparison.csv and "
-                        "the figures (default: pipeline)")
+                        "the figures (default: pipeline); with a source below also fmus/, the "
+                        "stage's baked PmpController.fmu and PmpPlant.fmu")
     p.add_argument("--build-dir", metavar="DIR",
                    help="where the FMUs are, built there if missing or stale (default: "
                         "$PMP_BUILD_DIR, else ~/.cache/pmp-cosim/fmus-<version>-<digest>)")
     p.add_argument("--rig", action="append", default=[], metavar="NAME=VALUE",
                    help="a PmpPlant parameter of the virtual rig, e.g. --rig d=1.15 --rig fn=1200 "
                         "(repeatable)")
+    p.add_argument("--plant", metavar="FMU",
+                   help="the stage: any FMI 2.0 co-simulation FMU with a Real input u [V] and "
+                        "output y [um], run through the master (docs/pipeline.md)")
+    p.add_argument("--signals", metavar="u=NAME,y=NAME",
+                   help="the --plant FMU's input and output, when not named u and y")
+    p.add_argument("--bridge", metavar="HOST:PORT",
+                   help="the stage: a rig (`pmp rig serve`) through PmpBridge.fmu (docs/rig.md)")
+    p.add_argument("--timeout-ms", type=int, default=1000, metavar="MS",
+                   help="with --bridge: the longest wait for the rig (default: %(default)s)")
+    p.add_argument("--recordings", metavar="DIR",
+                   help="identify and tune from the two excitation recordings in DIR "
+                        "(sine_1hz.csv, sweep_1_100hz.csv, as recordings/ holds them); no "
+                        "closed-loop runs")
+    p.add_argument("--popsize", type=int, default=20,
+                   help="CMTPDE population size of the identification (default: %(default)s)")
+    p.add_argument("--maxiter", type=int, default=200,
+                   help="CMTPDE generations of the identification (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="CMTPDE seed (default: %(default)s)")
     p.add_argument("--json", action="store_true",
-                   help="print the comparison as JSON on stdout (progress goes to stderr)")
-    p.set_defaults(func=lambda a: marked(a.out, lambda: pipeline(
-        a.out, a.build_dir, dict(map(_assignment, a.rig)), a.json)) and 0)
+                   help="print the comparison as JSON on stdout, the schema of pmp compare --json "
+                        "(progress goes to stderr)")
+    p.set_defaults(func=_run)
     return p
