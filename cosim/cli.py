@@ -15,12 +15,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import os
 import sys
 import tomllib
 
 from fmus.pmp_model.files import WriteError, check_output_file
 
-from . import ssp
+from . import memory, ssp
 from .check import check
 from .errors import FMUError, ScenarioError
 from .master import run as run_master
@@ -82,6 +83,7 @@ def run_scenario_cli(path, out_dir=None, duration=None, overrides=(), *, build_d
     starts."""
     sc = load_scenario(path, duration, overrides, build_dir)
     engine = engine or run_master
+    memory.check_scenario(sc)  # before the range warnings sample its reference, any engine
     warn(sc)
     if out_dir is None:
         return engine(sc, progress=progress, **options)
@@ -119,6 +121,9 @@ def add_run_parser(subparsers, engines=None, on_rig=None):
     p.add_argument("--format", action="append", choices=list(FORMATS),
                    help="result formats (repeatable; default: csv and mat)")
     p.add_argument("--no-write", action="store_true", help="run and report, write nothing")
+    p.add_argument("--memory-limit", metavar="SIZE", type=_memory_limit,
+                   help="refuse a run whose buffers exceed SIZE (8G, 512M, 75%%; default "
+                        "$PMP_MEMORY_LIMIT, else half of the RAM)")
     p.add_argument("--check", action="store_true",
                    help="exit 1 if a bound of the scenario's [expect] is missed (each shortfall "
                         "is printed either way)")
@@ -147,7 +152,23 @@ def _engine_of(args):
     return engines[name], {}
 
 
+def _memory_limit(text):
+    """--memory-limit: checked as it is read (argparse's one line, exit 2), then handed to this
+    process and its children (check --workers) as $PMP_MEMORY_LIMIT (cosim/memory.py)."""
+    try:
+        memory.parse_size(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
+def _set_memory_limit(args):
+    if getattr(args, "memory_limit", None):
+        os.environ[memory.ENV] = args.memory_limit
+
+
 def handle_run(args) -> int:
+    _set_memory_limit(args)
     progress = False if args.quiet else (True if getattr(args, "progress", False) else None)
     try:
         engine, options = _engine_of(args)
@@ -155,7 +176,7 @@ def handle_run(args) -> int:
                                args.duration, args.set, build_dir=args.build_dir,
                                progress=progress, formats=tuple(args.format or FORMATS),
                                engine=engine, **options)
-    except (ScenarioError, OutputError) as e:
+    except (ScenarioError, OutputError, memory.MemoryLimitError) as e:
         print(f"{args.prog}: error: {e}", file=sys.stderr)
         return 2
     except FMUError as e:
@@ -209,11 +230,15 @@ def add_check_parser(subparsers):
     p.add_argument("--workers", type=int, default=1, metavar="N",
                    help="run scenarios in N processes (default: 1)")
     p.add_argument("--build-dir", help="where relative FMU paths are looked up first")
+    p.add_argument("--memory-limit", metavar="SIZE", type=_memory_limit,
+                   help="a scenario whose run buffers exceed SIZE fails (default "
+                        "$PMP_MEMORY_LIMIT, else half of the RAM)")
     p.set_defaults(func=handle_check, prog=p.prog)
     return p
 
 
 def handle_check(args) -> int:
+    _set_memory_limit(args)
     if args.workers < 1:
         print(f"{args.prog}: error: --workers {args.workers}: expected 1 or more", file=sys.stderr)
         return 2

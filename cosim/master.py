@@ -27,6 +27,7 @@ from ctypes import addressof, c_double, c_int, c_uint
 
 import numpy as np
 
+from . import memory
 from .errors import FMUError, fmi2Fatal, fmi2Warning
 from .fmu import FmuInstance
 from .plan import GET, Plan
@@ -67,6 +68,7 @@ class Master:
         N = sc.n_steps
         # row k+1 = sample k; row 0 = sample -1 (initial); with the stop-time row, one more
         # for an input that reads an output of this step ahead (Plan.hold_feedthrough)
+        memory.check_run(N + sc.stop_time_row, plan.ncols, sc.source)  # not at the OOM killer
         buf = np.zeros((N + 2 + sc.stop_time_row, plan.ncols))
         self.buf = buf
         at = [0]
@@ -298,6 +300,7 @@ def run(scenario: Scenario, out_dir=None, *, progress=None, formats=FORMATS, hol
     A run stopped by an FMU error or a signal writes the samples so far as the incomplete set and
     re-raises the error with `.result`; one that never started writes nothing. real_time: each
     step starts at its deadline on the wall clock, and the metadata gets the timing report."""
+    memory.check_scenario(scenario)  # before the range warnings sample its reference
     warn(scenario)
     master = Master(scenario, progress=progress, hold_gil=hold_gil, logging_on=logging_on,
                     real_time=real_time)

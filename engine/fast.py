@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim import Plan, Result
+from cosim import Plan, Result, memory
 from cosim.master import SignalTrap
 from cosim.plan import Kind
 from fmus.pmp_model import DT
@@ -289,6 +289,7 @@ def _prepare(sc, record):
         if len(_layouts) > 64:
             _layouts.clear()
         lay = _layouts[lkey] = _Layout(sc, rec_sc, fmus)
+    memory.check_run(sc.n_steps, lay.plan.ncols, sc.source)  # before, not at the OOM killer
     buf = lay.buffer(sc)
     args = []
     for fm, cells in zip(fmus, lay.cells):
