@@ -48,7 +48,7 @@ def test_a_run_beyond_the_limit_is_refused_before_it_starts(engine, tmp_path, fm
 
 
 def test_the_limit_is_an_option(tmp_path, fmus, capsys, monkeypatch):
-    monkeypatch.delenv(memory.ENV, raising=False)
+    monkeypatch.setenv(memory.ENV, "50%")  # restored after the test: --memory-limit sets it
     text = loop_text(duration=0.5)
     for f in ("CosimFxPControl.fmu", "CosimFxPlant.fmu"):
         text = text.replace(f'path = "{f}"', f'path = "{fmus["cosim_fx_plant"].parent / f}"')
