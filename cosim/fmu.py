@@ -12,7 +12,9 @@ import itertools
 import logging
 import os
 import shutil
+import stat
 import sys
+import tempfile
 import zipfile
 from collections import deque
 from ctypes import CFUNCTYPE, PYFUNCTYPE, c_double, c_int, c_size_t, c_void_p
@@ -216,6 +218,45 @@ def _callbacks():
 
 _LOGGER_FN: dict = {}
 
+# --- the unpacked FMUs: in folders of our own, swept when their process is gone ---------------------
+UNPACK_PREFIX = "pmp-fmu-"  # <temp>/pmp-fmu-<pid>-<random>/: the process that unpacked it
+_swept: list = []
+
+
+def unpack(path):
+    """The FMU unzipped into a temp folder named after this process (free() removes it); the
+    first unpack of a process first sweeps the folders of processes that are gone (a SIGKILL'd
+    run cannot remove its own)."""
+    if not _swept:
+        _swept.append(sweep_unpacked())
+    folder = tempfile.mkdtemp(prefix=f"{UNPACK_PREFIX}{os.getpid()}-")
+    try:
+        return extract(str(path), unzipdir=folder)
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+
+
+def sweep_unpacked(tmp=None):
+    """Remove `pmp-fmu-<pid>-*` folders in the temp folder that this user owns and whose process
+    no longer runs; returns how many. Folders of live processes, of other users and links are
+    left alone."""
+    removed = 0
+    for d in Path(tmp or tempfile.gettempdir()).glob(f"{UNPACK_PREFIX}*-*"):
+        pid = d.name[len(UNPACK_PREFIX):].split("-", 1)[0]
+        try:
+            st = os.lstat(d)
+            if not pid.isdigit() or not stat.S_ISDIR(st.st_mode) or st.st_uid != os.geteuid():
+                continue
+            os.kill(int(pid), 0)  # alive (or another user's: PermissionError): keep
+            continue
+        except ProcessLookupError:
+            shutil.rmtree(d, ignore_errors=True)
+            removed += 1
+        except OSError:
+            continue
+    return removed
+
 
 class FmuInstance:
     """One instantiated co-simulation FMU (fmi2Instantiate .. fmi2FreeInstance).
@@ -230,7 +271,7 @@ class FmuInstance:
         self.model = model
         self.messages = deque(maxlen=200)
         self.env_id = next(_IDS)
-        self.unzipdir = extract(str(model.path))
+        self.unzipdir = unpack(model.path)
         self.slave = None
         self.instantiated = False
         self.terminated = False

@@ -40,3 +40,39 @@ def test_a_missing_or_misnamed_binary_is_one_line_before_the_run(fmus, tmp_path,
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "fmu[1].path: " in err and "no shared library" in err
     assert not (tmp_path / "out").exists()  # nothing run, nothing written
+
+
+def test_fmus_unpacked_by_a_sigkilled_run_are_swept_by_the_next(fmus, tmp_path):
+    """No debris (issue 20.10): a SIGKILL'd run cannot remove its unpacked FMUs; the next process
+    that unpacks one removes the folders of processes that are gone, and only those."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+    repo = Path(__file__).resolve().parents[2]
+    text = loop_text(duration=30.0)
+    for f in ("CosimFxPControl.fmu", "CosimFxPlant.fmu"):
+        text = text.replace(f'path = "{f}"', f'path = "{fmus["cosim_fx_plant"].parent / f}"')
+    (tmp_path / "loop.toml").write_text(text)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    p = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(tmp_path / "loop.toml"),
+                          "--no-write", "-q"], cwd=repo, env=env)
+    deadline = time.monotonic() + 60
+    while len(list(tmp.glob(f"pmp-fmu-{p.pid}-*"))) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert len(list(tmp.glob(f"pmp-fmu-{p.pid}-*"))) == 2  # both FMUs unpacked
+    time.sleep(0.5)
+    p.send_signal(signal.SIGKILL)
+    p.wait(30)
+    assert len(list(tmp.glob(f"pmp-fmu-{p.pid}-*"))) == 2  # left behind by the kill
+    live = tmp / f"pmp-fmu-{os.getpid()}-keep"  # a live process's folder stays
+    live.mkdir()
+    q = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(tmp_path / "loop.toml"),
+                        "--duration", "0.01", "--no-write", "-q"], cwd=repo, env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert q.returncode == 0, q.stderr
+    assert sorted(d.name for d in tmp.iterdir()) == [live.name]  # the next run's own are gone too
