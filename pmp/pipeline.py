@@ -26,7 +26,7 @@ from fmus.pmp_model.files import atomic_open, check_output_dir, dumps_toml, writ
 from fmus.pmp_model.recording import write_csv
 from pmp.experiments import EXCITATIONS, FMUS
 from pmp.paper import RESULT_NAMES, Comparison, report
-from pmp.plant_fmu import parse_signals
+from pmp.plant_fmu import parse_signals, parse_value
 from pmp.stage import controller_parameters, tuning_inputs
 from pmp.stage_pipeline import stage_pipeline
 from pmp.tuning import gains_only, tune_all, write_gains
@@ -174,6 +174,8 @@ def _run(a):
                          "HOST:PORT or --recordings DIR)")
     if a.signals is not None and a.plant is None:
         raise ValueError("--signals: names the variables of a --plant FMU (the bridge's are u, y)")
+    if a.set and a.plant is None:
+        raise ValueError("--set: sets a parameter of a --plant FMU; give --plant")
     if a.rig and given:
         raise ValueError(f"--rig: sets the virtual rig, which {given[0]} replaces")
     options = {"popsize": a.popsize, "maxiter": a.maxiter, "rng": a.seed}
@@ -182,9 +184,11 @@ def _run(a):
         return marked(a.out, lambda: pipeline(a.out, a.build_dir, rig, a.json,
                                               identify_options=options)) and 0
     signals = parse_signals(a.signals) if a.signals is not None else None
+    values = dict(map(parse_value, a.set))
     marked(a.out, lambda: stage_pipeline(
         a.out, a.build_dir, plant=a.plant, bridge=a.bridge, recordings=a.recordings,
-        signals=signals, as_json=a.json, timeout_ms=a.timeout_ms, identify_options=options))
+        signals=signals, as_json=a.json, timeout_ms=a.timeout_ms, identify_options=options,
+        plant_parameters=values))
     return 0
 
 
@@ -207,6 +211,8 @@ def add_pipeline_parser(sub):
                         "output y [um], run through the master (docs/pipeline.md)")
     p.add_argument("--signals", metavar="u=NAME,y=NAME",
                    help="the --plant FMU's input and output, when not named u and y")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="a parameter of the --plant FMU, given in every run (repeatable)")
     p.add_argument("--bridge", metavar="HOST:PORT",
                    help="the stage: a rig (`pmp rig serve`) through PmpBridge.fmu (docs/rig.md)")
     p.add_argument("--timeout-ms", type=int, default=1000, metavar="MS",

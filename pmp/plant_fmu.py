@@ -41,6 +41,21 @@ def parse_signals(text):
     return out
 
 
+def parse_value(text):
+    """'stage=3' -> ("stage", 3): a --set value as the FMU variable's type will take it (a whole
+    number, a number, true/false, else text); ValueError in one line."""
+    name, sep, value = str(text).partition("=")
+    if not sep or not name.strip():
+        raise ValueError(f"--set {text!r}: expected NAME=VALUE (a parameter of the --plant FMU)")
+    value = value.strip()
+    for convert in (int, float):
+        try:
+            return name.strip(), convert(value)
+        except ValueError:
+            pass
+    return name.strip(), {"true": True, "false": False}.get(value, value)
+
+
 def parse_address(text):
     """'HOST:PORT' -> (host, port); ValueError in one line."""
     host, sep, port = str(text).rpartition(":")

@@ -68,9 +68,9 @@ def record_on(platform, out_dir):
     return paths
 
 
-def _platform(plant, signals, bridge, build_dir, timeout_ms):
+def _platform(plant, signals, bridge, build_dir, timeout_ms, values):
     if plant is not None:
-        return PlantFMU.open(plant, signals)
+        return PlantFMU.open(plant, signals, values)
     if bridge is not None:
         return PlantFMU.bridge(bridge, build_dir, timeout_ms)
     return None
@@ -97,9 +97,10 @@ def _tune_and_check(ident, out, log):
 
 def stage_pipeline(out_dir="pipeline", build_dir=None, plant=None, signals=None, bridge=None,
                    recordings=None, as_json=False, stream=None, timeout_ms=1000,
-                   identify_options=None):
+                   identify_options=None, plant_parameters=None):
     """The workflow of the module docstring on one source (plant, bridge or recordings);
-    returns the Comparison (None with recordings)."""
+    returns the Comparison (None with recordings). plant_parameters: {name: value} given to
+    the plant FMU in every run (--set)."""
     stream = stream or sys.stdout
     log = sys.stderr if as_json else stream  # with --json, stdout holds the JSON only
     out = Path(out_dir)
@@ -110,7 +111,7 @@ def stage_pipeline(out_dir="pipeline", build_dir=None, plant=None, signals=None,
     else:
         check_output_dir(out / "recordings", tuple(f"{n}.csv" for n in EXCITATIONS))
     build_dir = ensure_fmus(FMUS + (("PmpBridge",) if bridge else ()), build_dir)
-    platform = _platform(plant, signals, bridge, build_dir, timeout_ms)
+    platform = _platform(plant, signals, bridge, build_dir, timeout_ms, plant_parameters)
     out.mkdir(parents=True, exist_ok=True)
     steps = 5 if platform is None else 6
     if platform is not None:

@@ -49,6 +49,11 @@ def test_a_perturbation_the_plant_lacks_is_named(fmu_dir):
     assert plant.swap(drift).fmu("plant").parameters == {"gain_drift": 0.1, "gain_drift_time": 0.5}
     noise = Scenario.load(SCENARIOS / "robustness" / "noise_icc.toml", build_dir=fmu_dir)
     assert plant.swap(noise).fmu("plant").parameters == {"noise_std": 0.05, "noise_seed": 2}
+    # --set: the plant's own values, in every run; a perturbation goes over them
+    given = PlantFMU.open(fmu_dir / "PmpPlant.fmu", parameters={"d": 1.15, "noise_seed": 7})
+    assert given.swap(noise).fmu("plant").parameters == {"d": 1.15, "noise_std": 0.05, "noise_seed": 2}
+    assert given.recording_scenario("sine_1hz", *SHORT["sine_1hz"]).fmu("plant").parameters == {
+        "d": 1.15, "noise_seed": 7}
 
 
 def test_the_bridge_records_what_the_plant_fmu_records(fmu_dir, tmp_path, monkeypatch):
@@ -89,6 +94,10 @@ def test_refusals_are_one_line_exit_2_before_any_run(fmu_dir, tmp_path, capsys):
             (["--plant", plant, "--signals", "y=disp"], "no Real output 'disp' for y"),
             (["--plant", plant, "--signals", "y"], "expected u=NAME,y=NAME"),
             (["--signals", "u=r"], "--signals: names the variables of a --plant FMU"),
+            (["--set", "d=1"], "--set: sets a parameter of a --plant FMU; give --plant"),
+            (["--plant", plant, "--set", "dd=1"], "unknown variable 'dd' (did you mean 'd'?"),
+            (["--plant", plant, "--set", "noise_seed=1.5"], "noise_seed is Integer"),
+            (["--plant", plant, "--set", "d"], "--set 'd': expected NAME=VALUE"),
             (["--plant", plant, "--bridge", "h:1"], "--plant and --bridge: give one source"),
             (["--plant", plant, "--rig", "d=1"], "--rig: sets the virtual rig"),
             (["--bridge", "localhost"], "--bridge 'localhost': expected HOST:PORT"),

@@ -105,3 +105,33 @@ def test_build_errors_are_one_line_and_build_nothing(tmp_path, capsys):
         err = one_line_error(capsys, ["build", *argv])
         assert err.startswith("pmp build: error: ") and said in err, err
     assert not any(out.glob("*.fmu"))
+
+
+class Extended:
+    """An identification whose model has parts the paper's has not (the model core's optional
+    asymmetry, an extra pole, an input delay): they come as entries of fmu_parameters()."""
+    EXTRA = {"d2": 0.03, "fp1": 4000.0, "delay": 1}
+
+    def fmu_parameters(self):
+        t = read_identified(IDENTIFIED).fmu_parameters()
+        return {"plant": {**t["plant"], **self.EXTRA}, "controller": t["controller"]}
+
+
+def test_new_model_parameters_flow_through_tuning_the_check_and_the_build(tmp_path, capsys):
+    import tomllib
+    from fmus.pmp_model.files import dumps_toml
+    from pmp.tuning import tracking_rms
+    model, ctrl = tuning_inputs(Extended())
+    plain = tuning_inputs(read_identified(IDENTIFIED))[0]
+    assert model == {**plain, **Extended.EXTRA}
+    # they reach the simulations: the same loop scores otherwise on the extended model
+    gains = {"rdi_pid": GAINS["rdi_pid"]}
+    assert check_loops(gains, model, ctrl)["rdi_pid"][0] > 10 * check_loops(gains, plain, ctrl)["rdi_pid"][0]
+    assert tracking_rms("rdi_pid", GAINS["rdi_pid"], model, ctrl) > 10 * tracking_rms(
+        "rdi_pid", GAINS["rdi_pid"], plain, ctrl)
+    tables = tomllib.loads(IDENTIFIED.read_text())
+    tables["plant"].update(Extended.EXTRA)
+    (tmp_path / "ext.toml").write_text(dumps_toml(tables))
+    assert main(["build", "--parameters", str(tmp_path / "ext.toml"), "-o", str(tmp_path / "b")]) == 0
+    md = starts(tmp_path / "b" / "PmpPlant.fmu")
+    assert (float(md["d2"]), float(md["fp1"]), md["delay"]) == (0.03, 4000.0, "1")
