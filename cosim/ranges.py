@@ -30,6 +30,7 @@ def range_warnings(sc) -> list[str]:
                            f"{_range(v)} that {f.model.model_name} declares")
     if sc.reference is not None:
         out.extend(_reference_warnings(sc))
+    out.extend(loop_warnings(sc))
     for hook in HOOKS:
         out.extend(hook(sc))
     return out
@@ -51,6 +52,54 @@ def _reference_warnings(sc):
     lo, hi = float(np.nanmin(r)), float(np.nanmax(r))
     return [f"{sc.source}: reference {ref.name} spans {lo:g}..{hi:g}, outside the range "
             f"{_range(v)} of {target}" for target, v in declared if _outside(lo, hi, v)]
+
+
+def loop_warnings(sc) -> list[str]:
+    """One line per algebraic loop: feedthrough outputs (each computed from an input of the same
+    step, ModelStructure dependencies and output_timing) connected round in a cycle. A master
+    without an iteration breaks it by giving one input of the loop the value of the step before
+    (a one-step delay): the run goes on, the line names the loop."""
+    def depends(f, out, inp):
+        deps = f.model.dependencies.get(out)
+        return deps is None or inp in deps
+    feed = {}  # feedthrough output -> the feedthrough outputs its connections feed in one step
+    for c in sc.connections:
+        fname, inp = c.target.split(".", 1)
+        f = sc.fmu(fname)
+        feed.setdefault(c.source, []).extend(
+            f"{fname}.{v.name}" for v in f.model.variables.values()
+            if v.causality == "output" and f.output_row_offset(v.name) == 0
+            and depends(f, v.name, inp))
+    src = {c.source for c in sc.connections}
+    sfmu, sout = zip(*(s.split(".", 1) for s in src)) if src else ((), ())
+    nodes = [n for n, f, o in zip(src, sfmu, sout) if sc.fmu(f).output_row_offset(o) == 0]
+    out, seen = [], set()
+    for start in sorted(nodes):
+        cycle = _cycle(start, feed)
+        if cycle and frozenset(cycle) not in seen:
+            seen.add(frozenset(cycle))
+            out.append(f"{sc.source}: algebraic loop {' -> '.join([*cycle, cycle[0]])}: each of "
+                       "these outputs depends on its input within the same step (feedthrough), "
+                       "so the master breaks the loop by reading one of them a step late (a "
+                       "one-step delay); set output_timing = \"state\" on one of them if that "
+                       "is what the model means, or remove the feedthrough")
+    return out
+
+
+def _cycle(start, feed):
+    """The shortest cycle of outputs through `start` (breadth first), or None."""
+    paths, visited = [[start]], {start}
+    while paths:
+        nxt = []
+        for path in paths:
+            for n in feed.get(path[-1], ()):
+                if n == start:
+                    return path
+                if n not in visited:
+                    visited.add(n)
+                    nxt.append([*path, n])
+        paths = nxt
+    return None
 
 
 def _outside(lo, hi, v):

@@ -35,7 +35,7 @@ from . import params, report
 from .cmtpde import cmtpde
 from .data import Recording, as_recording, dominant_frequency, first_period_samples
 from .fitness import PARAMETER_NAMES, BoucWenFitness, InverseBoucWenFitness
-from .guards import bound_warnings, check_stable, checked_records
+from .guards import bound_warnings, check_stable, checked_records, unit_warnings
 from .refine import refine_output_error, response_figures
 from .rls import ARXRLS
 
@@ -212,6 +212,9 @@ class RBWIdentification:
         seeds = np.random.SeedSequence(self.rng).spawn(self.alternations_ + 2)
         self.sources_ = {"sine": sine.source, "sweep": sweep.source}
         self.timings_, self.rounds_, self.warnings_, self.fit_ = {}, [], [], {}
+        self.warnings_ += unit_warnings(sine, "sine") + unit_warnings(sweep, "sweep")
+        for note in self.warnings_:  # said before the fit's minutes, and in its summary
+            self._say(f"warning: {note}")
         t0 = time.perf_counter()
         self._alternate(head, sweep, seeds)
         self.timings_["bouc_wen_and_linear"] = time.perf_counter() - t0

@@ -67,3 +67,30 @@ def bound_warnings(what, x, bounds, names=PARAMETER_NAMES, rtol=1e-3):
                            f"{b:g}: the bound, not the data, set it (widen the bounds or check "
                            "the data)")
     return out
+
+
+# y over u of a piezo stage in its units, um per V: the paper's platform ~1.1 (d), any such stage
+# within two decades of it. A ratio far outside says y (or u) is in other units: the fit would
+# still run, to parameters that mean nothing.
+GAIN_RANGE_UM_PER_V = (0.01, 100.0)
+SCALES = (("metres", 1e6), ("millimetres", 1e3), ("nanometres", 1e-3))
+
+
+def unit_warnings(rec, want):
+    """One line if y's span against u's looks like y in other units than um (metres, mm, nm), or
+    y does not move at all: identification goes on (the user may know better), the line says
+    why its parameters may be nonsense."""
+    u_span = float(np.ptp(rec.u))
+    y_span = float(np.ptp(rec.y))
+    if not u_span > 0:
+        return []
+    gain = y_span / u_span
+    lo, hi = GAIN_RANGE_UM_PER_V
+    if lo <= gain <= hi:
+        return []
+    guess = next((f"; is y in {name}? (times {k:g} gives um)" for name, k in SCALES
+                  if lo <= gain * k <= hi), "")
+    return [f"{rec.source}: the {want} recording's y spans {y_span:.3g} over u's {u_span:.3g} V "
+            f"({gain:.3g} per V): y is expected in um, and a piezo stage moves "
+            f"{lo:g}..{hi:g} um per V{guess}; the parameters fitted from it will not describe "
+            "the stage"]

@@ -62,3 +62,41 @@ def test_a_cli_run_computes_its_warnings_once(sc, fmus, monkeypatch, caplog):
     assert asked == ["loop", "loop"]
     ranges.warn(sc.with_parameters({"plant.tau": 5.0}))
     assert len(asked) == 3
+
+
+LOOP_OF_TWO = """
+duration = 0.002
+[[fmu]]
+name = "a"
+path = "CosimFxProbe.fmu"
+[[fmu]]
+name = "b"
+path = "CosimFxProbe.fmu"
+{timing}
+[[connection]]
+from = "a.echo"
+to = "b.x"
+[[connection]]
+from = "b.echo"
+to = "a.x"
+"""
+
+
+def test_an_algebraic_loop_of_two_feedthrough_fmus_is_named(tmp_path, fmus, caplog):
+    """Two FMUs whose outputs each depend on their input within the step, connected round: the
+    master breaks the loop by a one-step delay, and says so (issue 20.9)."""
+    path = tmp_path / "loop2.toml"
+    path.write_text(LOOP_OF_TWO.format(timing=""))
+    sc = Scenario.load(path, build_dir=fmus["cosim_fx_probe"].parent)
+    found = ranges.loop_warnings(sc)
+    assert found == [f"{path}: algebraic loop a.echo -> b.echo -> a.echo: each of these outputs "
+                     "depends on its input within the same step (feedthrough), so the master "
+                     "breaks the loop by reading one of them a step late (a one-step delay); set "
+                     "output_timing = \"state\" on one of them if that is what the model means, "
+                     "or remove the feedthrough"]
+    with caplog.at_level(logging.WARNING, logger="cosim.ranges"):
+        run(sc)  # the run goes on, with the line said before it
+    assert any("algebraic loop a.echo -> b.echo" in r.getMessage() for r in caplog.records)
+    # one output declared a state: no loop within a step, nothing to say
+    path.write_text(LOOP_OF_TWO.format(timing='output_timing = { echo = "state" }'))
+    assert ranges.loop_warnings(Scenario.load(path, build_dir=fmus["cosim_fx_probe"].parent)) == []

@@ -126,3 +126,25 @@ to = "plant.u"
                    "dt": 1e-4},
         "prandtl_ishlinskii": {"thresholds": [0.0], "weights": [1.0]}}).predict(mat.u)
     assert np.max(np.abs(mat.y - y_ref)) < 1e-9  # u and y of the same FMU, aligned
+
+
+def test_y_in_metres_is_warned_of_before_the_fit():
+    """y in metres goes through identification to parameters that mean nothing: said before the
+    fit, and in its warnings (issue 20.9)."""
+    from identification.guards import unit_warnings
+    t, u = ident_sine()
+    y = platform(u)
+    assert unit_warnings(Recording(t, u, y, source="um.csv"), "sine") == []
+    for scale, unit in ((1e-6, "metres"), (1e-3, "millimetres"), (1e3, "nanometres")):
+        notes = unit_warnings(Recording(t, u, y * scale, source="m.csv"), "sine")
+        assert len(notes) == 1 and notes[0].startswith("m.csv: the sine recording's y spans ")
+        assert f"is y in {unit}?" in notes[0] and "will not describe the stage" in notes[0]
+    said = []
+    _, uw = ident_sweep()
+    with pytest.raises(ValueError):  # this short a search fails on it, after the warnings
+        identify(Recording(t, u, y * 1e-6, source="m.csv"), (uw, platform(uw) * 1e-6),
+                 progress=said.append, refine=False, alternations=1, **FAST)
+    assert said[0].startswith("warning: m.csv: the sine recording's y spans ")
+    assert said[1].startswith("warning: <sweep>: the sweep recording's y spans ") or \
+        "the sweep recording's y spans" in said[1]
+    assert all("is y in metres?" in w for w in said[:2])
