@@ -15,6 +15,7 @@ import time
 from fmus.pmp_model import RBWPlant
 from fmus.pmp_model.recording import DEFAULT_COLUMNS, DT, load_recording
 
+from .hwwatchdog import SimAO
 from .nidaqmx_backend import NidaqmxBackend, check_nidaqmx_config
 
 
@@ -32,6 +33,16 @@ class SimBackend:
         self.parameters = {k: v for k, v in parameters.items() if k not in hooks}
         self.plant = RBWPlant.from_parameters(**self.parameters)
         self.k = 0
+        self.ao = None  # the imitated DAQ output with its hardware watchdog (arm_watchdog)
+
+    def arm_watchdog(self, timeout_s, folder):
+        """Imitate a DAQ's hardware watchdog timer (rig/hwwatchdog.py): the AO voltage in a
+        shared file that a process of its own drives to 0 V when no sample kicked it within
+        timeout_s; returns the line the server says."""
+        self.ao = SimAO(folder, timeout_s)
+        return (f"hardware watchdog (sim): the AO is {self.ao.path}, driven to 0 V by process "
+                f"{self.ao.proc.pid} {timeout_s * 1e3:g} ms after the last sample, whatever "
+                "this process does")
 
     def describe(self):
         shown = ", ".join(f"{k}={v!r}" for k, v in sorted(self.parameters.items())) or "PmpPlant.fmu defaults"
@@ -40,11 +51,15 @@ class SimBackend:
     def reset(self):
         self.plant = RBWPlant.from_parameters(**self.parameters)
         self.k = 0
+        if self.ao is not None:
+            self.ao.rearm()  # a new run: the hardware is re-armed after a trip
 
     def apply(self, u):
         if self.k == self.stall_at and self.stall_s:
             time.sleep(self.stall_s)
         self.k += 1
+        if self.ao is not None:  # what is out is the AO's: 0 V after the watchdog tripped
+            u = self.ao.write(u)
         self.plant.step(u)
         return self.plant.output()
 
@@ -52,10 +67,14 @@ class SimBackend:
         return self.plant.output()
 
     def safe(self):
-        pass  # the model holds no voltage between samples; the server holds u = 0 V from now on
+        if self.ao is not None:
+            self.ao.write(0.0)
+        # the model holds no voltage between samples; the server holds u = 0 V from now on
 
     def close(self):
-        pass
+        if self.ao is not None:
+            self.ao.close()
+            self.ao = None
 
 
 class ReplayBackend:

@@ -42,6 +42,13 @@ def serve(args):
     except BaseException:
         backend.close()
         raise
+    arm = getattr(backend, "arm_watchdog", None)  # a hardware watchdog (or its imitation)
+    if arm is not None:
+        try:
+            _say(arm(cfg.watchdog_ms * 1e-3, cfg.log_dir))
+        except BaseException:
+            server.close()
+            raise
     install_signal_handlers(server)
     _say(f"serving {backend.describe()} as DCP 1.0 slave uuid {PMP_RIG_UUID} on udp "
          f"{cfg.host}:{cfg.port}; u {cfg.u_min:g}..{cfg.u_max:g} V, watchdog {cfg.watchdog_ms:g} ms, "

@@ -77,7 +77,7 @@ class NidaqmxBackend:
                 raise ValueError("backend nidaqmx needs NI's nidaqmx package: "
                                  "pip install 'pmp-cosim[nidaqmx]' (and NI-DAQmx itself)") from None
         self.c, self.ni = config, nidaqmx_module
-        self.ao = self.ai = None
+        self.ao = self.ai = self.wd = None
         self.late = 0
         try:
             self._setup()
@@ -124,10 +124,40 @@ class NidaqmxBackend:
         v = u / self.c["amplifier_gain"]
         self.ao.write(min(max(v, self.c["ao_min"]), self.c["ao_max"]))
 
+    def arm_watchdog(self, timeout_s, folder=None):
+        """The device's hardware watchdog timer (an NI-DAQmx watchdog task, on the devices that
+        have one): the AO goes to 0 V `timeout_s` after the last sample whatever this process
+        does (a SIGSTOP, a hang); every sample resets the timer. A device without one is said
+        so: then only the server's own watchdog acts, which a stopped process cannot."""
+        ni, c = self.ni, self.c
+        try:
+            wd = ni.system.WatchdogTask(c["device"], "pmp_rig_watchdog", timeout=timeout_s)
+        except Exception as exc:  # NI's DaqError: no watchdog on this device, ...
+            text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            return (f"no hardware watchdog on {c['device']} ({text}): only the server's own "
+                    "watchdog acts, and it cannot while this process is stopped")
+        try:
+            wd.cfg_watchdog_ao_expir_states([ni.system.watchdog.AOExpirationState(
+                physical_channel=c["ao_channel"], expiration_state=0.0,
+                output_type=ni.constants.WatchdogAOExpirState.VOLTAGE)])
+            wd.start()
+        except Exception as exc:
+            wd.close()
+            text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            return (f"no hardware watchdog for {c['ao_channel']} ({text}): only the server's "
+                    "own watchdog acts, and it cannot while this process is stopped")
+        self.wd = wd
+        return (f"hardware watchdog: {c['device']} drives {c['ao_channel']} to 0 V "
+                f"{timeout_s * 1e3:g} ms after the last sample, whatever this process does")
+
     def reset(self):
+        if self.wd is not None and self.wd.expired:  # re-armed for the new run
+            self.wd.clear_expiration()
         self._write(0.0)
 
     def apply(self, u):
+        if self.wd is not None:
+            self.wd.reset_timer()
         self._write(u)
         if self.ai.wait_for_next_sample_clock():
             self.late += 1
@@ -151,10 +181,10 @@ class NidaqmxBackend:
                     task.close()
             except Exception:  # the set-up's own error is the one to report
                 pass
-        self.ao = self.ai = None
+        self.ao = self.ai = self.wd = None
 
     def close(self):
-        for task in (self.ao, self.ai):
+        for task in (self.ao, self.ai, self.wd):
             if task is None:
                 continue
             try:
@@ -163,4 +193,4 @@ class NidaqmxBackend:
                 task.stop()
             finally:
                 task.close()
-        self.ao = self.ai = None
+        self.ao = self.ai = self.wd = None

@@ -174,6 +174,7 @@ class RigServer:
         self.say(f"watchdog: {silent_text}; output 0 V, ERROR_RESOLVED")
         self._send(self.slave.fault(f"watchdog ({silent_text})"))
         self.slave.last_rx = time.monotonic()
+        self.slave.orphaned = True  # a new master may register at once
 
     def _timers(self, now):
         st = self.slave.state
@@ -310,6 +311,7 @@ class RigServer:
         self.say(f"{reason}; output 0 V, ERROR_RESOLVED")
         self._send(self.slave.fault(reason))
         self.slave.last_rx = time.monotonic()
+        self.slave.orphaned = watchdog  # after a watchdog trip a new master may register at once
 
     def end_target(self, text):
         """The target run's N samples are done: 0 V until the master stops the rig."""

@@ -83,6 +83,7 @@ class Slave:
         self.counters = Counters()
         self.state = P.ALIVE
         self.master = None          # address STC_register came from (NTFs go there)
+        self.orphaned = False       # the watchdog gave up on the master (set by the server)
         self.dcp_id = 0
         self.op_mode = None
         self.u = 0.0
@@ -135,6 +136,10 @@ class Slave:
         if t not in P.CONTROL:  # a master's PDU only (RSP_*, NTF_*): it has no seq to NACK
             self.counters.drop(f"{P.pdu_name(t)} sent to the slave")
             return out
+        if t == P.STC_REGISTER and self.orphaned and addr != self.master:
+            # the master the watchdog gave up on (silent while running): the next one is taken
+            # at once, not after release_ms (it would have been NACKed 0x1003 until then)
+            out += self.release()
         if self.state != P.ALIVE and addr != self.master:
             # one master at a time: a second registration is refused, anything else ignored
             if t == P.STC_REGISTER:
@@ -142,6 +147,7 @@ class Slave:
             self.counters.drop("foreign master")
             return out
         self.last_rx = time.monotonic()
+        self.orphaned = False  # its master speaks again (or a new one registers)
         if self.state != P.ALIVE and msg.receiver != self.dcp_id:
             self.counters.drop("wrong receiver")
             return out
@@ -367,4 +373,5 @@ class Slave:
         self._clear_config()
         self._ntf(out, P.ALIVE)
         self.master, self.dcp_id, self.op_mode = None, 0, None
+        self.orphaned = False
         return out

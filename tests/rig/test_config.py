@@ -194,3 +194,54 @@ def test_nidaqmx_setup_failure_is_one_line_and_closes_the_tasks():
                                "is invalid. (status -200220)")
     assert ("pmp_rig_ai", "close") in calls and ("pmp_rig_ao", "close") in calls
     assert not [c for c in calls if c[1] == "write"]   # nothing was driven
+
+
+class FakeWatchdog(FakeTask):
+    def __init__(self, device, name, timeout, calls):
+        super().__init__(name, calls)
+        self.expired = False
+        calls.append((name, "watchdog", device, timeout))
+
+    def cfg_watchdog_ao_expir_states(self, states):
+        self.calls.append((self.name, "expir_states", states))
+
+    def reset_timer(self):
+        self.calls.append((self.name, "kick"))
+
+    def clear_expiration(self):
+        self.calls.append((self.name, "clear"))
+
+
+def test_nidaqmx_arms_the_devices_hardware_watchdog_or_says_it_has_none():
+    """Issue 20.11: an NI-DAQmx watchdog task drives the AO to 0 V when the server stops kicking
+    it (a SIGSTOP); every sample kicks it; a trip is cleared for the next run."""
+    calls = []
+    ni = fake_nidaqmx(calls)
+    ni.system = types.SimpleNamespace(
+        WatchdogTask=lambda device, name, timeout: FakeWatchdog(device, name, timeout, calls),
+        watchdog=types.SimpleNamespace(AOExpirationState=lambda **k: ("ao", k)))
+    ni.constants.WatchdogAOExpirState = types.SimpleNamespace(VOLTAGE="volts")
+    rig = RigConfig(backend="nidaqmx", source="rig.toml").check()
+    b = NidaqmxBackend(check_nidaqmx_config({}, rig), ni)
+    said = b.arm_watchdog(0.5)
+    assert said == ("hardware watchdog: Dev1 drives Dev1/ao0 to 0 V 500 ms after the last sample, "
+                    "whatever this process does")
+    assert ("pmp_rig_watchdog", "watchdog", "Dev1", 0.5) in calls
+    assert ("pmp_rig_watchdog", "expir_states", [("ao", {
+        "physical_channel": "Dev1/ao0", "expiration_state": 0.0, "output_type": "volts"})]) in calls
+    calls.clear()
+    b.apply(15.0)
+    assert calls[:2] == [("pmp_rig_watchdog", "kick"), ("pmp_rig_ao", "write", 1.0)]
+    b.wd.expired = True
+    b.reset()
+    assert ("pmp_rig_watchdog", "clear") in calls
+    b.close()
+    assert ("pmp_rig_watchdog", "close") in calls
+
+    def none(device, name, timeout):
+        raise RuntimeError("The specified device does not support a watchdog timer.")
+    ni.system.WatchdogTask = none
+    b = NidaqmxBackend(check_nidaqmx_config({}, rig), ni)
+    assert b.arm_watchdog(0.5).startswith("no hardware watchdog on Dev1 (The specified device "
+                                          "does not support a watchdog timer.): only the server")
+    assert b.wd is None
