@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import logging
 import os
 import sys
+import time
 import tomllib
 
 from fmus.pmp_model.files import WriteError, check_output_file
@@ -168,6 +170,7 @@ def _set_memory_limit(args):
 
 
 def handle_run(args) -> int:
+    started = time.perf_counter()
     _set_memory_limit(args)
     progress = False if args.quiet else (True if getattr(args, "progress", False) else None)
     try:
@@ -189,19 +192,25 @@ def handle_run(args) -> int:
         print(f"{'stopped' if getattr(e, 'signum', 2) != 2 else 'interrupted'}: {e}",
               file=sys.stderr)
         return getattr(e, "exit_code", 130)
-    missed = report(res, written=not args.no_write)
+    missed = report(res, written=not args.no_write, wall=time.perf_counter() - started)
     return 1 if missed and getattr(args, "check", False) else 0
 
 
-def report(res, written=True):
-    rt = res.metadata.get("real_time_factor")
-    print(f"{res.scenario.name}: {res.n} samples, {res.n * res.scenario.step_size:g} s"
-          + (f", {rt:.1f}x real time" if rt else ""))
+def report(res, written=True, wall=None):
+    """The run's line: samples, simulated time, the real-time factor of the whole run (wall s:
+    loading, running, recording and writing) and, beside it, that of the stepping loop alone."""
+    sim = res.n * res.scenario.step_size
+    loop = res.metadata.get("real_time_factor")
+    whole = f", {sim / wall:.1f}x real time" if wall else ""
+    beside = (f" (loop {loop:.1f}x)" if wall else f", {loop:.1f}x real time (loop)") if loop else ""
+    print(f"{res.scenario.name}: {res.n} samples, {sim:g} s{whole}{beside}")
     timing = res.metadata.get("real_time")
     if timing:
         lat = timing["lateness_us"]
         print(f"  real time: {timing['late_samples']} of {timing['samples']} samples late, lateness "
               f"p50 {lat['p50']} / p99 {lat['p99']} / p999 {lat['p999']} / max {lat['max']} us")
+    # check() below asks for the same figures: computed once (a 200 s run's take 0.1 s)
+    res.metrics = functools.lru_cache(maxsize=None)(res.metrics)
     for x in res.scenario.expect:
         try:
             m = res.metrics_for(x)
@@ -211,6 +220,7 @@ def report(res, written=True):
     missed = res.check() if res.scenario.expect else []
     for s in missed:  # a run whose own bounds fail says so (exit 1 with --check)
         print(f"  shortfall: {s}")
+    del res.metrics  # the cache refers to res: no reference cycle left behind
     if written:
         print("  written: " + ", ".join(str(p) for p in res.paths.values()))
     return missed

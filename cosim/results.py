@@ -67,68 +67,76 @@ class Shortfall:
 
 
 class Result:
-    """Recorded signals (`signals[name]`, numpy arrays; `t`), metadata, metrics, files."""
+    """Recorded signals (`signals[name]`, numpy arrays; `t`), metadata, metrics, files.
 
-    def __init__(self, scenario, names, data, metadata, complete=True):
+    Made from a matrix `data` (one column a signal) or from `columns` (one array a signal, e.g.
+    views of a run's buffer: Result.from_run); `data` and `t` are then built when first asked
+    for (a 200 s run's recording is 176 MB: its copy cost more than the run's loop)."""
+
+    def __init__(self, scenario, names, data, metadata, complete=True, *, columns=None):
         self.scenario = scenario  # None for a loaded set whose scenario cannot be rebuilt
         self.names = list(names)
-        self.data = data
-        self.t = np.arange(data.shape[0]) * float(metadata.get("step_size")
-                                                  or scenario.step_size)
-        self.signals = {n: data[:, i] for i, n in enumerate(self.names)}
+        if columns is None:
+            columns = [data[:, i] for i in range(len(self.names))]
+            self._n = data.shape[0]
+        else:
+            self._n = len(columns[0]) if len(columns) else 0
+        self._data = data
+        self._t = None
+        self._step = float(metadata.get("step_size") or scenario.step_size)
+        self.signals = dict(zip(self.names, columns))
         self.metadata = metadata
         self.complete = complete
         self.paths = {}  # {format: path} of the files the last write() wrote
 
     @property
     def n(self):
-        return self.data.shape[0]
+        return self._n
+
+    @property
+    def t(self):
+        """Sample times k * step_size (s)."""
+        if self._t is None:
+            self._t = np.arange(self._n) * self._step
+        return self._t
+
+    @property
+    def data(self):
+        """The recording as one matrix (n, signals), column-major: each signal contiguous."""
+        if self._data is None:
+            self._data = np.empty((self._n, len(self.names)), order="F")
+            for i, name in enumerate(self.names):
+                self._data[:, i] = self.signals[name]
+        return self._data
 
     @classmethod
-    def from_run(cls, sc, plan, buf, n, *, complete, stopped, guids, wall, loop_wall, warnings):
-        """Copy the n recorded samples out of the master's buffer (row 1 + k = sample k)."""
+    def from_run(cls, sc, plan, buf, n, *, complete, stopped, guids=None, wall, loop_wall,
+                 warnings=0, brief=False):
+        """The n recorded samples of a run's buffer (row 1 + k = sample k): views of it when its
+        columns are contiguous (the fast engine's column-major buffer, which no run reuses),
+        else copies (the master's row-major one). brief: the metadata a sweep's run needs
+        (names, samples, times, the real-time factor), not the scenario's text, parameters,
+        versions and alignment (a sweep makes thousands)."""
         names = sc.recorded_names()
-        # column-major: each signal (a column, `signals[name]`) is copied and read contiguously
-        data = np.empty((n, len(names)), order="F")
-        for i, name in enumerate(names):
-            col, offset = plan.column(name)
-            data[:, i] = buf[1 + offset:1 + offset + n, col]
-        sim = n * sc.step_size
-        meta = {
-            "scenario": sc.name,
-            "scenario_file": str(Path(sc.source).resolve()) if Path(sc.source).exists()
-            else sc.source,
-            "description": sc.description,
-            "complete": complete,
-            "stopped": stopped,
-            "samples": n,
-            "samples_planned": sc.n_steps,
-            "step_size": sc.step_size,
-            "duration": sc.duration,
-            "algorithm": sc.algorithm,
-            "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-            "package": "pmp-cosim",
-            "package_version": package_version(),
-            "fmpy_version": package_version("fmpy"),
-            "python": platform.python_version(),
-            "wall_time_s": wall,
-            "real_time_factor": (sim / loop_wall) if loop_wall > 0 else None,
-            "fmi_warnings": warnings,
-            "fmus": {f.name: {"path": str(Path(f.path).resolve()), "model": f.model.model_name,
-                              "guid": guids.get(f.name, f.model.guid),
-                              "parameters": dict(f.parameters),
-                              "parameter_file": str(Path(f.parameter_file).resolve())
-                              if f.parameter_file else None}
-                     for f in sc.fmus},
-            "connections": [[c.source, c.target] for c in sc.connections],
-            "reference": None if sc.reference is None else {
-                "name": sc.reference.name, **sc.reference.signal.describe(),
-                "to": list(sc.reference.targets), "ahead": list(sc.reference.ahead)},
-            "alignment": {name: plan.alignment(name) for name in names},
-            "signals": names,
-            "scenario_text": sc.text,
-        }
-        return cls(sc, names, data, meta, complete=complete)
+        cols = [plan.column(name) for name in names]
+        if buf.flags.f_contiguous:
+            columns = [buf[1 + off:1 + off + n, col] for col, off in cols]
+            data = None
+        else:
+            data = np.empty((n, len(names)), order="F")
+            for i, (col, off) in enumerate(cols):
+                data[:, i] = buf[1 + off:1 + off + n, col]
+            columns = None
+        meta = {"scenario": sc.name, "scenario_file": sc.source, "complete": complete,
+                "stopped": stopped, "samples": n, "samples_planned": sc.n_steps,
+                "step_size": sc.step_size, "wall_time_s": wall,
+                "real_time_factor": (n * sc.step_size / loop_wall) if loop_wall > 0 else None}
+        if not brief:
+            meta = _full_metadata(meta, sc, plan, names, guids or {}, warnings)
+        meta["signals"] = names
+        if not brief:
+            meta["scenario_text"] = sc.text
+        return cls(sc, names, data, meta, complete=complete, columns=columns)
 
     # --- metrics ----------------------------------------------------------------------------------
     def metrics(self, actual=None, desired=None, *, error=None, span=None, skip=None) -> Metrics:
@@ -224,6 +232,41 @@ class Result:
         res = cls(sc, names, data, meta, complete=bool(meta.get("complete")))
         res.paths = {fmt: Path(path).parent / f["name"] for fmt, f in meta["files"].items()}
         return res
+
+
+def _full_metadata(brief, sc, plan, names, guids, warnings):
+    """A run's metadata (the manifest's): what Result.from_run(brief=True) gives and the scenario's
+    description, text, FMUs with their parameters and GUIDs, connections, reference, the
+    alignment of each signal and the versions, in the manifest's order."""
+    source = Path(sc.source)
+    return {
+        "scenario": sc.name,
+        "scenario_file": str(source.resolve()) if source.exists() else sc.source,
+        "description": sc.description,
+        **{k: brief[k] for k in ("complete", "stopped", "samples", "samples_planned",
+                                 "step_size")},
+        "duration": sc.duration,
+        "algorithm": sc.algorithm,
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "package": "pmp-cosim",
+        "package_version": package_version(),
+        "fmpy_version": package_version("fmpy"),
+        "python": platform.python_version(),
+        "wall_time_s": brief["wall_time_s"],
+        "real_time_factor": brief["real_time_factor"],
+        "fmi_warnings": warnings,
+        "fmus": {f.name: {"path": str(Path(f.path).resolve()), "model": f.model.model_name,
+                          "guid": guids.get(f.name, f.model.guid),
+                          "parameters": dict(f.parameters),
+                          "parameter_file": str(Path(f.parameter_file).resolve())
+                          if f.parameter_file else None}
+                 for f in sc.fmus},
+        "connections": [[c.source, c.target] for c in sc.connections],
+        "reference": None if sc.reference is None else {
+            "name": sc.reference.name, **sc.reference.signal.describe(),
+            "to": list(sc.reference.targets), "ahead": list(sc.reference.ahead)},
+        "alignment": {name: plan.alignment(name) for name in names},
+    }
 
 
 def _as_run(sc, meta):

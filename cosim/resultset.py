@@ -359,7 +359,7 @@ def _write_csv(result, f):
     writer, which hashes and writes them in order: the same bytes as one write_csv call."""
     import pyarrow as pa  # why here: pyarrow takes ~0.1 s to import; only CSV output needs it
     import pyarrow.csv as pa_csv  # (as above)
-    columns = {"t": result.t, **{n: result.data[:, i] for i, n in enumerate(result.names)}}
+    columns = {"t": result.t, **result.signals}
     table = pa.table({k: pa.array(np.ascontiguousarray(v, dtype=float)) for k, v in
                       columns.items()})
 

@@ -218,8 +218,6 @@ class _Layout:
 
     def __init__(self, sc, rec_sc, fmus):
         self.plan = plan = plan_of(rec_sc)
-        self.names = rec_sc.recorded_names()
-        self.recorded = [plan.column(name) for name in self.names]
         self.cells, steps, nargs = [], [], 0
         for fm in fmus:
             name = fm.spec.name
@@ -245,6 +243,7 @@ class _Layout:
             # the outputs after initialisation: (variable, row, column) of each
             self.cells.append([(var, 1 if plan.node(f"{name}.{var}").offset else 0,
                                 plan.column(f"{name}.{var}")[0]) for var in fm.initial])
+        self.steps, self.nargs = steps, nargs  # the batched loop's text too (engine/batch.py)
         self.loop = loopgen.compiled(loopgen.source(steps, nargs))
         self.warm = False  # the loop has run once in this process (compiled or loaded)
         self._filled = {}
@@ -254,6 +253,10 @@ class _Layout:
         signal's samples are contiguous, so copying the recording out of it (Result.from_run,
         one column a signal) takes half the time (20,000 steps: 1.07 -> 0.52 ms), and the loop
         steps it as fast (77 vs 79 ns a step)."""
+        if sc.n_steps > loopgen.CHUNK:  # a long run: filled for itself (a copy costs as much)
+            filled = np.zeros((sc.n_steps + 2, self.plan.ncols), order="F")
+            _fill(filled, sc, self.plan)
+            return filled
         try:
             key = (sc.reference and sc.reference.signal, sc.duration)
             filled = self._filled.get(key)
@@ -274,7 +277,7 @@ _layouts = {}
 
 
 def _prepare(sc, record):
-    """(layout, kernel arguments, buffer, scenario as recorded) of one run."""
+    """(layout, kernel arguments, buffer, scenario as recorded, its _Fmu objects) of one run."""
     if record not in ("all", "metrics"):
         raise ValueError(f"record={record!r}: accepted are 'all' and 'metrics'")
     key = _structure(sc)
@@ -298,12 +301,12 @@ def _prepare(sc, record):
             fm.prefill(buf, lay.plan, sc.n_steps)
         for var, row, col in cells:
             buf[row, col] = fm.initial[var]
-    return lay, args, buf, rec_sc
+    return lay, args, buf, rec_sc, fmus
 
 
 def build(sc, record="all"):
     """(loop, args, buf, plan, scenario as recorded): everything of a run but the stepping."""
-    lay, args, buf, rec_sc = _prepare(sc, record)
+    lay, args, buf, rec_sc, _ = _prepare(sc, record)
     return lay.loop, args, buf, lay.plan, rec_sc
 
 
@@ -313,7 +316,7 @@ def run(sc, record="all", progress=None, **_):
     (cosim.Interrupted for a trapped signal) carries the samples so far in `.result`, marked
     incomplete."""
     started = time.perf_counter()
-    lay, args, buf, rec_sc = _prepare(sc, record)
+    lay, args, buf, rec_sc, _ = _prepare(sc, record)
     loop, plan = lay.loop, lay.plan
     N, k = sc.n_steps, 0
     if not lay.warm:  # compile (or load) for these argument types outside the timing
@@ -335,18 +338,9 @@ def run(sc, record="all", progress=None, **_):
     stopped = None if error is None else getattr(error, "signame", "KeyboardInterrupt")
     loop_wall = time.perf_counter() - t0
     wall = time.perf_counter() - started
-    if record == "all":
-        res = Result.from_run(rec_sc, plan, buf, k, complete=stopped is None, stopped=stopped,
-                              guids={}, wall=wall, loop_wall=loop_wall, warnings=0)
-    else:  # the samples the bounds need and a short metadata (a sweep makes thousands)
-        data = np.empty((k, len(lay.names)))
-        for i, (col, off) in enumerate(lay.recorded):
-            data[:, i] = buf[1 + off:1 + off + k, col]
-        res = Result(rec_sc, lay.names, data, {
-            "scenario": sc.name, "scenario_file": sc.source, "complete": stopped is None,
-            "stopped": stopped, "samples": k, "samples_planned": N, "wall_time_s": wall,
-            "real_time_factor": k * sc.step_size / loop_wall if loop_wall > 0 else None,
-            "signals": list(lay.names)}, complete=stopped is None)
+    # record="metrics": the samples the bounds need and a brief metadata (a sweep makes thousands)
+    res = Result.from_run(rec_sc, plan, buf, k, complete=stopped is None, stopped=stopped,
+                          wall=wall, loop_wall=loop_wall, brief=record == "metrics")
     res.metadata["engine"] = "fast"
     res.metadata["record"] = record
     if error is not None:  # worded as the master's (cosim.master.Master.run)

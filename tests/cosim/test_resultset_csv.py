@@ -16,7 +16,8 @@ from cosim import resultset
 def test_chunked_csv_equals_one_write_csv(n):
     rng = np.random.default_rng(n)
     t, data = np.arange(n) * 1e-4, rng.standard_normal((n, 3)) * 10.0 ** rng.integers(-9, 9, 3)
-    res = types.SimpleNamespace(t=t, data=data, names=["plant.y", "controller.u", "e"])
+    names = ["plant.y", "controller.u", "e"]
+    res = types.SimpleNamespace(t=t, names=names, signals=dict(zip(names, data.T)))
     got = resultset._Digesting(io.BytesIO())
     resultset._write_csv(res, got)
     ref = io.BytesIO()
