@@ -16,7 +16,8 @@ it):
 
 Plant i is the same for every controller and frequency (its values and noise seed come from
 run index i of engine.sweep.plan). The runs go to Dask in batches of plants, each batch running
-all controllers and frequencies on its plants (the fast engine builds each plant once).
+all controllers and frequencies on its plants (each scenario's runs of the batch in one compiled
+call, engine/batch.py).
 """
 from __future__ import annotations
 
@@ -68,12 +69,10 @@ def run_plants(scs, runs, metrics):
     """One Dask task: every scenario on each of these plants; rows of plant, controller,
     frequency, the metrics and the error (if any)."""
     rows = []
-    with sw.no_cyclic_gc():
-        for run in runs:
-            for (c, f), sc in scs.items():
-                row = sw.run_one(sc, run, "fast", metrics)
-                rows.append({"plant": run.index, "controller": c, "frequency_hz": f,
-                             **{m: row[m] for m in metrics}, "error": row["error"]})
+    for (c, f), sc in scs.items():  # each scenario's runs in one compiled call (engine/batch.py)
+        for run, row in zip(runs, sw.run_batch(sc, runs, "fast", metrics)):
+            rows.append({"plant": run.index, "controller": c, "frequency_hz": f,
+                         **{m: row[m] for m in metrics}, "error": row["error"]})
     return rows
 
 

@@ -259,10 +259,41 @@ def engine_used(sc, engine):
 
 def run_batch(sc, runs, engine, metrics):
     """Several runs in one task (fewer scheduler round trips for millisecond runs); fast runs
-    without the cyclic GC (the master's FMU instances may leave cycles to collect)."""
+    without the cyclic GC (the master's FMU instances may leave cycles to collect), those that
+    differ in FMU parameters only in one compiled call a sub-batch (engine/batch.py)."""
     fast = engine_used(sc, engine) == "fast"
     with no_cyclic_gc() if fast else contextlib.nullcontext():
+        if fast and runs:
+            return batched(sc, runs, metrics)
         return [run_one(sc, r, engine, metrics) for r in runs]
+
+
+def batched(sc, runs, metrics):
+    """The rows of fast runs, batched where engine.batch can (else each by run_one: the same
+    row, to the bit, either way)."""
+    from engine import batch  # why: engine.batch imports engine.fast (numba) as run_with does
+    try:
+        b = batch.Batch(sc, runs)
+        b.label = controller_label(sc)
+    except Exception:  # noqa: BLE001 - not batchable (Unbatched) or refused: run_one says why
+        return [run_one(sc, r, "fast", metrics) for r in runs]
+    rows, todo = {}, []
+    for r in runs:
+        try:
+            todo.append((r, b.typed(r)))
+        except ScenarioError:  # this run's row carries the message
+            rows[r.index] = run_one(sc, r, "fast", metrics)
+    try:
+        b.check([v for _, v in todo])
+    except batch.Unbatched:  # a constructor may refuse one of them: each says so in its row
+        todo, rows = [], {**rows, **{r.index: run_one(sc, r, "fast", metrics) for r, _ in todo}}
+    for part in batch.sub_batches(b, todo):
+        try:
+            got = batch.step(b, [r for r, _ in part], [v for _, v in part], metrics)
+        except batch.Unbatched:
+            got = [run_one(sc, r, "fast", metrics) for r, _ in part]
+        rows.update((row["index"], row) for row in got)
+    return [rows[r.index] for r in runs]
 
 
 @contextlib.contextmanager
@@ -333,10 +364,10 @@ def probe_scheduler(address, timeout=None):
                       f"{head[:16]!r}); start one with: dask scheduler")
 
 
-# runs a task at most, by engine: a fast run is about 0.3 ms and a task's round trip through the
-# scheduler a few, so fast tasks are large; an FMU run is 0.1-1 s, and a task in flight when
-# Ctrl-C comes is lost, so those stay small
-MAX_BATCH = {"fast": 250, "fmu": 25}
+# runs a task at most, by engine: a batched fast run is about 0.05 ms (engine/batch.py) and a
+# task's round trip through the scheduler a few, so fast tasks are large; an FMU run is 0.1-1 s,
+# and a task in flight when Ctrl-C comes is lost, so those stay small
+MAX_BATCH = {"fast": 2000, "fmu": 25}
 
 
 def batches(runs, workers, engine="fast"):
