@@ -112,14 +112,15 @@ class Result:
     @classmethod
     def from_run(cls, sc, plan, buf, n, *, complete, stopped, guids=None, wall, loop_wall,
                  warnings=0, brief=False):
-        """The n recorded samples of a run's buffer (row 1 + k = sample k): views of it when its
-        columns are contiguous (the fast engine's column-major buffer, which no run reuses),
-        else copies (the master's row-major one). brief: the metadata a sweep's run needs
-        (names, samples, times, the real-time factor), not the scenario's text, parameters,
-        versions and alignment (a sweep makes thousands)."""
+        """The n recorded samples of a run's buffer (row 1 + k = sample k): views of it when it
+        is column-major (the fast engine's, which no run reuses), else copies (the master's
+        row-major one, also when it has one column: views of that one crashed the process at
+        exit, in the suite, after the in-process fixture FMUs had run on it). brief: the metadata
+        a sweep's run needs (names, samples, times, the real-time factor), not the scenario's
+        text, parameters, versions and alignment (a sweep makes thousands)."""
         names = sc.recorded_names()
         cols = [plan.column(name) for name in names]
-        if buf.flags.f_contiguous:
+        if buf.flags.f_contiguous and not buf.flags.c_contiguous:
             columns = [buf[1 + off:1 + off + n, col] for col, off in cols]
             data = None
         else:

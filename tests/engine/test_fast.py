@@ -176,7 +176,7 @@ def test_a_signal_stops_the_run_between_chunks_with_the_samples_so_far(fmu_dir, 
     real = fast._prepare
 
     def prepare(sc, record):  # the layout's loop, signalling this process after 3 chunks
-        lay, args, buf, rec_sc = real(sc, record)
+        lay, args, buf, rec_sc, fmus = real(sc, record)
         lay, inner, calls = copy.copy(lay), lay.loop, []
 
         def loop(buf, k0, k1, *a):
@@ -186,7 +186,7 @@ def test_a_signal_stops_the_run_between_chunks_with_the_samples_so_far(fmu_dir, 
                 os.kill(os.getpid(), signum)
             return out
         lay.loop = loop
-        return lay, args, buf, rec_sc
+        return lay, args, buf, rec_sc, fmus
 
     monkeypatch.setattr(fast, "_prepare", prepare)
     monkeypatch.setattr(fast.loopgen, "CHUNK", 100)
