@@ -153,6 +153,7 @@ class Batch:
         self.fmus = fmus
         self.plant = next((fm for fm in fmus if fm.kind == "PmpPlant"), None)
         self.label = None
+        self.loop_wall = 0.0  # s in the compiled calls (benchmarks/bench_engine.py)
 
     def typed(self, run):
         """The run's values as Scenario.with_parameters types them (ScenarioError if refused)."""
@@ -293,12 +294,15 @@ def step(batch, runs, values, metrics):
     sub-batch. Raises Unbatched if they cannot be given so."""
     t0 = time.perf_counter()
     roles, out = _stacks(batch, values)
-    loop = loopgen.compiled(loopgen.batch_source(batch.lay.steps, batch.lay.nargs, roles))
+    lay = batch.lay
+    loop = loopgen.compiled(loopgen.batch_source(lay.steps, lay.nargs, roles, lay.pre))
     base = batch.buf
     bufs = np.empty((len(runs), base.shape[1], base.shape[0])).transpose(0, 2, 1)
     bufs[:] = base
     _initial_y(batch, roles, out, bufs)
+    t1 = time.perf_counter()
     loop(bufs, batch.sc.n_steps, *out)
+    batch.loop_wall += time.perf_counter() - t1
     figures = _figures(batch, bufs)
     return _rows(batch, runs, values, figures, metrics, (time.perf_counter() - t0) / len(runs))
 

@@ -219,6 +219,7 @@ class _Layout:
     def __init__(self, sc, rec_sc, fmus):
         self.plan = plan = plan_of(rec_sc)
         self.cells, steps, nargs = [], [], 0
+        cells = loopgen.Cells(_carried(plan, fmus))
         for fm in fmus:
             name = fm.spec.name
             inputs = {x.var: x for x in plan.inputs[fm.j]}
@@ -226,25 +227,27 @@ class _Layout:
             def read(var, name=name, inputs=inputs):
                 if var in inputs:
                     x = inputs[var]
-                    return f"buf[k + {1 + x.offset}, {plan.nodes[x.node].col}]"
-                return f"buf[k + 1, {plan.column(f'{name}.{var}')[0]}]"  # held at its value
+                    return cells.read(1 + x.offset, plan.nodes[x.node].col)
+                return cells.read(1, plan.column(f"{name}.{var}")[0])  # held at its value
 
             def write(var, expr, name=name):
+                if expr.isidentifier():
+                    cells.assigned(expr)  # the kernel call assigned it
                 full = f"{name}.{var}"
                 try:
                     col, _ = plan.column(full)
                 except KeyError:
                     return []
-                off = plan.node(full).offset
-                return [f"buf[k + {1 + off}, {col}] = {expr}"]
+                return cells.write(1 + plan.node(full).offset, col, expr)
 
             steps.append(fm.lines(nargs, read, write))
             nargs += len(fm.args)
             # the outputs after initialisation: (variable, row, column) of each
             self.cells.append([(var, 1 if plan.node(f"{name}.{var}").offset else 0,
                                 plan.column(f"{name}.{var}")[0]) for var in fm.initial])
-        self.steps, self.nargs = steps, nargs  # the batched loop's text too (engine/batch.py)
-        self.loop = loopgen.compiled(loopgen.source(steps, nargs))
+        # the batched loop's text too (engine/batch.py)
+        self.steps, self.nargs, self.pre = steps, nargs, tuple(cells.pre)
+        self.loop = loopgen.compiled(loopgen.source(steps, nargs, self.pre))
         self.warm = False  # the loop has run once in this process (compiled or loaded)
         self._filled = {}
 
@@ -271,6 +274,22 @@ class _Layout:
                 filled.flags.writeable = False
                 self._filled[key] = filled
         return filled.copy(order="F")
+
+
+def _carried(plan, fmus):
+    """Columns the loop writes at row 2 (a state offset) and reads at row 1 (loopgen.Cells)."""
+    reads, writes = set(), set()
+    for fm in fmus:
+        if fm.kind == "PmpDaq":  # no loop lines: its outputs are in the buffer before the loop
+            continue
+        reads.update((1 + x.offset, plan.nodes[x.node].col) for x in plan.inputs[fm.j])
+        for var in OUTPUTS[fm.kind]:
+            full = f"{fm.spec.name}.{var}"
+            try:
+                writes.add((1 + plan.node(full).offset, plan.column(full)[0]))
+            except KeyError:
+                continue
+    return {c for r, c in writes if r == 2 and (1, c) in reads and (1, c) not in writes}
 
 
 _layouts = {}
@@ -376,18 +395,20 @@ def closed_loop(plant_params, controller_params, r, r_next=None):
     buf[1, col["y"]] = models.initial_y(args[len(cargs):], args[-1])
     # the controller reads y[k] (row k + 1 after the plant's state offset) and r, r[k+1]; the
     # plant reads u[k] written this step: Gauss-Seidel, controller first (simulate_closed_loop)
-    reads = {"r": "r", "y": "y", "r_next": "r_next", "u": "u"}
     offs = {"y": 1}
+    cells = loopgen.Cells({col["y"]})
 
     def read(var):
-        return f"buf[k + 1, {col[reads[var]]}]"
+        return cells.read(1, col[var])
 
     def write(var, expr):
-        return [f"buf[k + {1 + offs.get(var, 0)}, {col[var]}] = {expr}"]
+        if expr.isidentifier():
+            cells.assigned(expr)
+        return cells.write(1 + offs.get(var, 0), col[var], expr)
 
     lines = _lines("PmpController", 0, len(cargs), read, write, cargs[0]) + \
         _lines("PmpPlant", len(cargs), len(pargs) + 1, read, write)
-    loop = loopgen.compiled(loopgen.source([lines], len(args)))
+    loop = loopgen.compiled(loopgen.source([lines], len(args), cells.pre))
     loop(buf, 0, n, *args)
     out = {name: buf[1:n + 1, col[name]].copy() for name in _CL[2:]}
     out["r"] = r

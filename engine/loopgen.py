@@ -21,7 +21,6 @@ import functools
 import hashlib
 import importlib.util
 import os
-import re
 import stat
 import sys
 from pathlib import Path
@@ -74,59 +73,55 @@ def kernels_digest():
     return jit.sources_digest()[:16]
 
 
-_STORE = re.compile(r"^buf\[k \+ (\d+), (\d+)\] = (.+)$")
-_ASSIGN = re.compile(r"^([\w, ]+) = ")
+class Cells:
+    """The buffer cells of one step loop as locals, named while its lines are made (engine.fast's
+    read and write): a cell written in the step is kept in a local as well, and a later read of
+    it in the same step is that local; a column written at row 2 (a state offset: the plant's y)
+    and read at row 1 is `carried`: its local holds row k + 1 from the last step's write (first
+    from buf[k0 + 1, C], a line before the loop) until this step writes it. The buffer still
+    gets every value; the chain from the plant's y to the controller's u then no longer waits for
+    a store and a load of the same cell (measured: about 2 ns of 76 a step)."""
+
+    def __init__(self, carried=()):
+        self.carried = frozenset(carried)
+        self.pre, self._names, self._written = [], {}, set()
+
+    def read(self, row, col):
+        """The expression of cell (k + row, col) at this point of the step."""
+        name = self._names.get((row, col))
+        if name is not None:
+            return name
+        if row == 1 and col in self.carried and (2, col) not in self._written:
+            line = f"c{col} = buf[k0 + 1, {col}]"
+            if line not in self.pre:
+                self.pre.append(line)
+            return f"c{col}"
+        return f"buf[k + {row}, {col}]"
+
+    def assigned(self, name):
+        """A kernel call assigns `name`: cells held in it so far are no longer."""
+        self._names = {cell: n for cell, n in self._names.items() if n != name}
+
+    def write(self, row, col, expr):
+        """The lines that store expr into cell (k + row, col), keeping it in a local."""
+        carried = row == 2 and col in self.carried
+        name = f"c{col}" if carried else expr if expr.isidentifier() else f"c{col}_{row}"
+        self._written.add((row, col))
+        if not carried:
+            self._names[(row, col)] = name
+        return ([] if name == expr else [f"{name} = {expr}"]) + [f"buf[k + {row}, {col}] = {name}"]
 
 
-def forwarded(body):
-    """(lines before the loop, loop body) with every buffer cell written in the body kept in a
-    local as well, and read from it: later in the same step (`buf[k + R, C] = x`, then x for
-    buf[k + R, C]), and in the next step for a cell of the following row (written at row 2, read
-    at row 1 before that write: the local is carried, starting from buf[k0 + 1, C]). The buffer
-    still gets every value; the chain from the plant's y to the controller's u then no longer
-    waits for a store and a load of the same cell (measured: about 2 ns of 76 a step)."""
-    pre, out, local = [], [], {}
-    stores = [(i, int(m.group(1)), int(m.group(2))) for i, line in enumerate(body)
-              for m in [_STORE.match(line)] if m]
-    for i, row, col in stores:
-        reads = [j for j, line in enumerate(body) if f"buf[k + {row - 1}, {col}]" in line]
-        if row == 2 and reads and max(reads) < i and all(r != 1 or c != col for _, r, c in stores):
-            local[(1, col)] = f"c{col}"  # carried from the last step
-            pre.append(f"c{col} = buf[k0 + 1, {col}]")
-    for i, line in enumerate(body):
-        m = _STORE.match(line)
-        rhs = m.group(3) if m else line
-        for (row, col), name in local.items():
-            rhs = rhs.replace(f"buf[k + {row}, {col}]", name)
-        if not m:
-            out.append(rhs)
-            assigned = _ASSIGN.match(rhs)
-            if assigned:  # a name stored earlier is reassigned (a second FMU of the same kind)
-                names = {n.strip() for n in assigned.group(1).split(",")}
-                local = {cell: n for cell, n in local.items() if n not in names}
-            continue
-        row, col = int(m.group(1)), int(m.group(2))
-        name = local.get((row - 1, col)) if row == 2 and (row - 1, col) in local else None
-        if name is None:
-            name = rhs if rhs.isidentifier() else f"c{col}_{row}"
-        if name != rhs:
-            out.append(f"{name} = {rhs}")
-        out.append(f"buf[k + {row}, {col}] = {name}")
-        if (row - 1, col) not in local or row != 2:
-            local[(row, col)] = name
-    return pre, out
-
-
-def source(steps, nargs):
-    """Module text of a loop over `steps` (one line list per FMU, see engine.fast) taking the
-    buffer, k0, k1 and the kernels' arguments a0 .. a{nargs-1}."""
-    return _source(tuple(line for step in steps for line in step), nargs)
+def source(steps, nargs, pre=()):
+    """Module text of a loop over `steps` (one line list per FMU, see engine.fast; `pre`: the
+    lines before the loop, Cells.pre) taking the buffer, k0, k1 and the kernels' arguments
+    a0 .. a{nargs-1}."""
+    return _source(tuple(line for step in steps for line in step), nargs, tuple(pre))
 
 
 @functools.lru_cache(maxsize=256)  # a sweep builds the same text for every run (~0.1 ms each)
-def _source(lines, nargs):
+def _source(body, nargs, pre):
     args = ", ".join(f"a{i}" for i in range(nargs))
-    pre, body = forwarded(list(lines))
     return ("# generated by engine/loopgen.py: one scenario topology's step loop\n"
             "import numba\n"
             "from engine.jit import controller_step, plant_measure, plant_step\n\n\n"
@@ -141,19 +136,19 @@ def _source(lines, nargs):
             "    return k1\n")
 
 
-def batch_source(steps, nargs, roles):
+def batch_source(steps, nargs, roles, pre=()):
     """Module text of `batch(bufs, k1, b0 .. b{nargs-1})`: the loop of `source` over many runs of
     one topology in one compiled call (engine/batch.py). Run i steps bufs[i] (its own buffer, as
     one run's) from sample 0 to k1 with kernel argument j taken from b{j} by roles[j]:
     "shared" b{j} itself (the same for every run: a parameter tuple no run varies), "row" b{j}[i]
     (a state array or the noise, one row a run), or an int L, a tuple of L floats from the row
     b{j}[i] (a parameter tuple the runs vary). Each run is the very loop of `source`."""
-    return _batch_source(tuple(line for step in steps for line in step), nargs, tuple(roles))
+    return _batch_source(tuple(line for step in steps for line in step), nargs, tuple(roles),
+                         tuple(pre))
 
 
 @functools.lru_cache(maxsize=64)
-def _batch_source(lines, nargs, roles):
-    pre, body = forwarded(list(lines))
+def _batch_source(body, nargs, roles, pre):
     bind = []
     for j, role in enumerate(roles):
         if role == "shared":
@@ -163,7 +158,7 @@ def _batch_source(lines, nargs, roles):
         else:
             bind.append(f"a{j} = (" + "".join(f"b{j}[i, {m}], " for m in range(int(role))) + ")")
     args = "".join(f", b{j}" for j in range(nargs))
-    return ("# generated by engine/loopgen.py: one scenario topology's step loop over a batch of runs\n"
+    return ("# generated by engine/loopgen.py: one topology's step loop over a batch of runs\n"
             "import numba\n"
             "from engine.jit import controller_step, plant_measure, plant_step\n\n\n"
             "@numba.njit(cache=True, nogil=True, _nrt=False)\n"
