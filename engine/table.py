@@ -65,7 +65,9 @@ def summary(rows, metric_cols):
     return out
 
 
-def _csv_text(rows, cols):
+def csv_text(rows, cols):
+    """CSV text of rows (dicts) in the columns `cols` (others left out); floats as repr, so that
+    every figure reads back to the bit (runs.csv, summary.csv, the Monte Carlo study's table)."""
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
@@ -115,11 +117,11 @@ def write(out_dir, rows, metric_cols, meta, extra=None):
     with StagedFiles(out) as st:
         try:
             with st.open(names["csv"], "w", encoding="utf-8", newline="") as fh:
-                fh.write(_csv_text(rows, cols))
+                fh.write(csv_text(rows, cols))
             with st.open(names["parquet"]) as fh:
                 _parquet(fh, rows, cols, meta)
             with st.open(names["summary_csv"], "w", encoding="utf-8", newline="") as fh:
-                fh.write(_csv_text(summ, list(summ[0]) if summ else ["metric"]))
+                fh.write(csv_text(summ, list(summ[0]) if summ else ["metric"]))
             names.update(extra(st, tag) if extra else {})
             files = {k: _digest(st.path(n), n) for k, n in names.items() if k != "summary_json"}
             doc = {**meta, "files": files,
@@ -178,7 +180,7 @@ def _failed(out, e, rows, cols, earlier, summary_name):
     unsaved = out / "runs.unsaved.csv"
     try:
         with atomic_open(unsaved, "w", encoding="utf-8", newline="") as fh:
-            fh.write(_csv_text(rows, cols))
+            fh.write(csv_text(rows, cols))
     except OSError as e2:
         return text + f"the {len(rows)} rows could not be kept either ({e2.strerror or e2})"
     return text + f"the {len(rows)} rows are in {unsaved}"

@@ -272,8 +272,8 @@ class MonteCarlo:
         out.mkdir(parents=True, exist_ok=True)
         with contextlib.nullcontext(staged) if staged else StagedFiles(out) as st:
             with st.open(MC_NAMES[0], "w", encoding="utf-8", newline="") as fh:
-                fh.write(table._csv_text(self.rows, list(self.rows[0]) if self.rows
-                                         else ["plant"]))
+                fh.write(table.csv_text(self.rows, list(self.rows[0]) if self.rows
+                                        else ["plant"]))
             self.figure(st, MC_NAMES[1])
             if staged:
                 return list(MC_NAMES)
