@@ -2,7 +2,18 @@
 Dask workers: ratios measured side by side in one run (docs/scale.md).
 
     .venv/bin/python benchmarks/bench_engine.py [--duration 2] [--loop-duration 10] [--repeat 3]
-                                                [--runs 1000] [--skip-sweep]
+                                                [--runs 1000] [--skip-sweep] [--skip-cli]
+                                                [--batch-runs 4000] [--mc-plants 100000]
+
+0. The command line and sweeps (issue 19), each against the path it is measured by:
+   - start-up: `pmp --version` and `pmp run --engine fast` on the 0.06 s scenario in fresh
+     processes (warm caches: the FMUs built, the loop compiled), beside `import pmp.cli` alone;
+   - results: `pmp run --engine fast` end to end on 200 s against 1 s (the difference is what the
+     199 s cost), --no-write and --format mat, beside the loop's own factor (printed by pmp run);
+   - sweeps: --batch-runs runs of 0.06 s one by one (engine.sweep.run_one) against batched
+     (engine.batch, one compiled call a sub-batch) and against one fast run of the same steps;
+     the batched runs' time beyond their compiled calls against those calls; the same rows;
+   - a --mc-plants Monte Carlo (`pmp sweep --monte-carlo N --workers 1`, 0 skips it).
 
 1. One core, tracking/sine_100hz_ibw_mrac.toml with its duration replaced by --duration (so the
    timing is stable): steps/s and real-time factor of
@@ -25,7 +36,12 @@ Dask workers: ratios measured side by side in one run (docs/scale.md).
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import re
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -33,7 +49,7 @@ import numba
 import numpy as np
 
 from cosim import Scenario, run
-from engine import fast, jit, models
+from engine import batch, fast, jit, models
 from engine import sweep as sw
 from fmus.build import ensure_fmus
 from fmus.pmp_model import Controller, RBWPlant, simulate_closed_loop
@@ -195,6 +211,102 @@ def sweep_speedup(runs, repeat=5, warm=8):
           f"(medians {med[p1] / med[p2]:.2f}x)")
 
 
+def _pmp(args, repeat=3):
+    """(best wall s, stdout) of `pmp ARGS` in fresh processes."""
+    exe = Path(sys.executable).with_name("pmp")
+    best, out = math.inf, ""
+    for _ in range(repeat):
+        t = time.perf_counter()
+        p = subprocess.run([str(exe), *map(str, args)], capture_output=True, text=True, check=True)
+        best, out = min(best, time.perf_counter() - t), p.stdout
+    return best, out
+
+
+def _import_s():
+    """import pmp.cli alone (python -X importtime's total), s."""
+    err = subprocess.run([sys.executable, "-X", "importtime", "-c", "import pmp.cli"],
+                         capture_output=True, text=True, check=True).stderr
+    return int(err.strip().splitlines()[-1].split("|")[1]) / 1e6
+
+
+def startup(repeat):
+    version, _ = _pmp(["--version"], repeat)
+    run_s, out = _pmp(["run", SCENARIO, "--engine", "fast", "--no-write", "-q"], repeat)
+    print(f"0a. start-up, fresh processes, best of {repeat} (target: 1 s each; load average "
+          f"{os.getloadavg()[0]:.1f})")
+    print(f"   import pmp.cli                         {_import_s():6.3f} s")
+    print(f"   pmp --version                          {version:6.3f} s")
+    print(f"   pmp run --engine fast, 0.06 s, warm    {run_s:6.3f} s   ({out.splitlines()[0]})")
+
+
+def results(repeat):
+    print(f"0b. pmp run --engine fast end to end, 200 s against 1 s, best of {repeat} (targets: "
+          "1,500x --no-write, 1,000x --format mat)")
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, extra in (("--no-write", ["--no-write"]),
+                             ("--format mat", ["--format", "mat", "-o", tmp])):
+            w = {d: _pmp(["run", SCENARIO, "--engine", "fast", "--duration", d, "-q", *extra],
+                         repeat) for d in (1, 200)}
+            loop = re.search(r"loop ([\d.]+)x", w[200][1])
+            print(f"   {label:13s} 1 s {w[1][0]:6.3f} s, 200 s {w[200][0]:6.3f} s: the 199 s at "
+                  f"{199 / (w[200][0] - w[1][0]):6.0f}x real time (the 200 s loop alone "
+                  f"{loop.group(1) if loop else '?'}x)")
+
+
+def _batched(sc, plan):
+    """engine.sweep.batched's path, timed: (rows, s in all, s in the compiled calls)."""
+    t = time.perf_counter()
+    b = batch.Batch(sc, plan)
+    b.label = sw.controller_label(sc)
+    values = [b.typed(r) for r in plan]
+    b.check(values)
+    rows = []
+    for part in batch.sub_batches(b, list(zip(plan, values))):
+        rows += batch.step(b, [r for r, _ in part], [v for _, v in part], sw.DEFAULT_METRICS)
+    return rows, time.perf_counter() - t, b.loop_wall
+
+
+def sweeps(runs, repeat):
+    sc = Scenario.load(SCENARIO, build_dir=ensure_fmus(("PmpPlant", "PmpController")))
+    plan = sw.plan(sc, (), runs, [sw.parse_vary("plant.d=normal(1.0988,0.02)")], seed=1)
+    some = plan[:min(runs, 300)]
+    _batched(sc, plan[:8])  # compile (or load) the batched loop outside the timing
+    with sw.no_cyclic_gc():
+        one = min(_timed(lambda: [sw.run_one(sc, r, "fast", sw.DEFAULT_METRICS) for r in some])
+                  for _ in range(repeat))
+        got = [_batched(sc, plan) for _ in range(repeat)]
+        whole = sc.with_duration(runs * sc.duration)
+        single = min(_timed(lambda: [fast.run(whole, record="metrics").metrics_for(x)
+                                     for x in whole.expect]) for _ in range(repeat))
+    rows, t, loop = min(got, key=lambda g: g[1])
+    same = _table(rows[:len(some)]) == _table([sw.run_one(sc, r, "fast", sw.DEFAULT_METRICS)
+                                                for r in some])
+    print(f"0c. {runs} Monte Carlo runs of {sc.duration:g} s ({SCENARIO.name}, plant.d varied, "
+          f"each its own noise), best of {repeat}, in this process")
+    print(f"   one by one (run_one)     {one / len(some) * 1e6:8.1f} us a run")
+    print(f"   batched (engine.batch)   {t / runs * 1e6:8.1f} us a run: "
+          f"{one / len(some) / (t / runs):.1f}x faster; its compiled calls "
+          f"{loop / runs * 1e6:.1f} us, the rest {(t - loop) / runs * 1e6:.1f} us = "
+          f"{100 * (t - loop) / loop:.0f} % of them (target 10 %)")
+    print(f"   one fast run of {whole.duration:g} s (the same steps, metrics only) {single:.3f} s: "
+          f"the batched runs take {t / single:.2f}x it (target 1.5x); the same rows as one by "
+          f"one: {same}")
+
+
+def _timed(f):
+    t = time.perf_counter()
+    f()
+    return time.perf_counter() - t
+
+
+def monte_carlo(plants):
+    with tempfile.TemporaryDirectory() as tmp:
+        wall, out = _pmp(["sweep", SCENARIO, "--monte-carlo", plants, "--vary",
+                          "plant.d=normal(1.0988,0.02)", "--workers", "1", "-q", "-o", tmp], 1)
+    print(f"0d. pmp sweep --monte-carlo {plants} --workers 1 (the 100 Hz scenario, one core): "
+          f"{wall:.1f} s end to end (target 15 s for 100,000): {out.splitlines()[0]}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds (default 2)")
@@ -203,8 +315,19 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3, help="best of N (default 3)")
     ap.add_argument("--runs", type=int, default=1000, help="sweep size (default 1000)")
     ap.add_argument("--skip-sweep", action="store_true", help="only the one-core figures")
+    ap.add_argument("--skip-cli", action="store_true", help="no part 0 (start-up, results, "
+                    "batched sweeps)")
+    ap.add_argument("--batch-runs", type=int, default=4000, help="batched sweep size (4000)")
+    ap.add_argument("--mc-plants", type=int, default=100000,
+                    help="plants of the pmp sweep Monte Carlo (default 100000; 0 skips it)")
     a = ap.parse_args(argv)
     sc = Scenario.load(SCENARIO, build_dir=ensure_fmus(("PmpPlant", "PmpController")))
+    if not a.skip_cli:
+        startup(a.repeat)
+        results(a.repeat)
+        sweeps(a.batch_runs, a.repeat)
+        if a.mc_plants:
+            monte_carlo(a.mc_plants)
     one_core(sc.with_duration(a.duration), a.repeat)
     loop_costs(sc.with_duration(a.loop_duration), 2 * a.repeat)
     if not a.skip_sweep:
