@@ -8,6 +8,7 @@
     pmp compare [-o DIR] [--json]  the paper's tracking matrix, Tables 1-3 and figures
     pmp identify DATA [-o FILE]    parameters from recorded data
     pmp pipeline [-o DIR]          record, identify, build the controllers, compare
+    pmp pipeline --plant FMU | --bridge HOST:PORT | --recordings DIR    ... on a stage of yours
     pmp sweep SCENARIO [-o DIR]    grid and Monte Carlo runs of a scenario (Dask)
     pmp export SCENARIO -o FILE    the closed loop as one FMU or an SSP package
     pmp doctor | info FMU          the host environment; an FMU's variables

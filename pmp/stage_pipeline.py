@@ -110,7 +110,8 @@ def stage_pipeline(out_dir="pipeline", build_dir=None, plant=None, signals=None,
         sine, sweep = recording_files(recordings)
     else:
         check_output_dir(out / "recordings", tuple(f"{n}.csv" for n in EXCITATIONS))
-    build_dir = ensure_fmus(FMUS + (("PmpBridge",) if bridge else ()), build_dir)
+    if recordings is None:  # the runs' FMUs; the baked ones are built from the sources
+        build_dir = ensure_fmus(FMUS + (("PmpBridge",) if bridge else ()), build_dir)
     platform = _platform(plant, signals, bridge, build_dir, timeout_ms, plant_parameters)
     out.mkdir(parents=True, exist_ok=True)
     steps = 5 if platform is None else 6
