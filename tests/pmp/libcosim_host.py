@@ -7,6 +7,12 @@ exact). Its fixed-step algorithm is Jacobi. Row j (j = 1..N) holds the outputs a
 an output that depends on no input is the state after step j - 1, the master's row j; a
 direct-feedthrough output was computed from step j - 1's inputs, the master's row j - 1.
 """
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
 import numpy as np
 from libcosimpy.CosimEnums import CosimVariableCausality, CosimVariableType
 from libcosimpy.CosimExecution import CosimExecution
@@ -17,6 +23,7 @@ from libcosimpy.CosimSlave import CosimLocalSlave
 log_output_level(CosimLogLevel.ERROR)  # its debug log names every FMU library call
 
 FMU_INSTANCE = "loop"
+REPO = Path(__file__).resolve().parents[2]
 
 
 def nanoseconds(h):
@@ -65,6 +72,28 @@ def run(path, n_steps, step_size):
     return {name: rows[:, c] for c, name in enumerate(vars_)}
 
 
+def run_apart(paths, n_steps, step_size):
+    """[run(path) for path in paths], each in a fresh process of its own (started together), as
+    a libcosim user runs it, a clean exit demanded. In one process, a second execution of the
+    pythonfmu FMUs after the first was destroyed crashed in libcosim's worker thread (SIGSEGV),
+    and in the suite's process a garbage collection during a run once did (docs/export.md)."""
+    with tempfile.TemporaryDirectory(prefix="libcosim_") as tmp:
+        outs = [Path(tmp) / f"rows{i}.npz" for i in range(len(paths))]
+        procs = [subprocess.Popen(
+            [sys.executable, "-m", "tests.pmp.libcosim_host", str(out), str(n_steps),
+             repr(step_size), str(path)], cwd=REPO, stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+            for out, path in zip(outs, paths)]
+        for path, proc in zip(paths, procs):
+            err = proc.communicate(timeout=600)[1]
+            assert proc.returncode == 0, f"{path}: exit {proc.returncode}: {err[-2000:]}"
+        rows = []
+        for out in outs:
+            with np.load(out) as data:
+                rows.append({k: data[k] for k in data.files})
+        return rows
+
+
 def differences(host, result, scenario):
     """{signal: max |libcosim - pmp run|} over every row both have, each output on its
     documented row (feedthrough: the master's row j - 1; else row j); the master's reference
@@ -84,3 +113,8 @@ def differences(host, result, scenario):
         else:
             out[name] = float(np.max(np.abs(lc[:n - 1] - master[1:n])))
     return out
+
+
+if __name__ == "__main__":  # run_apart's child: OUT.npz N_STEPS STEP PATH
+    out, n, h, given = sys.argv[1:]
+    np.savez(out, **run(given, int(n), float(h)))

@@ -41,7 +41,11 @@ def _export(sc, folder):
 
 
 def _case(sc, tmp):
-    return sc, run(jacobi(sc)), _export(sc, tmp)
+    """(scenario, pmp run, exported paths, {format: libcosim's rows}): the three formats run in
+    one libcosim process of their own (libcosim_host.run_apart)."""
+    paths = _export(sc, tmp)
+    rows = lc.run_apart([paths[f] for f in FORMATS], sc.n_steps, sc.step_size)
+    return sc, run(jacobi(sc)), paths, dict(zip(FORMATS, rows))
 
 
 @pytest.fixture(scope="module", params=MODES)
@@ -74,8 +78,8 @@ def daq(fmu_dir, tmp_path_factory):
 
 
 def _host(case, fmt):
-    sc, res, paths = case
-    return lc.differences(lc.run(paths[fmt], sc.n_steps, sc.step_size), res, sc)
+    sc, res, _, rows = case
+    return lc.differences(rows[fmt], res, sc)
 
 
 @pytest.mark.parametrize("fmt", FORMATS[:2])
@@ -88,8 +92,8 @@ def test_tracking_ssp_and_osp_equal_pmp_run_on_every_row(tracking, fmt):
 def _loop_fmu(case):
     """Loop.fmu against pmp run: the container's first step saw y = 0 (the note above), so e's
     first row is r[0] - 0; {signal: difference} of the rest."""
-    sc, res, paths = case
-    host = lc.run(paths["Loop.fmu"], sc.n_steps, sc.step_size)
+    sc, res, _, rows = case
+    host = rows["Loop.fmu"]
     assert host["controller.e"][0] == res.signals["r"][0]
     assert res.signals["controller.e"][0] == res.signals["r"][0] - res.signals["plant.y"][0] != 0
     diff = lc.differences(host, res, sc)
@@ -111,7 +115,7 @@ def test_tracking_loop_fmu_equals_pmp_run_but_for_the_containers_first_step(trac
 
 @pytest.mark.parametrize("fmt", FORMATS[:2])
 def test_robustness_with_parameters_set_equals_pmp_run(robustness, fmt):
-    sc, res, _ = robustness
+    sc, res, _, _ = robustness
     assert np.ptp(res.signals["plant.y"]) > 1.0
     diff = _host(robustness, fmt)
     assert diff == {k: 0.0 for k in diff}
@@ -124,7 +128,7 @@ def test_robustness_loop_fmu_differs_by_the_containers_first_step(robustness):
 
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_the_daq_form_streams_its_file_in_every_format(daq, fmt):
-    sc, res, _ = daq
+    sc, res, _, _ = daq
     diff = _host(daq, fmt)
     assert {"daq.u", "daq.y", "daq.t_data"} <= set(diff)
     assert diff == {k: 0.0 for k in diff}
