@@ -48,6 +48,10 @@ def add_identify_parser(subparsers):
                         "output y)")
     p.add_argument("--build-dir", help="where a scenario's FMUs are (default $PMP_BUILD_DIR, "
                                         "else build/fmus)")
+    p.add_argument("--structure", choices=("auto", "rbw"), default="auto",
+                   help="auto: choose creep, asymmetry, order 2-4 and delay 0-3 by held-out output "
+                        "error and report each candidate (docs/identification.md); rbw: the "
+                        "paper's model class only (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="CMTPDE seed (default: %(default)s)")
     p.add_argument("--popsize", type=int, default=20,
                    help="CMTPDE population size D, each of two (default: %(default)s)")
@@ -145,7 +149,7 @@ def _fit(args, recs):
     progress = None if args.quiet else (lambda text: print(f"identify: {text} ...",
                                                            file=sys.stderr, flush=True))
     model = RBWIdentification(rng=args.seed, popsize=args.popsize, maxiter=args.maxiter,
-                              progress=progress)
+                              progress=progress, structure=getattr(args, "structure", "auto"))
     return model.fit(kinds["sine"][0], kinds["sweep"][0])
 
 
@@ -175,7 +179,9 @@ def run_identify(args, out=None):
         for note in model.warnings_:
             print(f"identify: warning: {note}", file=sys.stderr)
         doc = {"parameters": model.to_dict(), "validation": rows, "output": args.output,
-               "plot": plot, "timings_s": model.timings_, "warnings": model.warnings_}
+               "plot": plot, "timings_s": model.timings_, "warnings": model.warnings_,
+               "candidates": getattr(model, "candidates_", []),
+               "adequacy": getattr(model, "adequacy_", None)}
         json.dump(_strict(doc), out, indent=2)
         out.write("\n")
         return 0

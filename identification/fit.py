@@ -36,6 +36,8 @@ from .cmtpde import cmtpde
 from .data import Recording, as_recording, dominant_frequency, first_period_samples
 from .fitness import PARAMETER_NAMES, BoucWenFitness, InverseBoucWenFitness
 from .guards import bound_warnings, check_stable, checked_records, unit_warnings
+from .extended import fit_extended, inverse_asymmetry
+from .plantsim import simulate as plant_output
 from .refine import refine_output_error, response_figures
 from .rls import ARXRLS
 
@@ -173,7 +175,7 @@ class RBWIdentification:
                  bw_bounds=BW_BOUNDS, ibw_bounds=IBW_BOUNDS, alternations=None, bw_records="sine",
                  na=2, nb=2, nk=1, lam=1.0, p0=1e8, reset_every=0, iv_iterations=2,
                  ibw_smooth_hz=50.0, pi_thresholds=PI_DEFAULT_THRESHOLDS, refine=True,
-                 max_cmtpde_seconds=MAX_CMTPDE_SECONDS, progress=None):
+                 max_cmtpde_seconds=MAX_CMTPDE_SECONDS, progress=None, structure="rbw"):
         self.popsize, self.maxiter, self.K = popsize, maxiter, K
         self.F1, self.F2, self.CR, self.Pcm, self.rng = F1, F2, CR, Pcm, rng
         self.bw_bounds, self.ibw_bounds = bw_bounds, ibw_bounds
@@ -182,12 +184,13 @@ class RBWIdentification:
         self.reset_every, self.iv_iterations = reset_every, iv_iterations
         self.ibw_smooth_hz, self.pi_thresholds = ibw_smooth_hz, pi_thresholds
         self.refine, self.max_cmtpde_seconds, self.progress = refine, max_cmtpde_seconds, progress
+        self.structure = structure
 
     def get_params(self):
         keys = ("popsize", "maxiter", "K", "F1", "F2", "CR", "Pcm", "rng", "bw_bounds",
                 "ibw_bounds", "alternations", "bw_records", "na", "nb", "nk", "lam", "p0",
                 "reset_every", "iv_iterations", "ibw_smooth_hz", "pi_thresholds", "refine",
-                "max_cmtpde_seconds", "progress")
+                "max_cmtpde_seconds", "progress", "structure")
         return {k: getattr(self, k) for k in keys}
 
     def _de(self):
@@ -203,6 +206,9 @@ class RBWIdentification:
         if self.bw_records not in ("sine", "sine+sweep"):
             raise ValueError(f"bw_records = {self.bw_records!r}: accepted are 'sine' and "
                              "'sine+sweep'")
+        if self.structure not in ("auto", "rbw"):
+            raise ValueError(f"structure = {self.structure!r}: accepted are 'auto' (structure "
+                             "selection) and 'rbw' (the paper's model class)")
         sine, sweep = checked_records(sine, sweep)
         # the population searches see at most max_cmtpde_seconds of the sine (their cost grows
         # with the samples times 8,040 evaluations); the refinement and the figures see it all
@@ -215,12 +221,16 @@ class RBWIdentification:
         self.warnings_ += unit_warnings(sine, "sine") + unit_warnings(sweep, "sweep")
         for note in self.warnings_:  # said before the fit's minutes, and in its summary
             self._say(f"warning: {note}")
+        self.extended_ = {}
         t0 = time.perf_counter()
-        self._alternate(head, sweep, seeds)
+        if self.structure == "auto":
+            fit_extended(self, sine, head, sweep, seeds, fit_bouc_wen, bw_output)
+        else:
+            self._alternate(head, sweep, seeds)
         self.timings_["bouc_wen_and_linear"] = time.perf_counter() - t0
         self.warnings_ += bound_warnings("Bouc-Wen fit (CMTPDE)", self.bw_result_.x,
                                          self.bw_bounds)
-        if self.refine:
+        if self.refine and self.structure == "rbw":
             ts = time.perf_counter()
             self._say(f"output-error refinement of all six parameters on {len(sine.u)} + "
                       f"{len(sweep.u)} samples (least squares)")
@@ -242,10 +252,17 @@ class RBWIdentification:
         """IBW by CMTPDE (u from the measured y) and PI by NNLS, both on the 1 Hz sine."""
         self._say(f"inverse Bouc-Wen fit (CMTPDE, {len(sine.u)} samples)")
         ts = time.perf_counter()
-        ires = fit_inverse_bouc_wen(sine.u, sine.y, bounds=self.ibw_bounds,
-                                    smooth_hz=self.ibw_smooth_hz, rng=seed, **self._de())
+        # the paper's class: the inverse from the measured y; an extended structure: the static
+        # inverse of the identified static block (its w, noiseless: creep and G are the loop's)
+        y_in, smooth_hz = ((sine.y, self.ibw_smooth_hz) if not self.extended_
+                           else (self.static_output(sine.u), None))
+        ires = fit_inverse_bouc_wen(sine.u, y_in, bounds=self.ibw_bounds, smooth_hz=smooth_hz,
+                                    rng=seed, **self._de())
         self.ibw_result_ = ires
         self.ibw_ = dict(ires.params)
+        if "d2" in self.extended_:  # the inverse carries the identified asymmetry
+            d, d2 = inverse_asymmetry(self.ibw_, y_in, sine.u)
+            self.ibw_.update(d=d, d2=d2)
         self.timings_["inverse_bouc_wen"] = time.perf_counter() - ts
         self.warnings_ += bound_warnings("inverse Bouc-Wen fit (CMTPDE)", ires.x, self.ibw_bounds)
         self._say("Prandtl-Ishlinskii fit (NNLS)")
@@ -298,18 +315,27 @@ class RBWIdentification:
         self.linear_ = linear
         self.fn_, self.zeta_ = est.fn_, est.zeta_
 
+    def plant_values(self):
+        """The identified plant under PmpPlant.fmu's names (BW, G, and the extended parts)."""
+        return {**self.bw_, "fn": self.fn_, "zeta": self.zeta_, **self.extended_}
+
+    def static_output(self, u, inverse=False):
+        """The static block's output over u from rest (with the identified asymmetry)."""
+        p = self.ibw_ if inverse else {**self.bw_, "d2": self.extended_.get("d2", 0.0)}
+        return bw_output(p, u, inverse)
+
     def _quality(self, sine, sweep, skip):
         q = {}
-        w = bw_output(self.bw_, sine.u)
+        w = self.static_output(sine.u)
         q["bouc_wen"] = fit_quality(w, sine.y, skip)  # the static BW model alone (Table 1 "BW")
         q["bouc_wen"]["fitness"] = float(self.bw_result_.fun)
-        _, y_sweep = rbw_output(self.bw_, self.linear_, sweep.u)
+        _, y_sweep = self.predict(sweep.u)
         q["linear"] = fit_quality(y_sweep, sweep.y, first_period_samples(sweep.u))  # whole RBW
         # the inverse, in um: how close BW(IBW(y)) comes to y on the identification sine
         r = sine.y
-        q["inverse_bouc_wen"] = fit_quality(bw_output(self.bw_, bw_output(self.ibw_, r, True)),
+        q["inverse_bouc_wen"] = fit_quality(self.static_output(self.static_output(r, True)),
                                             r, skip)
-        u_model = bw_output(self.ibw_, smooth(sine.y, self.ibw_smooth_hz), True)
+        u_model = self.static_output(smooth(sine.y, self.ibw_smooth_hz), True)
         q["inverse_bouc_wen"]["rms_v"] = rms_error((u_model - sine.u)[skip:])
         pi = play_operators(sine.u, self.pi_thresholds_) @ np.asarray(self.pi_weights_)
         q["prandtl_ishlinskii"] = fit_quality(pi, sine.y, skip)
@@ -323,7 +349,10 @@ class RBWIdentification:
     def predict(self, u):
         """(w, y): BW-only and RBW model outputs for the input u."""
         self._check_fitted()
-        return rbw_output(self.bw_, self.linear_, u)
+        if not getattr(self, "extended_", None):  # the paper's class: its own samples
+            return rbw_output(self.bw_, self.linear_, u)
+        u = np.asarray(u, float)
+        return self.static_output(u), plant_output(self.plant_values(), u, self.linear_.dt)
 
     def validate(self, recordings):
         """Table 1 rows for validation recordings: BW-only and RBW MAX % and RMS um vs measured y."""

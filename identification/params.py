@@ -25,6 +25,7 @@ from pathlib import Path
 from fmus.pmp_model.bouc_wen import check_bw_parameters
 from fmus.pmp_model.files import dumps_toml, write_text_atomic
 from fmus.pmp_model.linear import LinearBlock
+from fmus.pmp_model.plant import RBWPlant
 from fmus.pmp_model.prandtl_ishlinskii import PI_DEFAULT_THRESHOLDS, PrandtlIshlinskii
 
 BW_NAMES = ("d", "alpha", "beta", "gamma")
@@ -49,17 +50,20 @@ HEADER = (
     "= PI vs y on the 1 Hz sine. [plant], [controller]: the values under the FMUs' names")
 
 
-def fmu_tables(bw, fn, zeta, ibw, pi_thresholds, pi_weights):
+def fmu_tables(bw, fn, zeta, ibw, pi_thresholds, pi_weights, extended=None):
     """{"plant": {...}, "controller": {...}}: identified values under the FMUs' parameter names.
 
-    PmpPlant.fmu: the static BW (d, alpha, beta, gamma), fn, zeta. PmpController.fmu: the inverse
-    BW, fn, zeta and the PI operators "pi_r[i]", "pi_w[i]" (i from 1).
+    PmpPlant.fmu: the static BW (d, alpha, beta, gamma), fn, zeta, and the extended parts the
+    structure selection chose (`extended`: d2, fp1, fp2, delay, creep_*; docs/model.md).
+    PmpController.fmu: the inverse BW (with its d2 where identified), fn, zeta and the PI
+    operators "pi_r[i]", "pi_w[i]" (i from 1).
     """
     lin = {"fn": float(fn), "zeta": float(zeta)}
-    ctrl = {**{k: float(ibw[k]) for k in BW_NAMES}, **lin}
+    ctrl = {**{k: float(ibw[k]) for k in BW_NAMES + (("d2",) if "d2" in ibw else ())}, **lin}
     ctrl.update({f"pi_r[{i}]": float(r) for i, r in enumerate(pi_thresholds, 1)})
     ctrl.update({f"pi_w[{i}]": float(w) for i, w in enumerate(pi_weights, 1)})
-    return {"plant": {**{k: float(bw[k]) for k in BW_NAMES}, **lin}, "controller": ctrl}
+    ext = {k: (int(v) if k == "delay" else float(v)) for k, v in (extended or {}).items()}
+    return {"plant": {**{k: float(bw[k]) for k in BW_NAMES}, **lin, **ext}, "controller": ctrl}
 
 
 def fmu_parameters(model):
@@ -75,7 +79,7 @@ def fmu_parameters(model):
             f"pi_w[1..{CONTROLLER_PI_OPERATORS}]); this fit has {len(model.pi_thresholds_)} "
             f"thresholds and {n} weights (pi_thresholds)")
     return fmu_tables(model.bw_, model.fn_, model.zeta_, model.ibw_, model.pi_thresholds_,
-                      model.pi_weights_)
+                      model.pi_weights_, getattr(model, "extended_", None))
 
 
 # ---- writing ---------------------------------------------------------------------------------
@@ -104,6 +108,11 @@ def to_dict(model, created=None):
          "inverse_bouc_wen": dict(model.ibw_),
          "prandtl_ishlinskii": {"thresholds": list(model.pi_thresholds_),
                                 "weights": list(model.pi_weights_)}}
+    st = getattr(model, "structure_", None)
+    if st is not None:  # what structure selection chose (docs/identification.md)
+        d["structure"] = {"chosen": st.label, "creep_modes": st.creep,
+                          "asymmetry": st.asymmetry, "order": 2 + st.poles, "delay": st.delay,
+                          **getattr(model, "extended_", {})}
     fit = fit_table(model)
     if fit:
         d[FIT_TABLE] = fit
@@ -159,6 +168,9 @@ def from_dict(d, into, source="<dict>"):
         into.ibw_ = {k: float(ibw[k]) for k in BW_NAMES}
         check_bw_parameters(**into.bw_, prefix="bouc_wen.")
         check_bw_parameters(**into.ibw_, prefix="inverse_bouc_wen.")
+        if "d2" in ibw:
+            into.ibw_["d2"] = float(ibw["d2"])
+        into.extended_ = read_extended(d.get("structure", {}))
         into.linear_ = LinearBlock(lin["b"], lin["a"], lin["dt"])
         fn, zeta = into.linear_.natural_frequency_and_damping()
         into.fn_ = float(lin.get("fn", fn))
@@ -176,12 +188,27 @@ def from_dict(d, into, source="<dict>"):
     return into
 
 
+EXTENDED = ("d2", "fp1", "fp2", "delay", "creep_gain", "creep_tau", "creep_gain2", "creep_tau2",
+            "creep_gain3", "creep_tau3")
+
+
+def read_extended(table):
+    """The extended plant's values of a [structure] table (none in files of the paper's class),
+    checked by the core (RBWPlant.from_parameters names a bad one)."""
+    if not isinstance(table, dict):
+        raise ValueError("[structure] is not a table")
+    ext = {k: (int(table[k]) if k == "delay" else float(table[k])) for k in EXTENDED
+           if k in table}
+    RBWPlant.from_parameters(**{f"{k}": v for k, v in ext.items()})
+    return ext
+
+
 def check_fmu_tables(model, d, source):
     """[plant] and [controller] (optional: older files lack them) must repeat the fitted
     values exactly: the FMUs get those tables, the estimator reads the others. Further names
     (other FMU parameters a user adds, e.g. noise_std) are left to the scenario loader."""
     want = fmu_tables(model.bw_, model.fn_, model.zeta_, model.ibw_, model.pi_thresholds_,
-                      model.pi_weights_)
+                      model.pi_weights_, getattr(model, "extended_", None))
     for name in FMU_TABLES:
         if name not in d:
             continue

@@ -28,14 +28,42 @@ def summary(model):
     row("inverse_bouc_wen", " ".join(f"{k}={v:.5g}" for k, v in model.ibw_.items()))
     row("prandtl_ishlinskii", f"{len(model.pi_weights_)} play operators, "
                               f"r <= {max(model.pi_thresholds_):.3g} V")
+    ext = getattr(model, "extended_", {})
+    if ext:
+        lines.append("extended parts        " + " ".join(
+            f"{k}={v:.5g}" if k != "delay" else f"delay={v}" for k, v in ext.items()))
     fit = getattr(model, "fit_", {})
-    if "cost_after_um" in fit:
+    if "cost_after_um" in fit and "iterations" in fit:
         lines.append(f"output-error refinement: RMS {fit['cost_before_um']:.5g} -> "
                      f"{fit['cost_after_um']:.5g} um over both records, "
                      f"{fit['iterations']} iterations")
+    lines += structure_lines(model)
     for note in getattr(model, "warnings_", ()):
         lines.append(f"warning: {note}")
     return "\n".join(lines)
+
+
+def structure_lines(model):
+    """The candidates table of structure selection and the adequacy report."""
+    rows = getattr(model, "candidates_", None)
+    if not rows:
+        return []
+    chosen = getattr(model, "fit_", {}).get("structure")
+    out = ["", "structure selection (held-out = the last 20 % of each record, never fitted):",
+           f"  {'candidate':<52} {'params':>6} {'fit RMS':>9} {'held-out':>9}"]
+    for r in rows:
+        mark = "*" if r["structure"] == chosen else " "
+        pinned = f"  (bound: {', '.join(r['at_bound'])})" if r["at_bound"] else ""
+        out.append(f"{mark} {r['structure']:<52} {r['n_parameters']:>6} "
+                   f"{r['estimation_rms_um'] * 1e3:7.2f}nm {r['held_out_rms_um'] * 1e3:7.2f}nm{pinned}")
+    a = getattr(model, "adequacy_", None)
+    if a:
+        ac = " ".join(f"{k}:{v:+.2f}" for k, v in a["autocorrelation"].items())
+        out += ["", f"adequacy: residual {a['residual_rms_um'] * 1e3:.2f} nm RMS against "
+                    f"{a['noise_um'] * 1e3:.2f} nm of sensor noise estimated from the data "
+                    f"({a['ratio']:.2f}x); residual autocorrelation at lags {ac}"]
+        out += [f"  hint: {h}" for h in a["hints"]]
+    return out
 
 
 def format_validation(rows):

@@ -291,13 +291,15 @@ class LinearBlock:
     def damp(self):
         """Natural frequencies wn [rad/s], damping ratios and poles, each pole mapped back by
         s = ln(z)/dt (python-control's damp()); ordered by wn, the slowest first."""
-        s = np.log(self.poles.astype(complex)) / self.dt
+        poles = self.poles
+        poles = poles[np.abs(poles) > 0.0]  # z = 0: whole samples of delay, no dynamics
+        s = np.log(poles.astype(complex)) / self.dt
         order = np.argsort(np.abs(s))
         s = s[order]
         wn = np.abs(s)
         with np.errstate(invalid="ignore", divide="ignore"):
             zeta = np.where(wn > 0, -s.real / wn, 1.0)
-        return wn, zeta, self.poles[order]
+        return wn, zeta, poles[order]
 
     @property
     def fn(self):

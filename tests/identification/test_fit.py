@@ -181,7 +181,7 @@ def test_cli_in_process_json_and_table(csv_files, capsys):
     d, f = csv_files
     out = d / "new" / "p.toml"  # a folder check_output_file accepts and the writers make
     argv = ["identify", str(f["sweep"]), str(f["sine"]), "-o", str(out), "--validate",
-            str(f["val50"]), "--json", "--popsize", "8", "--maxiter", "30"]
+            str(f["val50"]), "--json", "--popsize", "8", "--maxiter", "30", "--structure", "rbw"]
     assert cli.main(argv) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["output"] == str(out) and out.exists()
@@ -215,7 +215,7 @@ def test_cli_standalone_module(csv_files):
     d, f = csv_files
     out = d / "standalone.toml"
     proc = subprocess.run([sys.executable, "-m", "identification.cli", "identify", str(f["sine"]),
-                           str(f["sweep"]), "-o", str(out), "--popsize", "8", "--maxiter", "30"],
+                           str(f["sweep"]), "-o", str(out), "--popsize", "8", "--maxiter", "30", "--structure", "rbw"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "bouc_wen" in proc.stdout and "RMS [um]" in proc.stdout and out.exists()

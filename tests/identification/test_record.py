@@ -48,7 +48,7 @@ def test_identify_from_daq_fmu_scenarios(fmu_dir, tmp_path, capsys):
         sc.write_text(DAQ.format(duration=T, fmu=fmu_dir / "PmpDaq.fmu", data=data))
         scenarios.append(str(sc))
     out = tmp_path / "params.toml"
-    assert main(["identify", *scenarios, "-o", str(out), "--build-dir", str(fmu_dir)]) == 0
+    assert main(["identify", *scenarios, "-o", str(out), "--build-dir", str(fmu_dir), "--structure", "rbw"]) == 0
     fit = load_parameters(out)
     for k, v in BW_DEFAULTS.items():
         assert abs(fit.bw_[k] / v - 1) < 0.03, (k, fit.bw_[k])
@@ -63,7 +63,7 @@ def test_identify_from_the_virtual_platform_driven_by_scenarios(fmu_dir, tmp_pat
         sc.write_text(PLANT.format(duration=T, fmu=fmu_dir / "PmpPlant.fmu", ref=ref))
         scenarios.append(str(sc))
     out = tmp_path / "params.toml"
-    assert main(["identify", *scenarios, "-o", str(out), "--signals", "u=plant.u,y=plant.y"]) == 0
+    assert main(["identify", *scenarios, "-o", str(out), "--signals", "u=plant.u,y=plant.y", "--structure", "rbw"]) == 0
     assert abs(load_parameters(out).bw_["d"] / BW_DEFAULTS["d"] - 1) < 0.03
 
 
@@ -145,7 +145,7 @@ def test_a_recorded_file_and_the_same_data_through_the_master_give_the_same_fit(
         y, _ = RBWPlant.from_parameters(d=1.05, fn=1100.0, noise_std=0.01, noise_seed=3).simulate(u)
         write_csv(tmp_path / f"{name}.csv", np.arange(n) * 1e-4, u, y)
         files.append(str(tmp_path / f"{name}.csv"))
-    fast = ["--popsize", "8", "--maxiter", "30", "-q", "--build-dir", str(fmu_dir)]
+    fast = ["--popsize", "8", "--maxiter", "30", "--structure", "rbw", "-q", "--build-dir", str(fmu_dir)]
     assert main(["identify", *files, "-o", "from_files.toml", *fast]) == 0
     scenarios = [str(shipped / "excite_sine_1hz.toml"), str(shipped / "excite_sweep.toml")]
     assert main(["identify", *scenarios, "-o", "through_master.toml", *fast]) == 0

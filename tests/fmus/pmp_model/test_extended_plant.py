@@ -80,3 +80,18 @@ def test_three_creep_modes_approach_their_gains_with_their_time_constants():
 def test_bad_extended_parameter_is_one_message_naming_it(params, key):
     with pytest.raises(ValueError, match=key):
         RBWPlant.from_parameters(**params)
+
+
+def test_zoh_poles_equals_cont2discrete():
+    from fmus.pmp_model.linear import plant_poles, zoh, zoh_poles
+    for fn, zeta, poles in ((1500.0, 0.7, ()), (700.0, 1.5, (5000.0,)), (1200.0, 0.3, (2000.0, 6000.0))):
+        wn = 2 * np.pi * fn
+        num, den = np.array([wn * wn]), np.array([1.0, 2 * zeta * wn, wn * wn])
+        for f in poles:
+            num, den = num * 2 * np.pi * f, np.polymul(den, [1.0, 2 * np.pi * f])
+        b2, a2 = zoh(num, den)
+        b, a = zoh_poles(plant_poles(fn, zeta, poles))
+        np.testing.assert_allclose(b, b2 / a2[0], atol=1e-13)
+        np.testing.assert_allclose(a, a2 / a2[0], atol=1e-13)
+    with pytest.raises(ValueError, match="repeated pole"):
+        zoh_poles(plant_poles(1000.0, 1.0))
