@@ -289,8 +289,10 @@ def test_failed_cmtpde_fit_says_which_fit(csv_files, capsys):
     # the command: too small a search ends with which fit failed, and writes nothing
     d, f = csv_files
     out = d / "tiny.toml"
+    # (the paper's class: the RLS of a BW fit that far off is unstable; structure selection's
+    # output-error fits start from it and repair it, tests/identification/test_structure.py)
     assert cli.main(["identify", str(f["sine"]), str(f["sweep"]), "-o", str(out),
-                     "--popsize", "4", "--maxiter", "2"]) == 2
+                     "--popsize", "4", "--maxiter", "2", "--structure", "rbw"]) == 2
     err = capsys.readouterr().err
     assert re.search(r"(Bouc-Wen|linear block) fit.*raise --popsize/--maxiter", err), err
     assert "parameter beta" not in err
