@@ -84,7 +84,7 @@ def test_column_per_file_and_progress(files, capsys):
     out = files / "p.toml"
     argv = ["identify", str(files / "sine.csv"), str(files / "sweep.csv"), "-o", str(out),
             "--column", "sine.csv:t=time", "--column", "sine.csv:u=volt",
-            "--column", "sine.csv:y=disp", "--popsize", "8", "--maxiter", "30"]
+            "--column", "sine.csv:y=disp", "--popsize", "8", "--maxiter", "30", "--structure", "rbw"]
     assert cli.main(argv) == 0
     err = capsys.readouterr().err
     assert "identify: Bouc-Wen fit, round 1/1 (CMTPDE, 30000 samples)" in err
