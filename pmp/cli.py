@@ -223,8 +223,9 @@ IO_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO}
 def main(argv=None):
     parser = make_parser()
     args = parser.parse_args(argv)
+    previous = None
     with contextlib.suppress(ValueError):  # ValueError: not the main thread (main() in a test)
-        signal.signal(signal.SIGTERM, _sigterm)
+        previous = signal.signal(signal.SIGTERM, _sigterm)
     try:
         return args.func(args) or 0
     except KeyboardInterrupt as exc:
@@ -249,6 +250,9 @@ def main(argv=None):
     except WriteError as exc:  # the work was done, a file of it could not be written
         print(f"pmp {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    finally:  # main() called in a process that goes on (a test, a script): its handler back
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":
