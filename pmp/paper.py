@@ -171,7 +171,10 @@ class Comparison:
                     f"{by[c]['max_error_percent']:.2f}/{by[c]['rms_error_um']:.4f}".ljust(15)
                     for c in CONTROLLERS if c in by))
             out.append("")
-        out += [f"skipped {name}: {why}" for name, why in self.skipped]
+        whys = {}
+        for name, why in self.skipped:  # one line per cause: the runs it skipped
+            whys.setdefault(why, []).append(name)
+        out += [f"skipped {', '.join(names)}: {why}" for why, names in whys.items()]
         if self.monte_carlo is not None:
             out.append(self.monte_carlo.table_text())
         return "\n".join(out)

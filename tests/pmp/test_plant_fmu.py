@@ -44,6 +44,14 @@ def test_a_perturbation_the_plant_lacks_is_named(fmu_dir):
     bridge = PlantFMU.bridge("127.0.0.1:9", fmu_dir)
     drift = Scenario.load(SCENARIOS / "robustness" / "drift_icc.toml", build_dir=fmu_dir)
     assert bridge.lacks(drift) == ["gain_drift", "gain_drift_time"]
+    # the comparison skips such a run without starting it, and says so once per cause
+    from pmp.paper import Comparison
+    cmp = Comparison(fmu_dir, platform=bridge)
+    for c in ("icc", "rdi_pid"):
+        assert cmp._run(f"robustness/drift_{c}.toml")[1] is None
+    assert cmp.table_text(paper={}).splitlines()[-1] == (
+        "skipped robustness_drift_icc, robustness_drift_rdi_pid: the rig at 127.0.0.1:9 has no "
+        "parameter gain_drift, gain_drift_time")
     plant = PlantFMU.open(fmu_dir / "PmpPlant.fmu")
     assert plant.lacks(drift) == []
     assert plant.swap(drift).fmu("plant").parameters == {"gain_drift": 0.1, "gain_drift_time": 0.5}
