@@ -201,7 +201,7 @@ def report(res, written=True, wall=None):
     loading, running, recording and writing) and, beside it, that of the stepping loop alone."""
     sim = res.n * res.scenario.step_size
     loop = res.metadata.get("real_time_factor")
-    whole = f", {sim / wall:.1f}x real time" if wall else ""
+    whole = f", {sim / wall:.4g}x real time" if wall else ""
     beside = (f" (loop {loop:.1f}x)" if wall else f", {loop:.1f}x real time (loop)") if loop else ""
     print(f"{res.scenario.name}: {res.n} samples, {sim:g} s{whole}{beside}")
     timing = res.metadata.get("real_time")
