@@ -120,6 +120,10 @@ def _check_tool(rep, name):
     path = shutil.which(name) or (name if os.path.isfile(name) else None)
     if not rep.check(path is not None, f"host tool {name}: {path or 'not found on PATH'}"):
         return
+    why = _not_a_program(path)
+    if not rep.check(why is None, f"host tool {name}: {why}" if why else
+                     f"host tool {name}: an executable program"):
+        return
     ldd = shutil.which("ldd")
     if ldd:
         out = subprocess.run([ldd, path], capture_output=True, text=True, timeout=30).stdout
@@ -128,6 +132,21 @@ def _check_tool(rep, name):
         rep.check(own <= {preload}, f"host tool links {', '.join(sorted(own))} itself: the FMUs "
                   f"get that one, not {preload}" if own - {preload} else
                   "host tool links no other libpython (the preloaded one serves the FMUs)")
+
+
+def _not_a_program(path):
+    """Why `path` is no program an FMI tool could be (None if it is one): it must be executable
+    and start as one (an ELF binary, or a script's #!)."""
+    if not os.access(path, os.X_OK):
+        return f"{path} is not executable (mode {os.stat(path).st_mode & 0o777:04o}): not a program"
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except OSError as e:
+        return f"{path}: cannot read it ({e.strerror})"
+    if head != b"\x7fELF" and not head.startswith(b"#!"):
+        return f"{path} is neither a binary (ELF) nor a script (#!): not a program"
+    return None
 
 
 def env_lines(env: dict):

@@ -50,3 +50,18 @@ def test_a_missing_host_tool_fails_the_check(capsys):
     out = capsys.readouterr().out
     assert "FAIL host tool no-such-fmi-tool: not found" in out
     assert not diagnose("no-such-fmi-tool").ok
+
+
+def test_a_host_tool_that_is_no_program_fails_the_check(capsys, tmp_path):
+    """`doctor --host-tool /etc/passwd` said ok (issue 20.8): a tool must be an executable
+    program, a binary or a script."""
+    assert main(["doctor", "--host-tool", "/etc/passwd"]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL host tool /etc/passwd: /etc/passwd is not executable (mode 0644): not a program" \
+        in out
+    fake = tmp_path / "tool"
+    fake.write_text("just text\n")
+    fake.chmod(0o755)
+    assert not diagnose(str(fake)).ok
+    assert main(["doctor", "--host-tool", "/bin/sh"]) in (0, 1)
+    assert "host tool /bin/sh: an executable program" in capsys.readouterr().out
