@@ -59,14 +59,14 @@ def _shown(n):
     return f"{n} bytes"
 
 
-def check(nbytes, what, where):
+def check(nbytes, what, where, advice="shorten the run (--duration) or record fewer signals"):
     """Raise MemoryLimitError unless `nbytes` (the work's buffers) fit the limit."""
     cap, source = limit()
     if nbytes > cap:
         raise MemoryLimitError(
             f"{where}: {what} needs {_shown(nbytes)}, more than the memory limit of "
-            f"{_shown(cap)} ({source}); shorten the run (--duration) or record fewer signals, "
-            "or raise the limit (--memory-limit, $PMP_MEMORY_LIMIT)")
+            f"{_shown(cap)} ({source}); {advice}, or raise the limit (--memory-limit, "
+            "$PMP_MEMORY_LIMIT)")
 
 
 def check_run(n_steps, columns, where, copies=2):

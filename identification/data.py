@@ -41,9 +41,28 @@ def load_recording(path, columns=None, dt=DT, dt_rtol=1e-3, min_samples=MIN_SAMP
         if "signals" in mat and "u" not in mat:
             return _run_mat(path, mat, columns, dt, dt_rtol, min_samples, check_input)
     elif os.path.isfile(path) and ext in (".csv", ".txt", ".tsv"):
+        check_memory(path)
         columns = _run_columns(_csv_header(path), columns, path)
     return _load(path, columns=columns, dt=dt, dt_rtol=dt_rtol, min_samples=min_samples,
                  check_input=check_input)
+
+
+# bytes of memory per row a CSV recording costs identification: read row by row into Python
+# floats (~165 B a row measured for t,u,y), then the fit's arrays; the issue's trial measured
+# 5.5 GB for 10 M rows (17x the file), ~550 B a row
+ROW_BYTES = 550
+
+
+def check_memory(path):
+    """Refuse a CSV recording whose rows would not fit the memory limit (cosim/memory.py), its
+    rows estimated from the file's size and its first 64 KiB: one line before it is read."""
+    from cosim import memory  # why here: the memory limit only matters for files this large
+    size = os.path.getsize(path)
+    with open(path, "rb") as fh:
+        head = fh.read(1 << 16)
+    rows = int(size / max(len(head) / max(head.count(b"\n"), 1), 1.0))
+    memory.check(rows * ROW_BYTES, f"a recording of about {rows} rows ({size / 2**20:.3g} MiB)",
+                 path, advice="identify from a shorter part of it")
 
 
 def _csv_header(path):

@@ -157,3 +157,21 @@ def test_arrays_are_checked_as_a_file_is():
         as_recording((u[:999], u[:999]), "sweep")
     with pytest.raises(ValueError, match=r"^sine: t, u and y must be 1-D of equal length"):
         as_recording((t[:-1], u, u), "sine")
+
+
+def test_a_recording_beyond_the_memory_limit_is_refused_before_it_is_read(tmp_path, monkeypatch):
+    """A 10 M-row recording took 5.5 GB with no warning (issue 20.6): its rows are estimated
+    from the file and checked against the memory limit before it is read."""
+    from cosim import memory
+    from identification.data import load_recording
+    n = 20000
+    t = np.arange(n) * 1e-4
+    p = tmp_path / "long.csv"
+    write_csv(p, t, 18 + 18 * np.sin(2 * np.pi * t), np.cos(t))
+    monkeypatch.setenv(memory.ENV, "1M")
+    with pytest.raises(memory.MemoryLimitError, match=rf"^{p}: a recording of about \d{{5}} "
+                                                      r"rows \(.* MiB\) needs .*, more than the "
+                                                      r"memory limit of 977 KiB .*; identify from a shorter part"):
+        load_recording(p)
+    monkeypatch.setenv(memory.ENV, "1G")
+    assert len(load_recording(p).t) == n
