@@ -71,9 +71,6 @@ class Pacer:
         if k < len(self.busy_ns):
             self.busy_ns[k] = time.monotonic_ns() - start
 
-    def late(self, k):
-        return self.lateness_ns[k] > self.period_ns
-
 
 def timing_report(lateness_ns, period_ns, busy_ns=None):
     """The manifest's "real_time" table: samples, period_us, late_samples (started more than one
@@ -119,10 +116,19 @@ _locked = []   # the note of the one mlockall of this process
 
 
 def lock_memory():
-    """mlockall once a process (it takes a while: every page is faulted in); its note."""
+    """mlockall, once until realtime_process's block ends (it takes a while: every page is
+    faulted in, so a caller may do it ahead); its note."""
     if not _locked:
         _locked.append(_lock_memory(_libc())[1])
     return _locked[0]
+
+
+def unlock_memory():
+    """munlockall: the process's memory is its own again (a long-lived process, a test run,
+    does not keep every later allocation locked)."""
+    if _locked:
+        _libc().munlockall()
+        _locked.clear()
 
 
 def _lock_memory(libc):
@@ -159,9 +165,9 @@ def _affinity(cpu):
 def realtime_process(cpu=None, rt_priority=0, lock=True):
     """The loop's process for the time of the block: garbage collector off (after one collection),
     memory locked (mlockall, once a process: `lock_memory()` beforehand keeps its time out of the
-    block), timer slack 1 ns, pinned to `cpu`, SCHED_FIFO at rt_priority (0:
+    block; unlocked again when the block ends), timer slack 1 ns, pinned to `cpu`, SCHED_FIFO at rt_priority (0:
     not asked). Yields the list of what was done and what was not permitted (one line each, for
-    the log); the scheduler, affinity and gc are given back afterwards (memory stays locked)."""
+    the log); the scheduler, affinity, memory and gc are given back afterwards."""
     notes = []
     libc = _libc()
     gc.collect()
@@ -186,5 +192,7 @@ def realtime_process(cpu=None, rt_priority=0, lock=True):
         if old_cpus is not None:
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(0, old_cpus)
+        if lock:
+            unlock_memory()
         if was_enabled:
             gc.enable()
