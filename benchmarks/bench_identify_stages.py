@@ -1,12 +1,14 @@
 """Identification on the hidden stage family: what a real stage has and the model may lack.
 
     .venv/bin/python benchmarks/bench_identify_stages.py [--stages 0,1,...] [--popsize 20]
-        [--maxiter 200] [--rng 0]
+        [--maxiter 200] [--rng 0] [--structure both|auto|rbw]
 
 Each of the 10 stages of tests/identification/stages.py (an independent sub-stepped simulation:
 amplifier and sensor poles, creep, asymmetry, delay, white and coloured noise, a 16-bit ADC) is
 measured on the two standard excitations (the 3 s 1 Hz sine, the 5 s 1..100 Hz sweep) and
-identified by `identification.identify` with the given settings (default: `pmp identify`'s).
+identified by `identification.identify` with the given settings (default: `pmp identify`'s),
+before (`structure="rbw"`: the paper's class, RLS then output error) and after
+(`structure="auto"`: structure selection, the default of `pmp identify`), side by side.
 The identified model (RBWIdentification.predict, whatever structure it chose) then predicts
 unseen 1, 10, 50, 100 Hz sines and triangles; the table gives each one's RMS error over the
 stage's noise RMS (tests/identification/stage_runs.py; <= 2 is the acceptance for the stages
@@ -55,13 +57,18 @@ def run_stage(index, hyper):
     warnings = getattr(model, "warnings_", [])
     fn, zeta = getattr(model, "fn_", float("nan")), getattr(model, "zeta_", float("nan"))
     note = f"fn {fn:.0f} Hz zeta {zeta:.3f}"
+    if getattr(model, "structure_", None) is not None:
+        a = model.adequacy_
+        note = (f"{model.structure_.label}; residual {a['ratio']:.2f}x the noise "
+                f"({1e3 * a['noise_um']:.1f} nm from the data); " + note)
     if warnings:
         note += f"; {len(warnings)} warning(s): " + one_line(warnings[0])[:80]
     return stage, seconds, ratios, note
 
 
-def report(rows):
-    print("\n== RMS(prediction - measured) / noise RMS on unseen runs (first period skipped)")
+def report(rows, title=""):
+    print(f"\n== {title}RMS(prediction - measured) / noise RMS on unseen runs (first period "
+          "skipped)")
     head = "".join(f"{w[:3] + str(f):>8}" for w, f in KEYS)
     print(f"{'stage':>5} {'class':<7} {'effects':<34}{'fit s':>7}{head}{'worst':>8}  note")
     for stage, seconds, ratios, note in rows:
@@ -82,16 +89,22 @@ def main(argv=None):
     ap.add_argument("--popsize", type=int, default=20)
     ap.add_argument("--maxiter", type=int, default=200)
     ap.add_argument("--rng", type=int, default=0)
+    ap.add_argument("--structure", choices=("both", "auto", "rbw"), default="both",
+                    help="rbw: before (the paper's class); auto: after (structure selection)")
     args = ap.parse_args(argv)
-    hyper = dict(popsize=args.popsize, maxiter=args.maxiter, rng=args.rng)
-    rows = []
+    kinds = ("rbw", "auto") if args.structure == "both" else (args.structure,)
+    tables = {k: [] for k in kinds}
     for index in (int(s) for s in args.stages.split(",")):
-        row = run_stage(index, hyper)
-        rows.append(row)
-        stage, seconds, ratios, note = row
-        worst = f"worst {max(ratios.values()):.2f} x noise" if ratios else note
-        print(f"stage {index} ({effects(stage)}): {seconds:.1f} s, {worst}", flush=True)
-    report(rows)
+        for kind in kinds:
+            hyper = dict(popsize=args.popsize, maxiter=args.maxiter, rng=args.rng, structure=kind)
+            row = run_stage(index, hyper)
+            tables[kind].append(row)
+            stage, seconds, ratios, note = row
+            worst = f"worst {max(ratios.values()):.2f} x noise" if ratios else note
+            print(f"stage {index} ({effects(stage)}) [{kind}]: {seconds:.1f} s, {worst}",
+                  flush=True)
+    for kind, rows in tables.items():
+        report(rows, {"rbw": "before (structure rbw): ", "auto": "after (structure auto): "}[kind])
     return 0
 
 
