@@ -178,7 +178,10 @@ def _run(a):
         raise ValueError("--set: sets a parameter of a --plant FMU; give --plant")
     if a.rig and given:
         raise ValueError(f"--rig: sets the virtual rig, which {given[0]} replaces")
-    options = {"popsize": a.popsize, "maxiter": a.maxiter, "rng": a.seed}
+    # the virtual rig is inside the paper's class; any other stage never is (structure
+    # selection, docs/identification.md)
+    structure = a.structure or ("auto" if given else "rbw")
+    options = {"popsize": a.popsize, "maxiter": a.maxiter, "rng": a.seed, "structure": structure}
     if not given:
         rig = dict(map(_assignment, a.rig))
         return marked(a.out, lambda: pipeline(a.out, a.build_dir, rig, a.json,
@@ -226,6 +229,10 @@ def add_pipeline_parser(sub):
     p.add_argument("--maxiter", type=int, default=200,
                    help="CMTPDE generations of the identification (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="CMTPDE seed (default: %(default)s)")
+    p.add_argument("--structure", choices=("auto", "rbw"),
+                   help="identification: auto (structure selection: creep, asymmetry, order, "
+                        "delay) or rbw (the paper's class); default: rbw on the virtual rig, auto "
+                        "with --plant, --bridge or --recordings")
     p.add_argument("--json", action="store_true",
                    help="print the comparison as JSON on stdout, the schema of pmp compare --json "
                         "(progress goes to stderr)")
