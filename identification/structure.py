@@ -162,14 +162,15 @@ class LinearProblem:
         return float(np.sqrt(np.sum(self.residuals(x) ** 2)))
 
 
-def fit_linear(w, y, poles, delay, dt=DT):
-    """(x = [fn, zeta, fp...], held-out RMS, estimation RMS) of one linear structure."""
+def fit_linear(w, y, poles, delay, dt=DT, starts=None):
+    """(x = [fn, zeta, fp...], held-out RMS, estimation RMS) of one linear structure, from each
+    start (default: fn over FN_STARTS) of its first two or all parameters."""
     fit = LinearProblem(w, y, poles, delay, "fit", dt=dt)
     bounds = [BOUNDS[n] for n in fit.names]
     best = None
-    for fn0 in FN_STARTS:
-        x0 = [fn0, 0.7] + [4000.0, 9000.0][:poles]
-        x, rms, _ = least_squares_fit(fit, x0, bounds, max_nfev=60)
+    for x0 in starts or [[fn0, 0.7] for fn0 in FN_STARTS]:
+        x0 = list(x0[:2 + poles]) + [4000.0, 9000.0][len(x0) - 2:poles]
+        x, rms, _ = least_squares_fit(fit, x0, bounds, max_nfev=30)
         if best is None or rms < best[1]:
             best = (x, rms)
     judge = LinearProblem(w, y, poles, delay, "judge", dt=dt)
@@ -177,14 +178,26 @@ def fit_linear(w, y, poles, delay, dt=DT):
 
 
 def select_linear(w_sweep, y_sweep, dt=DT):
-    """Stage 1: every (poles, delay); returns (rows, (poles, delay), x of the chosen)."""
-    rows = []
+    """Stage 1: every (poles, delay), each started from its simpler neighbours' fits (the
+    simplest from FN_STARTS); returns (rows, (poles, delay), x of the chosen)."""
+    rows, fitted = [], {}
     for poles, delay in itertools.product(range(3), range(MAX_DELAY + 1)):
-        x, held, est = fit_linear(w_sweep, y_sweep, poles, delay, dt)
+        starts = [fitted[k] for k in ((poles - 1, delay), (poles, delay - 1)) if k in fitted]
+        x, held, est = fit_linear(w_sweep, y_sweep, poles, delay, dt, starts or None)
+        fitted[(poles, delay)] = list(x)
         rows.append({"poles": poles, "delay": delay, "x": x, "held_out_rms_um": held,
-                     "estimation_rms_um": est, "n_parameters": 2 + poles + (delay > 0)})
-    chosen = parsimonious(rows)
+                     "estimation_rms_um": est, "n_parameters": 2 + poles + (delay > 0),
+                     "pinned": linear_pinned(x)})
+    chosen = parsimonious([r for r in rows if not r["pinned"]] or rows)
     return rows, (chosen["poles"], chosen["delay"]), chosen["x"]
+
+
+def linear_pinned(x):
+    """A linear fit whose zeta or a corner ended on its bound: the data did not set it (a corner
+    at 50 kHz is a pole the data do not want; the structure with one fewer says the same)."""
+    names = ["fn", "zeta", "fp1", "fp2"][:len(x)]
+    return any(not (BOUNDS[n][0] * 1.001 < v < BOUNDS[n][1] * 0.999)
+               for n, v in zip(names, x) if n != "fn")
 
 
 def parsimonious(rows):
@@ -247,17 +260,21 @@ def select(records, bw, w_sweep, y_sweep, bw_bounds, dt=DT, progress=None, max_n
     best = parsimonious([r for r in rows if not pinned(r)] or rows)
     say("structure selection, stage 3: the linear block again, with that hysteresis and creep")
     w, target = static_and_creep(records, best["structure"], best["x"], dt)
-    lin_rows, (poles, delay), lin_x = select_linear(w, target, dt)
+    lin_rows, _, _ = select_linear(w, target, dt)
     st0 = best["structure"]
-    if (poles, delay) != (st0.poles, st0.delay):
-        st = Structure(st0.creep, st0.asymmetry, poles, delay)
+    done = {(r["structure"].poles, r["structure"].delay) for r in rows}
+    ranked = sorted((r for r in lin_rows if not r["pinned"]), key=lambda r: r["held_out_rms_um"])
+    for lr in ranked[:2]:  # the two best linear structures, as full candidates
+        if (lr["poles"], lr["delay"]) in done:
+            continue
+        st = Structure(st0.creep, st0.asymmetry, lr["poles"], lr["delay"])
         say(f"structure selection, stage 3: {st.label}")
         prev = {k: v for k, v in st0.values(best["x"]).items() if k in Structure(
             st0.creep, st0.asymmetry).names()}
-        prev.update(zip(["fn", "zeta", "fp1", "fp2"], lin_x))
-        rows.append(fit_candidate(records, st, start_vector(st, bw, lin_x, prev), bw_bounds, dt,
-                                  max_nfev))
-        best = parsimonious([r for r in rows if not pinned(r)] or rows)
+        prev.update(zip(["fn", "zeta", "fp1", "fp2"], lr["x"]))
+        rows.append(fit_candidate(records, st, start_vector(st, bw, lr["x"], prev), bw_bounds,
+                                  dt, max_nfev))
+    best = parsimonious([r for r in rows if not pinned(r)] or rows)
     st = best["structure"]
     say(f"structure chosen: {st.label}; refitting on every sample")
     problem = OutputErrorProblem(records, st, "all", dt=dt, taus=True)
