@@ -10,7 +10,7 @@ import numba
 import numpy as np
 
 from engine import jit
-from fmus.pmp_model.bouc_wen import check_bw_parameters
+from fmus.pmp_model.bouc_wen import BoucWen, check_bw_parameters
 from fmus.pmp_model.linear import DT, plant_coefficients, plant_poles, zoh_poles
 from fmus.pmp_model.plant import PLANT_PARAMETERS, PlatformExtras
 
@@ -80,7 +80,6 @@ def simulate(values, u, dt=DT, fast=True):
 
 def static(values, u):
     """The static block's output (with the asymmetry) over u from rest at u[0]."""
-    from fmus.pmp_model.bouc_wen import BoucWen
     u = np.asarray(u, float)
     return BoucWen(values["d"], values["alpha"], values["beta"], values["gamma"],
                    v0=float(u[0]), d2=values.get("d2", 0.0)).simulate(u)
