@@ -9,11 +9,14 @@ benchmarks/bench_identify_stages.py's and the extended identification's acceptan
 """
 import dataclasses
 import inspect
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from cosim import Scenario, run
 from fmus.pmp_model import PlatformExtras, RBWPlant
 
 from . import stage_runs
@@ -162,94 +165,44 @@ def test_a_stage_outside_the_class_has_no_extended_model_parameters():
         stage_runs.extended_model_parameters(STAGES[9])
 
 
-def test_the_plant_fmu_gives_the_python_simulation_through_the_master(foreign_stage_fmu,
-                                                                     tmp_path):
-    path = tmp_path / "foreign.toml"
-    path.write_text(f'''duration = 0.08
-record = ["plant.u", "plant.y", "plant.y_true"]
+@pytest.fixture(scope="module")
+def foreign_runs(foreign_stage_fmu, fmu_dir, tmp_path_factory):
+    """The FMU's runs (tests/fixtures/foreign_stage/session.py), in a process of their own:
+    in this one, they left the heap to a SIGSEGV in a later test's FMU loading."""
+    out = tmp_path_factory.mktemp("foreign_runs") / "runs.npz"
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.run([sys.executable, "-m", "tests.fixtures.foreign_stage.session",
+                           str(foreign_stage_fmu), str(fmu_dir / "PmpController.fmu"), str(out)],
+                          cwd=root, env={**os.environ, "PYTHONPATH": str(root)},
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return dict(np.load(out))
 
-[[fmu]]
-name = "plant"
-path = "{foreign_stage_fmu}"
-[fmu.parameters]
-stage = 9
-noise_seed = 11
 
-[reference]
-kind = "chirp"
-amplitude = 18.0
-frequency = 20.0
-frequency_end = 200.0
-to = "plant.u"
-''')
-    res = run(Scenario.load(path), progress=False)
-    u = res.signals["plant.u"]
+def test_the_plant_fmu_gives_the_python_simulation_through_the_master(foreign_runs):
+    """A 20-200 Hz chirp on stage 9: y_true and y equal the Python simulation's samples."""
+    u = foreign_runs["master_u"]
     truth = STAGES[9].simulate(u)
     assert np.ptp(truth) > 5.0
-    assert np.max(np.abs(res.signals["plant.y_true"] - truth)) <= 1e-9
-    assert np.max(np.abs(res.signals["plant.y"] - STAGES[9].measure(truth, seed=11))) <= 1e-9
+    assert np.max(np.abs(foreign_runs["master_y_true"] - truth)) <= 1e-9
+    assert np.max(np.abs(foreign_runs["master_y"] - STAGES[9].measure(truth, seed=11))) <= 1e-9
 
 
-def test_the_plant_fmu_closes_the_loop_with_the_project_controller(foreign_stage_fmu, fmu_dir,
-                                                                    tmp_path):
+def test_the_plant_fmu_closes_the_loop_with_the_project_controller(foreign_runs):
     """IBW + PID on stage 9 at 100 Hz: the controller's u[k] saw y[k], which the stage made from
     u[0..k-1] only (no feedthrough), the samples equal to the Python simulation's."""
-    path = tmp_path / "loop.toml"
-    path.write_text(f'''duration = 0.03
-record = ["plant.u", "plant.y", "r"]
-
-[[fmu]]
-name = "controller"
-path = "{fmu_dir / 'PmpController.fmu'}"
-[fmu.parameters]
-mode = 1
-
-[[fmu]]
-name = "plant"
-path = "{foreign_stage_fmu}"
-[fmu.parameters]
-noise_seed = 4
-
-[[connection]]
-from = "plant.y"
-to = "controller.y"
-
-[[connection]]
-from = "controller.u"
-to = "plant.u"
-
-[reference]
-kind = "sine"
-amplitude = 18.0
-frequency = 100.0
-to = "controller.r"
-ahead = "controller.r_next"
-''')
-    res = run(Scenario.load(path), progress=False)
-    u, y = res.signals["plant.u"], res.signals["plant.y"]
+    u, y = foreign_runs["loop_u"], foreign_runs["loop_y"]
     assert np.ptp(u) > 20.0  # the loop drives the stage
     assert np.max(np.abs(y - STAGES[9].measure(STAGES[9].simulate(u), seed=4))) <= 1e-9
-    assert np.sqrt(np.mean((y - res.signals["r"])[100:] ** 2)) < 5.0  # and tracks, roughly
+    assert np.sqrt(np.mean((y - foreign_runs["loop_r"])[100:] ** 2)) < 5.0  # and tracks, roughly
 
 
-def test_the_plant_fmu_steps_whole_samples_only(foreign_stage_fmu, open_fmu):
-    one, three = (open_fmu(foreign_stage_fmu, name).init(stage=4) for name in ("a", "b"))
-    for k in range(3):
-        one.set(u=12.0)
-        one.s.doStep(k * DT, DT)
-    three.set(u=12.0)
-    three.s.doStep(0.0, 3 * DT)
-    assert one.get("y_true", "y") == three.get("y_true", "y")
-    assert one.get("y_true")[0] == pytest.approx(STAGES[4].simulate(np.full(4, 12.0))[3],
-                                                 abs=1e-12)
-    with pytest.raises(Exception):
-        three.s.doStep(3 * DT, 1.5 * DT)
-    assert any("not a whole number of the stage's 0.0001 s samples" in m
-               for _, m in three.messages)
+def test_the_plant_fmu_steps_whole_samples_only(foreign_runs):
+    one, three = foreign_runs["one"], foreign_runs["three"]
+    assert one.tolist() == three.tolist()
+    assert one[0] == pytest.approx(STAGES[4].simulate(np.full(4, 12.0))[3], abs=1e-12)
+    assert foreign_runs["refused"]
 
 
-def test_the_plant_fmu_refuses_a_stage_outside_the_family(foreign_stage_fmu, open_fmu):
-    f = open_fmu(foreign_stage_fmu)
-    with pytest.raises(Exception):
-        f.init(stage=10)
-    assert any("parameter stage = 10: accepted are 0..9" in m for _, m in f.messages)
+def test_the_plant_fmu_refuses_a_stage_outside_the_family(foreign_runs):
+    assert "parameter stage = 10: accepted are 0..9" in str(foreign_runs["bad_stage"])
