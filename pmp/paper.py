@@ -245,6 +245,9 @@ def write_results(cmp, out_dir):
     out.mkdir(parents=True, exist_ok=True)
     earlier = table._listed(out / MANIFEST)
     with SetLock(out, "comparison"), StagedFiles(out) as st:
+        for tmp in out.glob(".*.tmp"):  # a killed comparison's staged files (under the lock)
+            if tmp.name[1:].split(".tmp")[0].rsplit(".", 1)[0] in (*RESULT_NAMES, *MC_NAMES):
+                tmp.unlink(missing_ok=True)
         try:
             with st.open("comparison.csv", "w", encoding="utf-8", newline="") as f:
                 cmp.write_rows(f)

@@ -122,6 +122,7 @@ def test_the_comparison_is_one_unit_with_its_figures(tmp_path, monkeypatch):
     png = (tmp_path / "fig15_damped.png").read_bytes()
     assert doc["files"]["fig15_damped.png"]["sha256"] == hashlib.sha256(png).hexdigest()
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    (tmp_path / ".fig15_damped.png.k1ll3d.tmp").write_bytes(b"half")  # a killed writer's
 
     def full_disk(fig, *a, **kw):
         raise OSError(errno.ENOSPC, "No space left on device")
