@@ -20,7 +20,9 @@ from pmp.cli import main
 from pmp.tuning import read_gains
 
 STAGE = {"d": 1.15, "fn": 1300.0, "zeta": 0.6, "noise_std": 0.006, "noise_seed": 3}
-FAST = ["--popsize", "10", "--maxiter", "60"]  # the identification's search, small
+# a small search, and the paper's class (the stage is in it; structure selection is
+# identification's to test): the pipeline's path is the same
+FAST = ["--popsize", "10", "--maxiter", "60", "--structure", "rbw"]
 REDUCED = {"FREQUENCIES": (100,), "CONTROLLERS": ("icc", "ibw_pid", "rdi_pid"),
            "FIG15": ("damped_sine",), "ROBUSTNESS": ("drift", "noise")}
 
