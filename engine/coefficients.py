@@ -4,14 +4,18 @@ scipy.signal takes 1-2 s to import, which every `pmp run` paid before its first 
 "Start-up"). A discretisation computed once is a line of this store, under the engine's cache
 folder, and later processes read it instead: the same floats (written as float.hex), no scipy.
 
-The file is `zoh-<scipy version>.json` (another scipy may round differently: its own file),
-{key: [bd, ad]} with key the repr of (num, den, dt). It holds at most MAX_ENTRIES (a sweep that
+The file is `zoh-<scipy version>-<digest of linear.py>.json` (another scipy may round
+differently, and another linear.py may discretise differently, as another checkout sharing the
+cache folder does: each its own file), {key: [bd, ad]} with key the repr of (num, den, dt). It holds at most MAX_ENTRIES (a sweep that
 varies fn would otherwise rewrite a growing file per plant: beyond it, discretisations are not
 kept); it is replaced atomically, merged with what another process wrote meanwhile. A file that
 cannot be read or written is ignored: the store only saves time.
 """
 from __future__ import annotations
 
+import functools
+import hashlib
+import inspect
 import json
 from importlib.metadata import PackageNotFoundError, version
 
@@ -23,11 +27,16 @@ from .loopgen import cache_dir
 MAX_ENTRIES = 256
 
 
-def _scipy_version():
+@functools.lru_cache(maxsize=None)
+def file_name():
+    """zoh-<scipy version>-<12 hex digits of linear.py's sha256>.json"""
     try:
-        return version("scipy")
+        scipy = version("scipy")
     except PackageNotFoundError:
-        return "unknown"
+        scipy = "unknown"
+    with open(inspect.getsourcefile(linear), "rb") as fh:
+        digest = hashlib.sha256(fh.read()).hexdigest()[:12]
+    return f"zoh-{scipy}-{digest}.json"
 
 
 class ZohStore:
@@ -38,7 +47,7 @@ class ZohStore:
         self._entries = None
 
     def _file(self):
-        return self.path or cache_dir() / f"zoh-{_scipy_version()}.json"
+        return self.path or cache_dir() / file_name()
 
     def _read(self):
         try:

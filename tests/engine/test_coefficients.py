@@ -49,3 +49,13 @@ def test_a_damaged_or_full_store_only_costs_time(store, monkeypatch):
     monkeypatch.setattr(coefficients, "MAX_ENTRIES", 1)
     _fresh(1401.0, 0.7)  # the store holds one entry already: not kept
     assert len(coefficients.ZohStore(store.path)._read()) == 1
+
+
+def test_the_file_is_of_this_scipy_and_this_linear_py():
+    """Another checkout's linear.py (sharing the cache folder) may discretise differently."""
+    import hashlib
+    import inspect
+    from importlib.metadata import version
+    name = coefficients.file_name()
+    digest = hashlib.sha256(open(inspect.getsourcefile(linear), "rb").read()).hexdigest()[:12]
+    assert name == f"zoh-{version('scipy')}-{digest}.json"
