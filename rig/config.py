@@ -23,9 +23,13 @@ SIM_PARAMETERS = tuple([n for n in inspect.signature(RBWPlant.from_parameters).p
                         if n not in ("cls", "dt", "extras")] + [f.name for f in fields(PlatformExtras)])
 # the sim backend's test hook (rig/backends.py): a stall of stall_ms in the sample stall_at
 SIM_HOOKS = ("stall_at", "stall_ms")
-# PmpPlant.fmu's kinds: the extras' integer fields (noise_seed) are Integer, the rest Real
+# PmpPlant.fmu's kinds, as its wrapper types them: an integer default (the extras' noise_seed,
+# from_parameters' delay) is Integer, the rest Real
+_INTEGER = {n for n, p in inspect.signature(RBWPlant.from_parameters).parameters.items()
+            if isinstance(p.default, int) and not isinstance(p.default, bool)}
 SIM_KINDS = {n: "real" for n in SIM_PARAMETERS} | {
-    f.name: "integer" for f in fields(PlatformExtras) if f.type in (int, "int")}
+    f.name: "integer" for f in fields(PlatformExtras) if f.type in (int, "int")} | {
+    n: "integer" for n in _INTEGER}
 
 
 @dataclass
