@@ -257,7 +257,7 @@ def select(records, bw, w_sweep, y_sweep, bw_bounds, dt=DT, progress=None, max_n
         say(f"structure selection, stage 2: {st.label}")
         rows.append(fit_candidate(records, st, start_vector(st, bw, lin_x, _simpler(rows, st)),
                                   bw_bounds, dt, max_nfev))
-    best = parsimonious([r for r in rows if not pinned(r)] or rows)
+    best = choose(rows)
     say("structure selection, stage 3: the linear block again, with that hysteresis and creep")
     w, target = static_and_creep(records, best["structure"], best["x"], dt)
     lin_rows, _, _ = select_linear(w, target, dt)
@@ -274,7 +274,7 @@ def select(records, bw, w_sweep, y_sweep, bw_bounds, dt=DT, progress=None, max_n
         prev.update(zip(["fn", "zeta", "fp1", "fp2"], lr["x"]))
         rows.append(fit_candidate(records, st, start_vector(st, bw, lr["x"], prev), bw_bounds,
                                   dt, max_nfev))
-    best = parsimonious([r for r in rows if not pinned(r)] or rows)
+    best = choose(rows)
     st = best["structure"]
     say(f"structure chosen: {st.label}; refitting on every sample")
     problem = OutputErrorProblem(records, st, "all", dt=dt, taus=True)
@@ -295,6 +295,23 @@ def _simpler(rows, st):
             prev.update({k: v for k, v in o.values(other["x"]).items()
                          if k in st.names() and k != "delay"})
     return prev
+
+
+def choose(rows):
+    """The parsimonious candidate; one that ended on a structural bound yields to the best of
+    the others only where that one is within PINNED_MARGIN of it (a bound hit by a far better
+    candidate says a part is near its limit, not that the structure is wrong: the warning
+    names it)."""
+    best = parsimonious(rows)
+    free = [r for r in rows if not pinned(r)]
+    if pinned(best) and free:
+        alt = parsimonious(free)
+        if alt["held_out_rms_um"] <= PINNED_MARGIN * best["held_out_rms_um"]:
+            return alt
+    return best
+
+
+PINNED_MARGIN = 1.2
 
 
 def pinned(row):

@@ -96,6 +96,8 @@ def declare(slave, specs):
 
 
 def get_real(self, vrs):
+    if self._initialising:
+        publish_initial(self)
     try:
         names = [self._real_attrs[vr] for vr in vrs]
     except KeyError as exc:
@@ -165,7 +167,24 @@ def check_shared_core(self):
                  "the code in use", Fmi2Status.warning)
 
 
+def enter_initialization_mode(self):
+    self._initialising = True
+
+
+def publish_initial(self):
+    """Outputs read in initialisation mode (FMI 2.0 lets a host read them there; fmpy's
+    container copies its connections at fmi2ExitInitializationMode before its components leave
+    it): those of the model the parameters set so far make, the values they have once
+    initialisation ends (a PID's first step would otherwise see y = 0; docs/export.md)."""
+    try:
+        self.model = self.make_model()
+    except ValueError:
+        return  # named when initialisation ends (build_model)
+    self.publish()
+
+
 def exit_initialization_mode(self):
+    self._initialising = False
     check_shared_core(self)
     build_model(self)
 
@@ -216,6 +235,7 @@ def pmp_slave(cls):
         hold_script_globals(self, kwargs)
         declare(self, cls.SPECS)
         self.model = None
+        self._initialising = False
 
     cls.__init__ = __init__
     cls.author = "pmp-cosim"
@@ -223,6 +243,7 @@ def pmp_slave(cls):
     cls.default_experiment = DefaultExperiment(start_time=0.0, stop_time=1.0, step_size=pmp_model.DT)
     cls.get_real, cls.set_real = get_real, set_real
     cls.get_integer, cls.set_integer = get_integer, set_integer
+    cls.enter_initialization_mode = enter_initialization_mode
     cls.exit_initialization_mode = exit_initialization_mode
     cls._get_fmu_state, cls._set_fmu_state = get_fmu_state, set_fmu_state
     return cls

@@ -16,9 +16,8 @@ DURATION = 0.02
 MODES = ("icc", "ibw_pid", "ipi_pid", "ibw_mrac", "rdi_pid", "rdi_mrac")
 FORMATS = ("loop.ssp", "OspSystemStructure.xml", "Loop.fmu")
 # Loop.fmu: fmpy's container copies its connections at fmi2ExitInitializationMode BEFORE the
-# components leave initialisation, so the controller's first step reads the plant's y as it is in
-# initialisation mode (0), not y[0] (its first noise sample after initialisation) as the master
-# and the SSP/OSP hosts give it: e in the first row, and everything a PID's kp*e reaches after
+# components leave initialisation; the FMUs publish their outputs in initialisation mode already
+# (pmp_fmi_glue.publish_initial), so its controller's first step sees y[0] as every host does.
 DAQ = '''name = "daq_libcosim"
 duration = {duration}
 [[fmu]]
@@ -90,27 +89,22 @@ def test_tracking_ssp_and_osp_equal_pmp_run_on_every_row(tracking, fmt):
 
 
 def _loop_fmu(case):
-    """Loop.fmu against pmp run: the container's first step saw y = 0 (the note above), so e's
-    first row is r[0] - 0; {signal: difference} of the rest."""
+    """Loop.fmu against pmp run: {signal: difference}. The container copies its connections
+    before its components leave initialisation; the FMUs publish their outputs there already
+    (fmus/wrappers/pmp_fmi_glue.publish_initial), so its first step sees y[0] as the master does."""
     sc, res, _, rows = case
     host = rows["Loop.fmu"]
-    assert host["controller.e"][0] == res.signals["r"][0]
     assert res.signals["controller.e"][0] == res.signals["r"][0] - res.signals["plant.y"][0] != 0
-    diff = lc.differences(host, res, sc)
-    assert diff.pop("controller.e") > 0
-    return sc, diff
+    return sc, lc.differences(host, res, sc)
 
 
 def _pid(sc):
     return sc.fmu("controller").parameters["mode"] in (1, 2, 4)
 
 
-def test_tracking_loop_fmu_equals_pmp_run_but_for_the_containers_first_step(tracking):
+def test_tracking_loop_fmu_equals_pmp_run_on_every_row(tracking):
     sc, diff = _loop_fmu(tracking)
-    if _pid(sc):  # kp*e[0] moved u[0], and the plant follows: noise-level (10 nm noise_std)
-        assert 0 < diff["plant.y"] < 10 * sc.fmu("plant").parameters["noise_std"]
-    else:  # icc and MRAC: u[0] does not use e[0] (MRAC adapts from the next step on)
-        assert diff == {k: 0.0 for k in diff}
+    assert "plant.y" in diff and diff == {k: 0.0 for k in diff}
 
 
 @pytest.mark.parametrize("fmt", FORMATS[:2])
@@ -121,9 +115,9 @@ def test_robustness_with_parameters_set_equals_pmp_run(robustness, fmt):
     assert diff == {k: 0.0 for k in diff}
 
 
-def test_robustness_loop_fmu_differs_by_the_containers_first_step(robustness):
+def test_robustness_loop_fmu_equals_pmp_run_on_every_row(robustness):
     sc, diff = _loop_fmu(robustness)
-    assert _pid(sc) and 0 < diff["plant.y"] < 10 * sc.fmu("plant").parameters["noise_std"]
+    assert _pid(sc) and "plant.y" in diff and diff == {k: 0.0 for k in diff}
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
