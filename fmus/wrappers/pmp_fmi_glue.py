@@ -96,7 +96,7 @@ def declare(slave, specs):
 
 
 def get_real(self, vrs):
-    if self._initialising:
+    if getattr(self, "_initialising", False):  # (PmpBridge and PmpDaq take get_real alone)
         publish_initial(self)
     try:
         names = [self._real_attrs[vr] for vr in vrs]
