@@ -2,6 +2,8 @@
 the FMU's log messages."""
 from ctypes import byref
 
+import signal
+
 import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import (FMU2Slave, addLoggerProxy, calloc, fmi2CallbackAllocateMemoryTYPE,
@@ -119,3 +121,15 @@ def foreign_stage_fmu(tmp_path_factory):
     built from the model core; `stage` (default 9, every effect) picks one. Built once a session."""
     from tests.fixtures.foreign_stage.build import build
     return build(tmp_path_factory.mktemp("foreign_stage"))
+
+
+@pytest.fixture(autouse=True)
+def _signal_handlers_restored():
+    """Every test leaves SIGINT and SIGTERM as it found them: a command run in-process installs
+    its own handlers (and check's workers ignore SIGINT), and the master's signal tests assert
+    the defaults, so one test's leftover must not decide another's result."""
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for s, handler in saved.items():
+        if signal.getsignal(s) is not handler:
+            signal.signal(s, handler)

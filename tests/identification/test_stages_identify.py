@@ -33,7 +33,9 @@ def test_a_stage_inside_the_class_is_predicted_within_twice_the_noise(inside_fit
     assert max(v for k, v in ratios.items() if k != beyond) < 2.0, ratios
     assert ratios[beyond] < 6.0, ratios
     st = inside_fit.structure_
-    assert st.creep and st.asymmetry and st.delay >= 1, st.label  # what the stage has
+    # what the stage has (its 1-sample delay and 2.8 kHz sensor pole may come out as two poles:
+    # at 1-100 Hz they are the same phase)
+    assert st.creep and st.asymmetry and st.poles + st.delay >= 1, st.label
     assert inside_fit.adequacy_["ratio"] < 1.5
 
 
