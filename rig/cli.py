@@ -45,7 +45,9 @@ def serve(args):
     arm = getattr(backend, "arm_watchdog", None)  # a hardware watchdog (or its imitation)
     if arm is not None:
         try:
-            _say(arm(cfg.watchdog_ms * 1e-3, cfg.log_dir))
+            # a backstop behind the server's own watchdog, as a DAQ's hardware timer is set: twice
+            # its time, so a slow master's pause between samples (NRT) does not zero u silently
+            _say(arm(2 * cfg.watchdog_ms * 1e-3, cfg.log_dir))
         except BaseException:
             server.close()
             raise

@@ -129,6 +129,10 @@ def _signal_handlers_restored():
     its own handlers (and check's workers ignore SIGINT), and the master's signal tests assert
     the defaults, so one test's leftover must not decide another's result."""
     saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    # and starts with the interpreter's own (something before it, e.g. a pool's set-up, may have
+    # left SIGINT ignored in this process)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     yield
     for s, handler in saved.items():
         if signal.getsignal(s) is not handler:

@@ -34,8 +34,8 @@ def test_a_stopped_server_drives_0_v_and_the_next_master_is_taken_at_once(rig_se
             time.sleep(0.005)
         held = time.monotonic() - t0
         volts, _, timeout, expired = _ao(ao)
-        assert volts == 0.0 and expired == 1 and timeout == 0.1
-        assert held < 0.1 + 0.5, held  # the timeout plus the poll, on a loaded machine
+        assert volts == 0.0 and expired == 1 and timeout == 0.2  # twice watchdog_ms (rig/cli.py)
+        assert held < 0.2 + 0.5, held  # the timeout plus the poll, on a loaded machine
     finally:
         os.kill(rig.proc.pid, signal.SIGCONT)
     time.sleep(0.3)  # the server wakes, its own watchdog trips (the master was silent)
