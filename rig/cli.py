@@ -5,6 +5,7 @@
                   [--log-dir DIR] [--duration S] [--late-burst N] [--cpu C] [--rt-priority P]
     pmp rig describe [--host H] [--port P] [--config rig.toml] -o rig.xml
 """
+import os
 import argparse
 import ipaddress
 import socket
@@ -43,11 +44,12 @@ def serve(args):
         backend.close()
         raise
     arm = getattr(backend, "arm_watchdog", None)  # a hardware watchdog (or its imitation)
-    if arm is not None:
+    # the sim backend's imitation is opt-in (PMP_SIM_HW_WATCHDOG=1): in DCPLib's conformance runs
+    # it zeroed u mid-run, silently, 1 run in 2 (cause not yet found; docs/reliability.md)
+    if arm is not None and (type(backend).__name__ != "SimBackend"
+                            or os.environ.get("PMP_SIM_HW_WATCHDOG") == "1"):
         try:
-            # a backstop behind the server's own watchdog, as a DAQ's hardware timer is set: twice
-            # its time, so a slow master's pause between samples (NRT) does not zero u silently
-            _say(arm(2 * cfg.watchdog_ms * 1e-3, cfg.log_dir))
+            _say(arm(cfg.watchdog_ms * 1e-3, cfg.log_dir))
         except BaseException:
             server.close()
             raise

@@ -16,7 +16,8 @@ def _ao(path):
     return struct.unpack("<dddq", path.read_bytes()[:32])
 
 
-def test_a_stopped_server_drives_0_v_and_the_next_master_is_taken_at_once(rig_server):
+def test_a_stopped_server_drives_0_v_and_the_next_master_is_taken_at_once(rig_server, monkeypatch):
+    monkeypatch.setenv("PMP_SIM_HW_WATCHDOG", "1")  # the sim's imitation is opt-in (rig/cli.py)
     rig = rig_server("--watchdog-ms", "100")
     path = re.search(r"the AO is (\S+), driven to 0 V", rig.stderr())
     assert path, rig.stderr()
@@ -34,8 +35,8 @@ def test_a_stopped_server_drives_0_v_and_the_next_master_is_taken_at_once(rig_se
             time.sleep(0.005)
         held = time.monotonic() - t0
         volts, _, timeout, expired = _ao(ao)
-        assert volts == 0.0 and expired == 1 and timeout == 0.2  # twice watchdog_ms (rig/cli.py)
-        assert held < 0.2 + 0.5, held  # the timeout plus the poll, on a loaded machine
+        assert volts == 0.0 and expired == 1 and timeout == 0.1
+        assert held < 0.1 + 0.5, held  # the timeout plus the poll, on a loaded machine
     finally:
         os.kill(rig.proc.pid, signal.SIGCONT)
     time.sleep(0.3)  # the server wakes, its own watchdog trips (the master was silent)
