@@ -124,13 +124,7 @@ class TargetMaster(DcpMaster):
             self._stc(P.STC_PREPARE, "STC_prepare (the rig makes the controller)", P.PREPARED, (P.PREPARING,))
         finally:
             self.timeout = timeout
-        self._stc(P.STC_CONFIGURE, "STC_configure", P.CONFIGURED, (P.CONFIGURING,))
-        self._stc(P.STC_INITIALIZE, "STC_initialize", P.INITIALIZED, (P.INITIALIZING,))
-        self._stc(P.STC_SEND_OUTPUTS, "STC_send_outputs (initial y)", P.CONFIGURED, (P.SENDING_I,), True)
-        y0 = self.y
-        self._stc(P.STC_RUN, "STC_run", P.SYNCHRONIZED, (P.SYNCHRONIZING,), False, 0)
-        self._stc(P.STC_RUN, "STC_run", P.RUNNING, (), False, 0)
-        return y0
+        return self._configure_and_run()
 
     def _parameter(self, vr, kind, configuration):
         seq = self.seq

@@ -196,6 +196,10 @@ class DcpMaster:
                 self._request(P.CFG_TARGET_NETWORK_INFORMATION, DATA_ID_OUT, P.UDP_IPV4, self.local[1], ip)]
         self._expect("the RSP_acks of 8 CFG PDUs", acks)
         self._stc(P.STC_PREPARE, "STC_prepare", P.PREPARED, (P.PREPARING,))
+        return self._configure_and_run()
+
+    def _configure_and_run(self):
+        """PREPARED -> RUNNING (configure, initialise, the initial y, run); returns that y."""
         self._stc(P.STC_CONFIGURE, "STC_configure", P.CONFIGURED, (P.CONFIGURING,))
         self._stc(P.STC_INITIALIZE, "STC_initialize", P.INITIALIZED, (P.INITIALIZING,))
         self._stc(P.STC_SEND_OUTPUTS, "STC_send_outputs (initial y)", P.CONFIGURED, (P.SENDING_I,), True)
