@@ -23,9 +23,7 @@ import math
 import time
 
 import numpy as np
-from scipy import signal
 
-from fmus.pmp_model.bouc_wen import BoucWen, InverseBoucWen
 from fmus.pmp_model.linear import DT, FN_DEFAULT, ZETA_DEFAULT, LinearBlock
 # max_error_percent is re-exported for callers of this module
 from fmus.pmp_model.metrics import error_figures, max_error_percent, rms_error  # noqa: F401
@@ -37,6 +35,7 @@ from .data import Recording, as_recording, dominant_frequency, first_period_samp
 from .fitness import PARAMETER_NAMES, BoucWenFitness, InverseBoucWenFitness
 from .guards import bound_warnings, check_stable, checked_records, unit_warnings
 from .extended import fit_extended, inverse_asymmetry
+from .outputs import bw_output, rbw_output, smooth  # noqa: F401  (re-exported)
 from .plantsim import simulate as plant_output
 from .refine import refine_output_error, response_figures
 from .rls import ARXRLS
@@ -101,14 +100,6 @@ def fit_bouc_wen(u, y, linear=None, bounds=BW_BOUNDS, popsize=20, maxiter=200, K
     return res
 
 
-def smooth(y, cutoff_hz, dt=DT):
-    """Zero-phase 2nd-order Butterworth low-pass (scipy.signal.filtfilt): no lag is added."""
-    if not cutoff_hz:
-        return np.asarray(y, float)
-    b, a = signal.butter(2, cutoff_hz, fs=1.0 / dt)
-    return signal.filtfilt(b, a, np.asarray(y, float), padtype="odd")
-
-
 def fit_inverse_bouc_wen(u, y, bounds=IBW_BOUNDS, smooth_hz=50.0, popsize=20, maxiter=200, K=10,
                          F1=0.5, F2=0.8, CR=0.9, Pcm=0.5, rng=0, dt=DT):
     """IBW parameters by CMTPDE: u_model = d'*y - H'(y) against the measured u (section 3.1).
@@ -133,21 +124,6 @@ def fit_prandtl_ishlinskii(u, y, thresholds=PI_DEFAULT_THRESHOLDS, skip=0):
     """
     w, _ = fit_weights(u, y, thresholds, skip)
     return [float(x) for x in thresholds], [float(x) for x in w]
-
-
-def bw_output(params, u, inverse=False):
-    """Static (I)BW output over u from rest at u[0] (no step at the first sample)."""
-    cls = InverseBoucWen if inverse else BoucWen
-    u = np.asarray(u, float)
-    return cls(**params, v0=float(u[0])).simulate(u)
-
-
-def rbw_output(bw, linear, u):
-    """RBW model output G{w}, w = BW(u), from the steady state at u[0]; returns (w, y)."""
-    w = bw_output(bw, u)
-    block = linear.copy()
-    block.reset(float(w[0]))
-    return w, block.simulate(w)
 
 
 def _head(rec, seconds):
