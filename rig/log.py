@@ -2,7 +2,8 @@
 
 A run starts at STC_configure; its file `<log_dir>/rig-<UTC time>-<pid>-<run>.csv` is written
 as the run goes (flushed every 1000 rows and at every event), so a crash loses at most the
-unflushed rows. Columns (docs/rig.md, "The log"):
+unflushed rows; in target mode rig/streamer.py writes the samples, and a crash of the server
+loses none the loop counted. Columns (docs/rig.md, "The log"):
 
     k        sample index (y[k+1] measured after u[k] was applied)
     wall_s   seconds since the run started (monotonic clock)
@@ -67,8 +68,7 @@ class SampleLog:
         if wall is None:
             wall = time.monotonic() - self.t0
         self.n += 1
-        self._write(f"{k},{wall:.6f},{float(u_cmd)!r},{float(u)!r},{float(y)!r},\n",
-                    flush=self.n % self.FLUSH == 0)
+        self._write(sample_line(k, wall, u_cmd, u, y), flush=self.n % self.FLUSH == 0)
 
     def event(self, k, u, y, text):
         if self.fh is None:
@@ -85,6 +85,11 @@ class SampleLog:
             except OSError as exc:  # the last rows could not be written
                 raise LogError(exc.errno, f"{exc.strerror or exc} (the rig's sample log)",
                                str(self.path)) from None
+
+
+def sample_line(k, wall, u_cmd, u, y):
+    """One sample's row (the columns above); rig/streamer.py writes target mode's with it."""
+    return f"{k},{wall:.6f},{float(u_cmd)!r},{float(u)!r},{float(y)!r},\n"
 
 
 class LogError(OSError):

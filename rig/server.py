@@ -294,16 +294,6 @@ class RigServer:
         finally:
             sock.setblocking(True)
 
-    def send_block(self, rows):
-        """One DAT of the record output: the rows as little-endian float64s."""
-        slave, d = self.slave, self.target_data_id
-        addr = slave.target_net.get(d)
-        if addr is None:
-            return
-        seq = slave.dat_out_seq.get(d, 0)
-        slave.dat_out_seq[d] = (seq + 1) & 0xFFFF
-        self._send([(P.encode_dat(seq, d, ()) + rows.astype("<f8", copy=False).tobytes(), addr)])
-
     def target_fault(self, reason, watchdog=False):
         """A late burst or the watchdog in target mode: 0 V, ERROR_HANDLING -> ERROR_RESOLVED."""
         if watchdog:

@@ -16,11 +16,18 @@ each sample back in blocks. This module is the profile both ends share and the r
 The controller is the model core's own `controller_step` under engine.jit, in a one-sample loop
 generated and cached on disk as the fast engine's are (engine.loopgen; the FMU's to 1e-12).
 The loop (TargetLoop.run) takes each sample at its absolute deadline (cosim.realtime.Pacer),
-calls the backend as every backend is called (`apply(u)`, the sim backend too), and sends a
-block every BLOCK samples, when it also reads what the master sent (its heartbeat, STC_stop).
+calls the backend as every backend is called (`apply(u)`, the sim backend too) and stores the
+sample's row in memory it shares with rig/streamer.py's process, which sends the rows to the
+master in blocks and writes them to the rig log off the loop's core; every BLOCK samples the loop
+reads what the master sent (its heartbeat, STC_stop) and checks that process.
 """
+import contextlib
 import inspect
+import mmap
+import os
 import struct
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -31,12 +38,15 @@ from fmus.pmp_dcp import pdu as P
 from fmus.pmp_model import Controller
 from fmus.pmp_model.linear import DT
 
+from . import streamer as S
+from .log import LogError
+
 Y_VR, RECORD_VR, SAMPLES_VR, REFERENCE_VR, PARAMETER_VR0 = 1, 10, 90, 91, 100
 ROW = 9
 BLOCK = 10          # samples a block: 1 ms at 10 kHz
 CHUNK = 1024        # reference samples a CFG_parameter
 PERIOD_NS = round(DT * 1e9)
-LOG_MARGIN_NS = 20_000   # a log row is written only this long before a deadline's spin starts
+STREAM_WAIT_S = 10.0     # the streamer's last rows after the loop: its time to send and log them
 CONTROLLER = tuple(n for n in inspect.signature(Controller.from_parameters).parameters
                    if n not in ("cls", "dt"))
 _DEFAULTS = {n: p.default for n, p in inspect.signature(Controller.from_parameters).parameters.items()}
@@ -145,8 +155,9 @@ class TargetLoop:
         self.buf = np.zeros((n + 2, len(_COL)))
         self.buf[1:n + 2, _COL["r"]] = r
         self.buf[1:n + 1, _COL["r_next"]] = r[1:]
-        self.rows = np.zeros((n, ROW))
-        self.sent = self.logged = 0
+        self.shared = SharedRows(n)
+        self.rows, self.head = self.shared.rows, self.shared.head
+        self.stream = None
         self.done = 0
         self.ended = None   # why the loop ended before N samples (None: it ran them all)
         lock_memory()  # now (STC_prepare), not when the loop starts: it faults in every page
@@ -157,12 +168,15 @@ class TargetLoop:
     def run(self, server):
         s, cfg = server, server.cfg
         pacer = Pacer(PERIOD_NS, self.n, int(cfg.spin_us * 1e3))
+        # started before the loop's deadlines: it comes up on the other cores while the first
+        # samples are stored (it sends them when it is up, well within the master's timeout)
+        self.stream = Stream(self.shared, s, self.block, cfg.cpu)
         with realtime_process(None if cfg.cpu < 0 else cfg.cpu, cfg.rt_priority) as notes:
             self._start(s, pacer, notes, s.backend.output())
             try:
                 outcome = self._samples(s, pacer)
-            finally:  # the rows the loop had no time to log
-                self._log_rows(s, pacer)
+            finally:  # the rows sent and logged before anything else is said
+                self._finish(s)
         if outcome is None:
             s.end_target(f"target end: {self.n} samples")
         elif outcome[0] == "fault":
@@ -175,19 +189,19 @@ class TargetLoop:
         """The loop: None after N samples, ("fault", reason, watchdog) or ("ended", why)."""
         cfg, backend, slave = s.cfg, s.backend, s.slave
         hw = getattr(backend, "paced_by_hardware", False)
-        loop, args, buf, rows, block = self.loop, self.args, self.buf, self.rows, self.block
+        loop, args, buf, rows, head, block = self.loop, self.args, self.buf, self.rows, self.head, self.block
         u_min, u_max, burst_limit = cfg.u_min, cfg.u_max, cfg.late_burst
         wd_samples = max(1, round(cfg.watchdog_ms * 1e-3 / DT))
         last_rx, last_rx_k, burst = slave.last_rx, 0, 0
         y = backend.output()
         clock = time.monotonic_ns
         late_hw = getattr(backend, "late", 0)
-        slack = pacer.spin_ns + LOG_MARGIN_NS
         for k in range(self.n):
             if hw:  # the DAQ's clock paces apply(); deadlines from the first sample on
                 start = clock()
                 if k == 0:
                     pacer.t0 = start
+                    head[S.T0] = start
             else:
                 start = pacer.wait(k)
             buf[k + 1, 2] = y
@@ -206,18 +220,19 @@ class TargetLoop:
             else:
                 late = lateness > PERIOD_NS
             rows[k] = (k, y, u, ua, e, ym, kc, lateness, busy)
-            s.k, s.u, self.done = k + 1, ua, k + 1
-            self._log_rows(s, pacer, pacer.deadline(k + 1) - slack)
+            head[S.DONE] = self.done = k + 1   # counted after the row is whole: the streamer's
+            s.k, s.u = k + 1, ua
             burst = burst + 1 if late else 0
             if burst >= burst_limit:
-                self._send(s)
                 return ("fault", f"late burst ({burst} samples in a row started more than one "
                         f"period late, late_burst {burst_limit}; last {lateness / 1e3:.0f} us)", False)
             if self.done % block and self.done != self.n:
                 continue
-            self._send(s)
             if self.done == self.n:
                 return None   # the master's STC_stop is handled by the server's loop
+            fault = self.stream.fault()
+            if fault:
+                return ("fault", fault, False)
             s.poll()
             if slave.state != P.RUNNING:
                 return ("ended", f"{P.state_name(slave.state)} at sample {self.done}")
@@ -234,24 +249,71 @@ class TargetLoop:
             s.log.event(0, 0.0, y, f"target: {note}")
         s.say("target loop: " + "; ".join(notes))
         t0 = pacer.start(2 * PERIOD_NS)
+        self.head[S.T0] = t0
         s.log.event(0, 0.0, y, f"target start: {self.n} samples, deadline k at wall_s "
                     f"{t0 * 1e-9 - s.log.t0:.6f} + k * {DT}")
 
-    def _send(self, s):
-        """Send the samples since the last block: one DAT of the record."""
-        a, b = self.sent, self.done
-        if b > a:
-            s.send_block(self.rows[a:b])
-            self.sent = b
+    def _finish(self, s):
+        """The loop ended: the streamer sends and logs the rest and exits; the DCP sequence
+        numbers are the server's again. A log that failed is raised here, naming the log."""
+        stream, self.stream = self.stream, None
+        seq, errno = stream.finish()
+        slave, d = s.slave, s.target_data_id
+        if d is not None:
+            slave.dat_out_seq[d] = seq
+        if errno:
+            with contextlib.suppress(OSError):
+                s.log.close()
+            raise LogError(errno, f"{os.strerror(errno)} (the rig's sample log)", str(s.log.path))
 
-    def _log_rows(self, s, pacer, until=None):
-        """The samples run but not yet logged go to the log (wall_s: each one's start), while the
-        clock is before `until` (ns; None: all): the loop logs in its slack before a deadline's
-        spin, not in a sample's time."""
-        t0 = pacer.t0 * 1e-9 - s.log.t0
-        clock, rows = time.monotonic_ns, self.rows
-        while self.logged < self.done and (until is None or clock() < until):
-            row = rows[self.logged]
-            k = self.logged
-            s.log.sample(k, row[2], row[3], row[1], wall=t0 + (k * PERIOD_NS + row[7]) * 1e-9)
-            self.logged += 1
+
+class SharedRows:
+    """The loop's side of rig/streamer.py: the rows and the counters in a memfd both map."""
+
+    def __init__(self, n):
+        self.n = n
+        self.fd = os.memfd_create("pmp-target-rows", os.MFD_CLOEXEC)
+        os.ftruncate(self.fd, S.size(n, ROW))
+        self.map = mmap.mmap(self.fd, S.size(n, ROW))
+        self.head = np.frombuffer(self.map, dtype=np.int64, count=S.HEADER)
+        self.rows = np.frombuffer(self.map, dtype=np.float64, offset=8 * S.HEADER).reshape(n, ROW)
+
+
+class Stream:
+    """The streamer's process, seen from the server."""
+
+    def __init__(self, shared, s, block, loop_cpu):
+        self.shared, self.log_fd = shared, -1
+        addr = s.slave.target_net.get(s.target_data_id) or ("127.0.0.1", 0)
+        seq = s.slave.dat_out_seq.get(s.target_data_id, 0)
+        if s.log.fh is not None:
+            s.log.fh.flush()   # what is buffered is written once, by the server, before the child's
+            self.log_fd = s.log.fh.fileno()
+        fds = [shared.fd, s.sock.fileno()] + ([self.log_fd] if self.log_fd >= 0 else [])
+        argv = [shared.fd, s.sock.fileno(), addr[0], addr[1], s.target_data_id or 0, seq,
+                self.log_fd, repr(s.log.t0), shared.n, ROW, block, loop_cpu, PERIOD_NS]
+        # its own session: a Ctrl-C or SIGTERM to the server's group does not cut the log short;
+        # it ends itself when the server is gone
+        self.proc = subprocess.Popen([sys.executable, "-m", "rig.streamer", *map(str, argv)],
+                                     pass_fds=fds, stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def fault(self):
+        """Why the streamer cannot go on (one line), or None: checked every block by the loop."""
+        code = self.proc.poll()
+        if code is not None:
+            return f"the streamer process (rig/streamer.py) ended with exit {code} mid-run"
+        errno = int(self.shared.head[S.LOG_ERRNO])
+        if errno:
+            return f"the rig's sample log failed: {os.strerror(errno)}"
+        return None
+
+    def finish(self):
+        """(next DAT sequence number, log errno or 0), once every counted row is sent and logged."""
+        head = self.shared.head
+        head[S.FINISHED] = 1
+        try:
+            self.proc.wait(STREAM_WAIT_S + self.shared.n * 2e-6)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        return int(head[S.SEQ]), int(head[S.LOG_ERRNO])

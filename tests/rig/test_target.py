@@ -91,6 +91,35 @@ def test_watchdog_fires_when_the_master_dies(fmu_dir, rig_server, tmp_path):
     assert not [r for r in rows[rows.index(ev[0]) + 1:] if not r["event"]]
 
 
+def test_a_killed_server_s_samples_are_all_in_its_log(fmu_dir, rig_server, tmp_path):
+    """The streamer process (rig/streamer.py) sends and logs the rows the loop counted: a SIGKILLed
+    server's log holds every sample it ran, from 0 without a gap, not only the flushed ones."""
+    rig = rig_server(*PATIENT)
+    cmd = [sys.executable, "-m", "pmp.cli", "run", str(RIG_SCENARIO), "--on-rig",
+           f"127.0.0.1:{rig.port}", "-o", str(tmp_path / "o"), "-q", "--duration", "20",
+           "--build-dir", str(fmu_dir)]
+    master = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while not (rig.logs() and "target start" in rig.logs()[-1].read_text()):
+            assert master.poll() is None and time.monotonic() < deadline, rig.stderr()
+            time.sleep(0.05)
+        time.sleep(0.35)   # 3,500 samples: more than one flush of 1,000 rows, not a multiple
+        rig.kill()
+    finally:
+        master.kill()
+        master.wait(10)
+    deadline = time.monotonic() + 10
+    while True:   # the streamer sees its parent gone, logs what was counted, and exits
+        ks = [int(r["k"]) for r in read_log(rig.logs()[-1]) if not r["event"]]
+        if (ks and ks[-1] % 1000) or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
+    assert ks == list(range(len(ks))) and len(ks) > 1000 and len(ks) % 1000, (len(ks), rig.stderr())
+    leftover = subprocess.run(["pgrep", "-f", f"rig.streamer .* {rig.port} "], capture_output=True)
+    assert leftover.returncode == 1, leftover.stdout
+
+
 def test_forced_stall_ends_at_0_v_with_the_run_incomplete(fmu_dir, rig_server, tmp_path, capsys):
     rig = rig_server("--set", "stall_at=300", "--set", "stall_ms=30", "--late-burst", "20")
     assert on_rig(fmu_dir, tmp_path / "o", rig.port, duration=0.1) == 1
