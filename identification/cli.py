@@ -24,8 +24,10 @@ def add_identify_parser(subparsers):
                     "(CSV with header t,u,y or .mat; 10 kHz). Which file is which is told from "
                     "the input's frequency.")
     p.add_argument("data", nargs="+", metavar="DATA",
-                   help="the two recordings: the 1 Hz sine and the swept sine (any order); a "
-                        "scenario (.toml) is run through the master and its u, y recorded")
+                   help="the recordings: the 1 Hz sine and the 1..100 Hz swept sine, and for a "
+                        "stage of your own the wide chirp to 3 kHz (pmp pipeline --plant "
+                        "records it; any order: told by the input); a scenario (.toml) is run "
+                        "through the master and its u, y recorded")
     p.add_argument("-o", "--out", "--output", dest="output", default="params.toml",
                    metavar="FILE", help="parameter FILE to write, checked before the fit "
                                         "(default: %(default)s)")
@@ -143,14 +145,18 @@ def _fit(args, recs):
     kinds = {}
     for rec in recs:
         kinds.setdefault(classify(rec), []).append(rec)
-    if len(recs) != 2 or len(kinds.get("sine", [])) != 1 or len(kinds.get("sweep", [])) != 1:
+    if len(recs) == 2 and len(kinds.get("wide", [])) == 1:  # a sweep beyond 500 Hz, alone
+        kinds.setdefault("sweep", []).extend(kinds.pop("wide"))
+    if (len(recs) not in (2, 3) or [len(kinds.get(k, [])) for k in ("sine", "sweep")] != [1, 1]
+            or len(kinds.get("wide", [])) != len(recs) - 2):
         found = ", ".join(f"{r.source} ({classify(r)})" for r in recs)
-        raise ValueError(f"identify needs one 1 Hz sine and one swept-sine recording; got {found}")
+        raise ValueError("identify needs one 1 Hz sine and one swept-sine recording (and for "
+                         f"a stage of your own, one wide chirp to kHz); got {found}")
     progress = None if args.quiet else (lambda text: print(f"identify: {text} ...",
                                                            file=sys.stderr, flush=True))
     model = RBWIdentification(rng=args.seed, popsize=args.popsize, maxiter=args.maxiter,
                               progress=progress, structure=getattr(args, "structure", "auto"))
-    return model.fit(kinds["sine"][0], kinds["sweep"][0])
+    return model.fit(kinds["sine"][0], kinds["sweep"][0], *kinds.get("wide", []))
 
 
 def run_identify(args, out=None):

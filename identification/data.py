@@ -169,7 +169,9 @@ def dominant_frequency(u, dt=DT):
 
 
 def classify(rec):
-    """'sine' for a constant-frequency recording, 'sweep' for one whose frequency rises.
+    """'sine' for a constant-frequency recording, 'sweep' for one whose frequency rises, 'wide'
+    for a sweep that ends above WIDE_HZ (the wide chirp of a stage of your own, pmp/experiments.py
+    IDENT_WIDE, against the 1..100 Hz sweep).
 
     Compares the mid-range crossing rate of the first and last thirds of the input.
     """
@@ -178,5 +180,8 @@ def classify(rec):
     first = np.count_nonzero(c < n / 3)
     last = np.count_nonzero(c >= 2 * n / 3)
     if len(c) >= 4 and last > 2 * max(first, 1):
-        return "sweep"
+        return "wide" if last / (2.0 * (n / 3) * rec.dt) > WIDE_HZ else "sweep"
     return "sine"
+
+
+WIDE_HZ = 500.0  # Hz: the last third of a sweep above it is the wide chirp's

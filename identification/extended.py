@@ -21,16 +21,18 @@ EXTENDED_NAMES = ("d2", "fp1", "fp2", "delay", "creep_gain", "creep_tau", "creep
                   "creep_tau2", "creep_gain3", "creep_tau3")
 
 
-def fit_extended(model, sine, head, sweep, seeds, fit_bouc_wen, bw_output):
-    """Structure selection after the first BW fit; see the module docstring."""
+def fit_extended(model, sine, head, sweep, seeds, fit_bouc_wen, bw_output, wide=None):
+    """Structure selection after the first BW fit; see the module docstring. wide: the wide
+    chirp's Recording or None; given, it is a third record of every output-error fit and the
+    linear stage's record (the sweep's otherwise): it is the one that covers the resonance."""
     model._say(f"Bouc-Wen fit (CMTPDE, {len(head.u)} samples), no linear block")
     res = fit_bouc_wen(head.u, head.y, linear=None, bounds=model.bw_bounds, rng=seeds[0],
                        **model._de())
     model.bw_result_ = res
-    w_sweep = bw_output(res.params, sweep.u)
-    records = [(sine.u, sine.y), (sweep.u, sweep.y)]
-    rows, final, lin_rows = structure.select(records, res.x, w_sweep, sweep.y, model.bw_bounds,
-                                             sine.dt, model._say)
+    records = [(r.u, r.y) for r in (sine, sweep, wide) if r is not None]
+    u_lin, y_lin = records[-1]
+    rows, final, lin_rows = structure.select(records, res.x, bw_output(res.params, u_lin), y_lin,
+                                             model.bw_bounds, sine.dt, model._say)
     st = final["structure"]
     values = st.values(final["x"], final["names"])
     model.structure_ = st
@@ -55,7 +57,7 @@ def fit_extended(model, sine, head, sweep, seeds, fit_bouc_wen, bw_output):
             f"the chosen structure ({st.label}) ended on a bound of "
             f"{', '.join(final['at_bound'])}: that part is not supported by the data; the "
             "adequacy report says what is missing")
-    sims = [plantsim.simulate(values, u, sine.dt) for u, _ in records]
+    sims = [plantsim.simulate(values, u, sine.dt) for u, _ in records[:2]]
     model.adequacy_ = adequacy.report(sine.y, sims[0] - sine.y, sims[1] - sweep.y, sine.u)
     model.fit_.update({"noise_um": model.adequacy_["noise_um"],
                        "residual_rms_um": model.adequacy_["residual_rms_um"],

@@ -177,22 +177,28 @@ class RBWIdentification:
         return ARXRLS(na=self.na, nb=self.nb, nk=self.nk, lam=self.lam, p0=self.p0,
                       reset_every=self.reset_every, iv_iterations=self.iv_iterations)
 
-    def fit(self, sine, sweep):
-        """Learn every parameter from the identification sine and the swept sine recordings."""
+    def fit(self, sine, sweep, wide=None):
+        """Learn every parameter from the identification sine and the swept sine recordings;
+        wide: the wide chirp of a stage of your own (pmp/experiments.py IDENT_WIDE), which
+        structure selection fits beside them."""
         if self.bw_records not in ("sine", "sine+sweep"):
             raise ValueError(f"bw_records = {self.bw_records!r}: accepted are 'sine' and "
                              "'sine+sweep'")
         if self.structure not in ("auto", "rbw"):
             raise ValueError(f"structure = {self.structure!r}: accepted are 'auto' (structure "
                              "selection) and 'rbw' (the paper's model class)")
-        sine, sweep = checked_records(sine, sweep)
+        if wide is not None and self.structure != "auto":
+            raise ValueError("a wide chirp is fitted by structure selection only (structure "
+                             "'auto'); the paper's class ('rbw') takes the sine and the sweep")
+        sine, sweep, *wide = checked_records(sine, sweep, wide)
         # the population searches see at most max_cmtpde_seconds of the sine (their cost grows
         # with the samples times 8,040 evaluations); the refinement and the figures see it all
         head = _head(sine, self.max_cmtpde_seconds)
         self.alternations_ = (self.alternations if self.alternations is not None
                               else 0 if self.refine else 2)
         seeds = np.random.SeedSequence(self.rng).spawn(self.alternations_ + 2)
-        self.sources_ = {"sine": sine.source, "sweep": sweep.source}
+        self.sources_ = {"sine": sine.source, "sweep": sweep.source,
+                         **({"wide": wide[0].source} if wide else {})}
         self.timings_, self.rounds_, self.warnings_, self.fit_ = {}, [], [], {}
         self.warnings_ += unit_warnings(sine, "sine") + unit_warnings(sweep, "sweep")
         for note in self.warnings_:  # said before the fit's minutes, and in its summary
@@ -200,7 +206,7 @@ class RBWIdentification:
         self.extended_ = {}
         t0 = time.perf_counter()
         if self.structure == "auto":
-            fit_extended(self, sine, head, sweep, seeds, fit_bouc_wen, bw_output)
+            fit_extended(self, sine, head, sweep, seeds, fit_bouc_wen, bw_output, *wide)
         else:
             self._alternate(head, sweep, seeds)
         self.timings_["bouc_wen_and_linear"] = time.perf_counter() - t0
@@ -383,12 +389,14 @@ class RBWIdentification:
         return report.summary(self)
 
 
-def identify(sine, sweep, **hyper):
-    """Fit every parameter (BW, linear block, IBW, PI) from the 1 Hz sine and the 1..100 Hz sweep.
+def identify(sine, sweep, wide=None, **hyper):
+    """Fit every parameter (BW, linear block, IBW, PI) from the 1 Hz sine and the 1..100 Hz sweep
+    (and the wide chirp, if given: structure selection only).
 
-    sine, sweep: Recording, file path, or (u, y) / (t, u, y) arrays. hyper: RBWIdentification's.
+    sine, sweep, wide: Recording, file path, or (u, y) / (t, u, y) arrays. hyper:
+    RBWIdentification's.
     """
-    return RBWIdentification(**hyper).fit(sine, sweep)
+    return RBWIdentification(**hyper).fit(sine, sweep, wide)
 
 
 def load_parameters(path):

@@ -26,20 +26,21 @@ def check_excitation(rec, want):
             "excitations span 0..36 V)")
 
 
-def checked_records(sine, sweep):
-    """The two recordings as Recordings, each with y, excited enough, and of the kind it is
-    given as."""
-    sine = as_recording(sine, "sine")
-    sweep = as_recording(sweep, "sweep")
-    for rec, want in ((sine, "sine"), (sweep, "sweep")):
+def checked_records(sine, sweep, wide=None):
+    """The recordings as Recordings (wide: None, or the wide chirp's), each with y, excited
+    enough, and of the kind it is given as."""
+    recs = [as_recording(sine, "sine"), as_recording(sweep, "sweep")]
+    if wide is not None:
+        recs.append(as_recording(wide, "wide chirp"))
+    for rec, want in zip(recs, ("sine", "sweep", "wide")):
         if rec.y is None:
             raise ValueError(f"{rec.source}: the {want} recording has no measured output y")
         check_excitation(rec, want)
         got = classify(rec)
-        if got != want:
+        if got != want and not (want == "sweep" and got == "wide"):  # a sweep beyond 500 Hz
             raise ValueError(f"{rec.source}: given as the {want} recording but its input looks "
                              f"like a {got} (mid-range crossing rate)")
-    return sine, sweep
+    return tuple(recs) if wide is not None else (recs[0], recs[1])
 
 
 def check_stable(linear, r, res):

@@ -234,9 +234,10 @@ def fit_candidate(records, structure, x0, bw_bounds, dt=DT, max_nfev=120):
 
 
 def static_and_creep(records, structure, x, dt=DT):
-    """(w, target) on the sweep for the linear stage: the static block's output of the fitted
-    structure, and y less its creep (the creep modes add to y after G)."""
-    (_, _), (u, y) = records
+    """(w, target) on the linear stage's record (the last: the sweep, or the wide chirp) for the
+    linear stage: the static block's output of the fitted structure, and y less its creep (the
+    creep modes add to y after G)."""
+    u, y = records[-1]
     v = structure.values(x)
     w = plantsim.static(v, u)
     creep = plantsim.simulate(v, u, dt) - plantsim.simulate(
@@ -247,9 +248,11 @@ def static_and_creep(records, structure, x, dt=DT):
 def select(records, bw, w_sweep, y_sweep, bw_bounds, dt=DT, progress=None, max_nfev=40):
     """The stages of the module docstring: (candidate rows, the chosen row refitted on every
     sample with the creep time constants free, the linear stage's rows).
-    records: [(u, y) of the sine, (u, y) of the sweep]."""
+    records: [(u, y) of the sine, (u, y) of the sweep] and (u, y) of the wide chirp if there is
+    one; w_sweep, y_sweep: the static output and y on the last record, the linear stage's."""
     say = progress or (lambda text: None)
-    say("structure selection, stage 1: linear block orders 2-4 and delays 0-3 on the sweep")
+    say("structure selection, stage 1: linear block orders 2-4 and delays 0-3 on the "
+        + ("wide chirp" if len(records) > 2 else "sweep"))
     _, (poles, delay), lin_x = select_linear(w_sweep, y_sweep, dt)
     rows = []
     for creep, asym in ((0, False), (0, True), (3, False), (3, True)):

@@ -6,7 +6,7 @@ Everything that runs or writes the experiments reads them here: `pmp.paper` (com
 It imports only the model core (the controller modes) and the master's reference generators.
 See docs/results.md for the experiments and docs/identification.md for the excitations.
 """
-from cosim.references import Chirp, Sine
+from cosim.references import Chirp, DampedSine, Sine
 from fmus.pmp_model import MODES
 
 FREQUENCIES = (1, 10, 50, 100)  # Hz: the paper's Tables 1-3
@@ -28,6 +28,18 @@ IDENT_SWEEP = Chirp(amplitude=18.0, frequency=1.0, frequency_end=100.0, duration
 IDENT_SWEEP_DURATION = 5.0
 EXCITATIONS = {"sine_1hz": (IDENT_SINE, IDENT_SINE_DURATION),
                "sweep_1_100hz": (IDENT_SWEEP, IDENT_SWEEP_DURATION)}
+# A stage of your own: a third excitation that covers its dynamics (docs/identification.md,
+# "The wide chirp"). The sweep ends at 100 Hz, but a 50-100 Hz triangle's harmonics (150 ... 900
+# Hz and on) reach the resonance (0.5-2 kHz) and the amplifier's and sensor's corners; fitted
+# from 1-100 Hz alone, fn, zeta and the extra poles are extrapolated there. The chirp runs
+# 1 Hz -> 3 kHz in 2 s about 18 V, its swing shrinking exponentially from 18 V (from rest at
+# 0 V, as the others) to 2 V, so that at the resonance the stage moves some micrometres, not
+# tens. Recorded by `pmp pipeline --plant/--bridge`, used by structure selection only: the
+# paper's two excitations and `--structure rbw` stay as they are.
+IDENT_WIDE = DampedSine(amplitude=18.0, amplitude_end=2.0, frequency=1.0, frequency_end=3000.0,
+                        duration=2.0)
+IDENT_WIDE_DURATION = 2.0
+STAGE_EXCITATIONS = {**EXCITATIONS, "chirp_1_3000hz": (IDENT_WIDE, IDENT_WIDE_DURATION)}
 
 
 # ---- scenario files, relative to the scenarios folder -------------------------------------------

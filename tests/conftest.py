@@ -1,12 +1,20 @@
 """Shared fixtures: the project's FMUs built once per test session, and an fmpy opener that keeps
 the FMU's log messages."""
-from ctypes import byref
+import os
 
-import signal
+# As `pmp` does (pmp/cli.py), before numpy loads OpenBLAS: its thread pool spins on the fits'
+# small least-squares problems and, on a loaded 2-core machine, doubled an identification's CPU
+# time (the default platform's two standard files: 62 s against 25 s, the same fit)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import pytest
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import (FMU2Slave, addLoggerProxy, calloc, fmi2CallbackAllocateMemoryTYPE,
+from ctypes import byref  # noqa: E402
+
+import signal  # noqa: E402
+
+import pytest  # noqa: E402
+from fmpy import extract, read_model_description  # noqa: E402
+from fmpy.fmi2 import (FMU2Slave,  # noqa: E402
+                       addLoggerProxy, calloc, fmi2CallbackAllocateMemoryTYPE,
                        fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
                        free)
 

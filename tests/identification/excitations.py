@@ -4,7 +4,8 @@ import numpy as np
 
 from cosim.references import Chirp, Sine, Triangle
 from fmus.pmp_model.linear import DT
-from pmp.experiments import IDENT_SINE, IDENT_SINE_DURATION, IDENT_SWEEP, IDENT_SWEEP_DURATION
+from pmp.experiments import (IDENT_SINE, IDENT_SINE_DURATION, IDENT_SWEEP, IDENT_SWEEP_DURATION,
+                             IDENT_WIDE, IDENT_WIDE_DURATION)
 
 
 def _sampled(ref, duration):
@@ -20,6 +21,11 @@ def ident_sine(duration=IDENT_SINE_DURATION):
 def ident_sweep(duration=IDENT_SWEEP_DURATION):
     """(t, u) of the 1..100 Hz swept sine; a shorter duration is the first part of the 5 s one."""
     return _sampled(IDENT_SWEEP, duration)
+
+
+def ident_wide(duration=IDENT_WIDE_DURATION):
+    """(t, u) of the wide chirp of a stage of your own: 1 Hz -> 3 kHz, 18 -> 2 V about 18 V."""
+    return _sampled(IDENT_WIDE, duration)
 
 
 def sine(frequency, duration, amplitude=18.0, offset=18.0):

@@ -1,7 +1,8 @@
 """The runs that judge an identification on the stage family (tests/identification/stages.py).
 
-The fit sees the two standard excitations (pmp/experiments.py EXCITATIONS: the 3 s 1 Hz sine and
-the 5 s 1..100 Hz sweep), measured on the stage; the model is then judged on unseen 1, 10, 50,
+The fit sees the excitations `pmp pipeline --plant` records on a stage of your own
+(pmp/experiments.py STAGE_EXCITATIONS: the 3 s 1 Hz sine, the 5 s 1..100 Hz sweep and the 2 s
+wide chirp to 3 kHz), measured on the stage; the model is then judged on unseen 1, 10, 50,
 100 Hz sines and triangles (excitations.validation_inputs) by RMS(prediction - measured) over the
 noise RMS (measured - true), the first period skipped as Table 1 does (<= 2: at the noise floor).
 Simulations are cached per process: the benchmark and the tests draw each only once.
@@ -13,11 +14,11 @@ import numpy as np
 
 from fmus.pmp_model.recording import Recording
 
-from .excitations import ident_sine, ident_sweep, validation_inputs
+from .excitations import ident_sine, ident_sweep, ident_wide, validation_inputs
 from .stage_sim import DT
 from .stages import OUTSIDE, draw
 
-IDENT_SEEDS = {"sine": 100, "sweep": 101}        # noise seeds of the identification pair
+IDENT_SEEDS = {"sine": 100, "sweep": 101, "wide": 102}  # noise seeds of the identification runs
 VALIDATION_SEED = {"sine": 1000, "triangle": 1500}  # + f: the validation runs' noise seeds
 
 
@@ -36,6 +37,20 @@ def identification_pair(index):
         y = stage.measure(stage.simulate(u), IDENT_SEEDS[name])
         recs.append(Recording(t, u, y, source=f"stage {index} {name}"))
     return tuple(recs)
+
+
+@lru_cache(maxsize=None)
+def identification_wide(index):
+    """The stage's Recording of the wide chirp (the third excitation of a stage of your own)."""
+    stage = draw(index)
+    t, u = ident_wide()
+    return Recording(t, u, stage.measure(stage.simulate(u), IDENT_SEEDS["wide"]),
+                     source=f"stage {index} wide chirp")
+
+
+def identification_records(index, wide=True):
+    """(sine, sweep, wide) as `pmp pipeline --plant` records them; (sine, sweep) without wide."""
+    return identification_pair(index) + ((identification_wide(index),) if wide else ())
 
 
 @lru_cache(maxsize=None)

@@ -7,7 +7,7 @@ from fmus.pmp_model.recording import load_recording as core_load
 from identification.data import (as_recording, classify, dominant_frequency,
                                  first_period_samples, load_recording, write_csv)
 
-from .excitations import ident_sine, ident_sweep, sine
+from .excitations import ident_wide, ident_sine, ident_sweep, sine
 
 N = 2000
 
@@ -143,6 +143,10 @@ def test_inspection_of_the_excitations():
     from fmus.pmp_model.recording import Recording
     assert classify(Recording(t, u, u)) == "sine"
     assert classify(Recording(ts, us, us)) == "sweep"
+    tw, uw = ident_wide()  # 1 Hz -> 3 kHz, from rest at 0 V, 18 -> 2 V about 18 V
+    assert len(uw) == 20000 and uw[0] == pytest.approx(0.0, abs=1e-12)
+    assert 35.0 < uw.max() < 36.0 and 15.9 < uw[-200:].min() < uw[-200:].max() < 20.1
+    assert classify(Recording(tw, uw, uw)) == "wide"
 
 
 def test_arrays_are_checked_as_a_file_is():

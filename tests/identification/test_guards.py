@@ -13,7 +13,7 @@ from identification.guards import bound_warnings
 from identification.refine import refine_output_error
 from pmp.cli import main as pmp_main
 
-from .excitations import ident_sine, ident_sweep, sine
+from .excitations import ident_sine, ident_sweep, ident_wide, sine
 
 FAST = dict(popsize=8, maxiter=30)
 
@@ -44,6 +44,29 @@ def test_a_fit_on_a_search_bound_names_the_parameter():
     x0 = list(BW_DEFAULTS.values()) + [1500.0, 0.7]
     _, info = refine_output_error([(u, platform(u)), (uw, platform(uw))], x0, narrow)
     assert info["at_bound"] == ["d"] and info["cost_after_um"] <= info["cost_before_um"]
+
+
+def test_a_wide_chirp_is_structure_selection_s_and_is_told_apart_from_the_sweep(capsys, tmp_path):
+    (ts, us), (tw, uw), (tc, uc) = ident_sine(), ident_sweep(), ident_wide()
+    sine_, sweep_, wide = (Recording(t, u, platform(u), source=name) for t, u, name in
+                           ((ts, us, "s"), (tw, uw, "w"), (tc, uc, "c")))
+    with pytest.raises(ValueError, match=r"^a wide chirp is fitted by structure selection only "
+                                         r"\(structure 'auto'\); the paper's class"):
+        identify(sine_, sweep_, wide, structure="rbw", **FAST)
+    with pytest.raises(ValueError, match=r"^c: given as the sweep recording but its input looks "
+                                         r"like a sine"):
+        identify(sine_, Recording(ts, us, platform(us), source="c"), wide, structure="auto",
+                 **FAST)
+    with pytest.raises(ValueError, match=r"^w: given as the wide recording but its input looks "
+                                         r"like a sweep"):
+        identify(sine_, sweep_, sweep_, structure="auto", **FAST)
+    paths = []
+    for rec in (wide, sine_, wide):
+        paths.append(tmp_path / f"{len(paths)}.csv")
+        write_csv(paths[-1], rec.t, rec.u, rec.y)
+    assert cli.main(["identify", *map(str, paths), "-o", str(tmp_path / "p.toml")]) == 2
+    assert ("identify needs one 1 Hz sine and one swept-sine recording (and for a stage of your "
+            "own, one wide chirp to kHz); got ") in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")

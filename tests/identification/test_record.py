@@ -155,3 +155,22 @@ def test_a_recorded_file_and_the_same_data_through_the_master_give_the_same_fit(
                   "controller"):
         assert a[table] == b[table], table
     assert abs(a["plant"]["d"] / 1.05 - 1) < 0.02
+
+
+def test_the_shipped_excitation_scenarios_are_the_experiments_excitations():
+    """scenarios/identify/ (PmpDaq.fmu) and scenarios/rig/ (PmpBridge.fmu) name the recordings
+    and durations of pmp/experiments.py STAGE_EXCITATIONS (the two standard ones and the wide
+    chirp of a stage of your own), and the rig's drive each one's reference."""
+    import tomllib
+    from pathlib import Path
+
+    from pmp.experiments import STAGE_EXCITATIONS
+    root = Path(__file__).resolve().parents[2] / "scenarios"
+    stems = dict(zip(STAGE_EXCITATIONS, ("excite_sine_1hz", "excite_sweep", "excite_chirp")))
+    for name, (ref, seconds) in STAGE_EXCITATIONS.items():
+        daq = tomllib.loads((root / "identify" / f"{stems[name]}.toml").read_text())
+        rig = tomllib.loads((root / "rig" / f"{stems[name]}.toml").read_text())
+        assert daq["fmu"][0]["parameters"]["file"] == f"{name}.csv"
+        assert daq["duration"] == rig["duration"] == seconds
+        drive = {k: v for k, v in rig["reference"].items() if k not in ("name", "to")}
+        assert drive and all(ref.describe()[k] == v for k, v in drive.items()), name

@@ -1,9 +1,11 @@
 """Issue 16's acceptance on the hidden stage family (tests/identification/stages.py: independent
 sub-stepped simulations, not the model core): `pmp identify` succeeds on a stage, and a stage
 inside the extended class is predicted within 2x the noise on every unseen 1-100 Hz sine and
-triangle. The suite checks two stages (one inside, one outside with every effect; each fit is about a minute on
-a quiet core); benchmarks/bench_identify_stages.py runs all ten, before and after, and the
-closing note of issue 16 has its table."""
+triangle. The fits see what `pmp pipeline --plant` records on a stage of your own: the two
+standard excitations and the wide chirp to 3 kHz (pmp/experiments.py STAGE_EXCITATIONS). The
+suite checks two stages (one inside, one outside with every effect; each fit is 20-25 s of CPU);
+benchmarks/bench_identify.py runs all ten, before and after, and docs/identification.md has its
+table."""
 import json
 
 import numpy as np
@@ -19,23 +21,20 @@ INSIDE, OUTSIDE_LOG_CREEP, EVERYTHING = 0, 5, 9
 
 @pytest.fixture(scope="module")
 def inside_fit():
-    sine, sweep = stage_runs.identification_pair(INSIDE)
-    return RBWIdentification(structure="auto").fit(sine, sweep)
+    return RBWIdentification(structure="auto").fit(*stage_runs.identification_records(INSIDE))
 
 
 def test_a_stage_inside_the_class_is_predicted_within_twice_the_noise(inside_fit):
     assert draw(INSIDE).inside
     ratios = stage_runs.prediction_ratios(INSIDE, lambda u: stage_runs.model_output(inside_fit, u))
-    # every sine and every triangle to 50 Hz within 2x the noise (measured 1.00-1.34x); the
-    # 100 Hz triangle's harmonics reach the resonance (1.3 kHz), far beyond the sweep's 100 Hz,
-    # so fn and zeta are extrapolated there (measured 3.8x; issue 16's closing note)
-    beyond = ("triangle", 100)
-    assert max(v for k, v in ratios.items() if k != beyond) < 2.0, ratios
-    assert ratios[beyond] < 6.0, ratios
-    st = inside_fit.structure_
-    # what the stage has (its 1-sample delay and 2.8 kHz sensor pole may come out as two poles:
-    # at 1-100 Hz they are the same phase)
-    assert st.creep and st.asymmetry and st.poles + st.delay >= 1, st.label
+    # every unseen sine and triangle, 1-100 Hz (measured 1.00-1.01x; without the wide chirp the
+    # 100 Hz triangle was 3.8x: its harmonics reach the 1.3 kHz resonance, beyond the sweep)
+    assert len(ratios) == 8 and max(ratios.values()) < 2.0, ratios
+    st, stage = inside_fit.structure_, draw(INSIDE)
+    # what the stage has: creep, the quadratic term, its sensor pole and its 1-sample delay
+    assert (st.creep, st.asymmetry, st.poles, st.delay) == (3, True, 1, 1), st.label
+    assert inside_fit.fn_ == pytest.approx(stage.fn, rel=0.02)
+    assert inside_fit.extended_["fp1"] == pytest.approx(stage.f_sensor, rel=0.05)
     assert inside_fit.adequacy_["ratio"] < 1.5
 
 
@@ -53,9 +52,9 @@ def test_the_paper_class_fails_where_structure_selection_holds(inside_fit):
 
 @pytest.mark.parametrize("index", [EVERYTHING])
 def test_pmp_identify_succeeds_outside_the_class_and_says_what_is_missing(index, tmp_path, capsys):
-    sine, sweep = stage_runs.identification_pair(index)
-    paths = []
-    for rec, name in ((sine, "sine.csv"), (sweep, "sweep.csv")):
+    sine, sweep, wide = stage_runs.identification_records(index)
+    paths = []  # in any order: `pmp identify` tells them apart by their input
+    for rec, name in ((wide, "chirp.csv"), (sine, "sine.csv"), (sweep, "sweep.csv")):
         paths.append(tmp_path / name)
         write_csv(paths[-1], rec.t, rec.u, rec.y)
     out = tmp_path / "params.toml"
@@ -67,4 +66,5 @@ def test_pmp_identify_succeeds_outside_the_class_and_says_what_is_missing(index,
     model = load_parameters(out)
     ratios = stage_runs.prediction_ratios(index, lambda u: stage_runs.model_output(model, u))
     assert max(ratios.values()) < 10.0, ratios  # (the paper's path: failed on both)
+    assert doc["parameters"]["identification"]["wide_recording"].endswith("chirp.csv")
     assert np.isfinite(list(ratios.values())).all()
