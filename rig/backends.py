@@ -6,6 +6,10 @@
     output()     y now [um]
     safe()       put 0 V on the output now (stop, deregister, watchdog)
     close()
+and, with a hardware watchdog armed (arm_watchdog: the DAQ's own timer, or the sim's imitation):
+    kick()       the server is alive: reset the timer (the server calls it at every turn of its
+                 loop, at least every quarter of the timeout, not only per sample)
+    tripped()    True if the timer expired and drove 0 V since the run started
 
 In SRT the server's software clock paces sim and replay; a backend with `paced_by_hardware`
 (nidaqmx) waits for its own sample clock inside apply() instead.
@@ -41,8 +45,15 @@ class SimBackend:
         timeout_s; returns the line the server says."""
         self.ao = SimAO(folder, timeout_s)
         return (f"hardware watchdog (sim): the AO is {self.ao.path}, driven to 0 V by process "
-                f"{self.ao.proc.pid} {timeout_s * 1e3:g} ms after the last sample, whatever "
-                "this process does")
+                f"{self.ao.proc.pid} when this server has not run for {timeout_s * 1e3:g} ms, "
+                "whatever it is doing")
+
+    def kick(self):
+        if self.ao is not None:
+            self.ao.kick()
+
+    def tripped(self):
+        return self.ao is not None and self.ao.expired()
 
     def describe(self):
         shown = ", ".join(f"{k}={v!r}" for k, v in sorted(self.parameters.items())) or "PmpPlant.fmu defaults"
@@ -118,6 +129,12 @@ class ReplayBackend:
 
     def safe(self):
         pass
+
+    def kick(self):
+        pass
+
+    def tripped(self):
+        return False
 
     def close(self):
         pass

@@ -5,7 +5,6 @@
                   [--log-dir DIR] [--duration S] [--late-burst N] [--cpu C] [--rt-priority P]
     pmp rig describe [--host H] [--port P] [--config rig.toml] -o rig.xml
 """
-import os
 import argparse
 import ipaddress
 import socket
@@ -44,10 +43,7 @@ def serve(args):
         backend.close()
         raise
     arm = getattr(backend, "arm_watchdog", None)  # a hardware watchdog (or its imitation)
-    # the sim backend's imitation is opt-in (PMP_SIM_HW_WATCHDOG=1): in DCPLib's conformance runs
-    # it zeroed u mid-run, silently, 1 run in 2 (cause not yet found; docs/reliability.md)
-    if arm is not None and (type(backend).__name__ != "SimBackend"
-                            or os.environ.get("PMP_SIM_HW_WATCHDOG") == "1"):
+    if arm is not None:
         try:
             _say(arm(cfg.watchdog_ms * 1e-3, cfg.log_dir))
         except BaseException:

@@ -126,8 +126,9 @@ class NidaqmxBackend:
 
     def arm_watchdog(self, timeout_s, folder=None):
         """The device's hardware watchdog timer (an NI-DAQmx watchdog task, on the devices that
-        have one): the AO goes to 0 V `timeout_s` after the last sample whatever this process
-        does (a SIGSTOP, a hang); every sample resets the timer. A device without one is said
+        have one): the AO goes to 0 V when this process has not kicked it for `timeout_s`,
+        whatever it does (a SIGSTOP, a hang); every sample and every turn of the server's loop
+        resets the timer. A device without one is said
         so: then only the server's own watchdog acts, which a stopped process cannot."""
         ni, c = self.ni, self.c
         try:
@@ -147,8 +148,15 @@ class NidaqmxBackend:
             return (f"no hardware watchdog for {c['ao_channel']} ({text}): only the server's "
                     "own watchdog acts, and it cannot while this process is stopped")
         self.wd = wd
-        return (f"hardware watchdog: {c['device']} drives {c['ao_channel']} to 0 V "
-                f"{timeout_s * 1e3:g} ms after the last sample, whatever this process does")
+        return (f"hardware watchdog: {c['device']} drives {c['ao_channel']} to 0 V when this "
+                f"server has not run for {timeout_s * 1e3:g} ms, whatever it is doing")
+
+    def kick(self):
+        if self.wd is not None:
+            self.wd.reset_timer()
+
+    def tripped(self):
+        return self.wd is not None and bool(self.wd.expired)
 
     def reset(self):
         if self.wd is not None and self.wd.expired:  # re-armed for the new run

@@ -8,6 +8,10 @@ whatever the master does:
 - watchdog: a master silent for watchdog_ms while the rig runs gets 0 V and ERROR_HANDLING ->
   ERROR_RESOLVED (NRT: measured on the wall clock to within the poll's precision; SRT: counted in
   the rig's own samples, so 0 V is out within watchdog_ms plus one sample);
+- a hardware watchdog (the DAQ's timer, or the sim's imitation in a process of its own) is
+  kicked at every turn of the loop, at least every quarter of watchdog_ms, and with every
+  sample: it acts only when this process does not run (SIGSTOP, a hang); a trip found when it
+  runs again puts the run in ERROR_RESOLVED with a line saying so, never 0 V in silence;
 - one master at a time (a second STC_register gets a NACK), a master silent for release_ms
   while not running is let go so that the next one can register;
 - every sample applied and measured is written to the rig's own log (rig/log.py).
@@ -115,6 +119,9 @@ class RigServer:
         self.sent_errors = 0
         self.srt = {"ticks": 0, "misses": 0, "misses_1ms": 0, "max_late_s": 0.0}
         self.target, self.target_ran, self.target_data_id = None, False, None
+        self.kick = getattr(backend, "kick", None) or (lambda: None)
+        self.tripped = getattr(backend, "tripped", None) or (lambda: False)
+        self.turn_s = min(0.25, cfg.watchdog_ms * 1e-3 / 4)  # the loop's longest wait: a kick
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((cfg.host, cfg.port))
@@ -169,12 +176,23 @@ class RigServer:
         return None
 
     # ---- timers -----------------------------------------------------------------------------
-    def _watchdog(self, silent_text):
+    def _watchdog(self, silent_text, what="watchdog"):
         self.watchdog_fired += 1
-        self.say(f"watchdog: {silent_text}; output 0 V, ERROR_RESOLVED")
-        self._send(self.slave.fault(f"watchdog ({silent_text})"))
+        self.say(f"{what}: {silent_text}; output 0 V, ERROR_RESOLVED")
+        self._send(self.slave.fault(f"{what} ({silent_text})"))
         self.slave.last_rx = time.monotonic()
         self.slave.orphaned = True  # a new master may register at once
+
+    def hw_trip_text(self):
+        return (f"this server did not run for {self.cfg.watchdog_ms:g} ms (stopped, hung or "
+                f"starved of CPU) and the AO went to 0 V before sample {self.k}")
+
+    def _hw_check(self):
+        """While driving: a hardware watchdog trip is a fault of the run, said in one line."""
+        if self.slave.state in DRIVING and self.tripped():
+            self._watchdog(self.hw_trip_text(), "hardware watchdog tripped")
+            return True
+        return False
 
     def _timers(self, now):
         st = self.slave.state
@@ -212,11 +230,15 @@ class RigServer:
                 if end is not None and now >= end:
                     self.stopping = "--duration"
                     break
+                self.kick()  # this process runs: the hardware watchdog is not its master's
+                self._hw_check()
                 deadline = self._timers(now)
-                until = min(x for x in (deadline, now + 0.25, end) if x is not None)
+                until = min(x for x in (deadline, now + self.turn_s, end) if x is not None)
                 precise = deadline is not None and until == deadline and self.slave.state in DRIVING
                 got = self._recv(until, precise)
                 if got is not None:
+                    self.kick()
+                    self._hw_check()  # a trip while stopped is said before the datagram acts
                     self._handle(*got)
         finally:
             self.close()
@@ -242,6 +264,8 @@ class RigServer:
                         continue
                     self._handle(data, addr)
                 if not slave.running_realtime:
+                    break
+                if tick & 63 == 0 and self._hw_check():  # the samples kick it: a trip is a stall
                     break
                 if slave.last_rx != last_rx:
                     last_rx, last_rx_tick = slave.last_rx, tick

@@ -234,6 +234,8 @@ class TargetLoop:
             if fault:
                 return ("fault", fault, False)
             s.poll()
+            if s.tripped():  # the samples kick the hardware watchdog: a trip is a stall
+                return ("fault", f"hardware watchdog tripped ({s.hw_trip_text()})", True)
             if slave.state != P.RUNNING:
                 return ("ended", f"{P.state_name(slave.state)} at sample {self.done}")
             if slave.last_rx != last_rx:

@@ -214,7 +214,8 @@ class FakeWatchdog(FakeTask):
 
 def test_nidaqmx_arms_the_devices_hardware_watchdog_or_says_it_has_none():
     """Issue 20.11: an NI-DAQmx watchdog task drives the AO to 0 V when the server stops kicking
-    it (a SIGSTOP); every sample kicks it; a trip is cleared for the next run."""
+    it (a SIGSTOP); every sample and every turn of the server's loop (kick) kicks it; a trip is
+    said (tripped) and cleared for the next run. Against a stand-in: no DAQ on this machine."""
     calls = []
     ni = fake_nidaqmx(calls)
     ni.system = types.SimpleNamespace(
@@ -224,15 +225,19 @@ def test_nidaqmx_arms_the_devices_hardware_watchdog_or_says_it_has_none():
     rig = RigConfig(backend="nidaqmx", source="rig.toml").check()
     b = NidaqmxBackend(check_nidaqmx_config({}, rig), ni)
     said = b.arm_watchdog(0.5)
-    assert said == ("hardware watchdog: Dev1 drives Dev1/ao0 to 0 V 500 ms after the last sample, "
-                    "whatever this process does")
+    assert said == ("hardware watchdog: Dev1 drives Dev1/ao0 to 0 V when this server has not run "
+                    "for 500 ms, whatever it is doing")
     assert ("pmp_rig_watchdog", "watchdog", "Dev1", 0.5) in calls
     assert ("pmp_rig_watchdog", "expir_states", [("ao", {
         "physical_channel": "Dev1/ao0", "expiration_state": 0.0, "output_type": "volts"})]) in calls
     calls.clear()
     b.apply(15.0)
     assert calls[:2] == [("pmp_rig_watchdog", "kick"), ("pmp_rig_ao", "write", 1.0)]
+    calls.clear()
+    b.kick()
+    assert calls == [("pmp_rig_watchdog", "kick")] and not b.tripped()
     b.wd.expired = True
+    assert b.tripped()
     b.reset()
     assert ("pmp_rig_watchdog", "clear") in calls
     b.close()
