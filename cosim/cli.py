@@ -28,7 +28,8 @@ from .check import check
 from .errors import FMUError, ScenarioError
 from .master import run as run_master
 from .ranges import warn
-from .resultset import FORMATS, OutputError, run_into_set
+from .results import Result
+from .resultset import FORMATS, OutputError, check_names, run_into_set
 from .scenario import Scenario, default_build_dir
 
 __all__ = ["ENGINES", "add_run_parser", "add_check_parser", "apply_overrides", "check",
@@ -85,6 +86,7 @@ def run_scenario_cli(path, out_dir=None, duration=None, overrides=(), *, build_d
     starts."""
     sc = load_scenario(path, duration, overrides, build_dir)
     engine = engine or run_master
+    check_names(Result.empty(sc), sc.name, out_dir, formats)  # a .mat name: before any work
     memory.check_scenario(sc)  # before the range warnings sample its reference, any engine
     warn(sc)
     if out_dir is None:

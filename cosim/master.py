@@ -35,7 +35,7 @@ from .progress import Progress
 from .ranges import warn
 from .realtime import Pacer, realtime_process, timing_report
 from .results import Result
-from .resultset import FORMATS, run_into_set
+from .resultset import FORMATS, check_names, run_into_set
 from .scenario import Scenario
 
 log = logging.getLogger("cosim.master")
@@ -300,6 +300,7 @@ def run(scenario: Scenario, out_dir=None, *, progress=None, formats=FORMATS, hol
     A run stopped by an FMU error or a signal writes the samples so far as the incomplete set and
     re-raises the error with `.result`; one that never started writes nothing. real_time: each
     step starts at its deadline on the wall clock, and the metadata gets the timing report."""
+    check_names(Result.empty(scenario), scenario.name, out_dir, formats)  # before any work
     memory.check_scenario(scenario)  # before the range warnings sample its reference
     warn(scenario)
     master = Master(scenario, progress=progress, hold_gil=hold_gil, logging_on=logging_on,

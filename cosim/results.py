@@ -15,6 +15,7 @@ import numpy as np
 from fmus.pmp_model.metrics import error_figures  # the one definition of the paper's figures
 
 from .errors import ScenarioError
+from .plan import Plan
 from .resultset import FORMATS, read_set, write_set
 from .scenario import Scenario
 
@@ -138,6 +139,15 @@ class Result:
         if not brief:
             meta["scenario_text"] = sc.text
         return cls(sc, names, data, meta, complete=complete, columns=columns)
+
+    @classmethod
+    def empty(cls, sc):
+        """The run of `sc` with no samples: the names and metadata its set would have (the
+        .mat's field names are checked on it before the run, cosim/resultset.run_into_set)."""
+        plan = Plan(sc)
+        buf = np.zeros((2 + sc.stop_time_row, plan.ncols))
+        return cls.from_run(sc, plan, buf, 0, complete=False, stopped=None, wall=0.0,
+                            loop_wall=0.0)
 
     # --- metrics ----------------------------------------------------------------------------------
     def metrics(self, actual=None, desired=None, *, error=None, span=None, skip=None) -> Metrics:

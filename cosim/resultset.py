@@ -150,6 +150,15 @@ def output_set(out_dir, stem, formats=FORMATS):
                 out.rmdir()  # only if empty
 
 
+def check_names(preview, name, out_dir, formats=FORMATS):
+    """Before a run (nothing done yet): OutputError if its .mat would refuse a field name.
+    preview: the run with no samples (Result.empty), named and described as the run will be."""
+    if out_dir is not None and "mat" in formats:
+        why = mat_name_problem(preview, Path(out_dir) / f"{safe_name(name)}.mat")
+        if why:
+            raise OutputError(f"{why}; nothing was run")
+
+
 def run_into_set(run, name, out_dir, formats=FORMATS):
     """`run()` -> Result, with the set `name` in out_dir checked and locked first (output_set),
     then written there. A run stopped by an FMU error or a signal (the exception carries
@@ -283,11 +292,9 @@ def write_problems(result, out_dir, names):
     import resource  # why here: POSIX only, and only for this check
     out = {}
     if "mat" in names:
-        long = [k for k in _field_names(_mat_dict(result)) if len(k) > MAT_NAME_MAX]
-        if long:
-            out["mat"] = (f"{out_dir / names['mat']}: .mat field name {long[0]!r} has "
-                          f"{len(long[0])} characters (MATLAB takes at most {MAT_NAME_MAX}; "
-                          "shorten the FMU instance or variable name, or write --format csv)")
+        why = mat_name_problem(result, out_dir / names["mat"])
+        if why:
+            out["mat"] = why
     cols = len(result.names) + 1
     least = {"csv": 2 * result.n * cols, "mat": 8 * result.n * (2 * cols - 1)}
     limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
@@ -306,6 +313,36 @@ def write_problems(result, out_dir, names):
             out.setdefault(fmt, f"{out_dir / name}: the set needs at least {need >> 20} MiB, "
                            f"{free >> 20} MiB are free there")
     return out
+
+
+def mat_name_problem(result, path):
+    """Why the .mat of `result` would be refused for a field name, naming where that name comes
+    from (run_into_set asks it of a run with no samples before the run); None if none would."""
+    key = next((k for k in _field_names(_mat_dict(result)) if len(k) > MAT_NAME_MAX), None)
+    if key is None:
+        return None
+    return (f"{path}: .mat field name {key!r} ({_origin(result, key)}) has {len(key)} "
+            f"characters; MATLAB takes names of at most {MAT_NAME_MAX} letters, digits and "
+            "underscores starting with a letter (the writer makes any other character '_' and "
+            "puts 'x' before a leading non-letter): shorten it, or write --format csv")
+
+
+def _origin(result, key):
+    for name in result.names:
+        fmu, _, var = name.partition(".")
+        if var and _mat_name(fmu) == key:
+            return f"FMU instance {fmu!r}"
+        if var and _mat_name(var) == key:
+            return f"variable {name!r}"
+        if _mat_name(name) == key:
+            return f"signal {name!r}"
+    for fmu, entry in (result.metadata.get("fmus") or {}).items():
+        if _mat_name(fmu) == key:
+            return f"FMU instance {fmu!r}"
+        for p in entry.get("parameters") or {}:
+            if _mat_name(p) == key:
+                return f"parameter {fmu}.{p}"
+    return "a metadata key"
 
 
 def _field_names(x):

@@ -13,6 +13,8 @@ import pytest
 from cosim import Result
 from cosim.check import check
 from cosim.cli import main
+from cosim.resultset import OutputError
+from fmus.pmp_model.files import WriteError
 
 REPO = Path(__file__).resolve().parents[2]
 LONG = "p" + "x" * 63  # an FMU instance name of 64 characters: a .mat field name too long
@@ -53,15 +55,41 @@ def test_a_file_size_limit_keeps_the_earlier_set(loop, tmp_path):
     assert Result.load(out / "loop.json").n == 100
 
 
-def test_a_mat_field_name_too_long_is_found_before_the_mat_and_keeps_the_samples(
-        loop, tmp_path, capsys):
+def test_a_mat_field_name_too_long_is_refused_before_the_run(loop, tmp_path, capsys):
+    """A 64-character FMU instance name: one line before anything is run (no FMU loaded, the
+    earlier set untouched), naming the instance and what MATLAB takes; --format csv runs it."""
     out = tmp_path / "out"
     assert main(["run", str(loop(0.01)), "-o", str(out), "-q"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
     capsys.readouterr()
-    assert main(["run", str(loop(0.02, plant=LONG)), "-o", str(out), "-q"]) == 74
+    assert main(["run", str(loop(0.02, plant=LONG)), "-o", str(out), "-q"]) == 2
     err = capsys.readouterr().err
-    assert f"loop.mat: .mat field name '{LONG}' has 64 characters (MATLAB takes at most 63" in err
-    assert f"the new samples are in {out}/loop.unsaved.json (csv; marked incomplete)" in err
+    assert err.count("\n") == 1, err
+    assert (f"error: {out}/loop.mat: .mat field name '{LONG}' (FMU instance '{LONG}') has 64 "
+            "characters; MATLAB takes names of at most 63 letters, digits and underscores "
+            "starting with a letter") in err and err.endswith("; nothing was run\n")
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # the Python API too, before the master loads an FMU
+    from cosim import Scenario, run
+    with pytest.raises(OutputError, match="FMU instance 'pxx.*nothing was run"):
+        run(Scenario.load(loop(0.02, plant=LONG)), out, progress=False)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # --format csv writes it; a complete run of the name supersedes the earlier set
+    assert main(["run", str(loop(0.02, plant=LONG)), "-o", str(out), "-q", "--format", "csv"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["loop.csv", "loop.json"]
+
+
+def test_a_mat_field_name_too_long_at_the_write_keeps_the_samples(loop, tmp_path):
+    """A result written by hand (Result.write) whose names the run did not check: found before
+    the .mat's first byte, the earlier set kept, the samples kept as the unsaved set."""
+    from cosim import Scenario, run
+    out = tmp_path / "out"
+    assert main(["run", str(loop(0.01)), "-o", str(out), "-q"]) == 0
+    res = run(Scenario.load(loop(0.02, plant=LONG)), progress=False)  # no folder: no check
+    with pytest.raises(WriteError) as exc:
+        res.write(out, name="loop")
+    assert f"loop.mat: .mat field name '{LONG}' (FMU instance '{LONG}') has 64" in str(exc.value)
+    assert f"the new samples are in {out}/loop.unsaved.json (csv; marked incomplete)" in str(exc.value)
     assert sorted(p.name for p in out.iterdir()) == [
         "loop.csv", "loop.json", "loop.mat", "loop.unsaved.csv", "loop.unsaved.json"]
     assert Result.load(out / "loop.json").n == 100  # the earlier set, as it was
@@ -70,9 +98,6 @@ def test_a_mat_field_name_too_long_is_found_before_the_mat_and_keeps_the_samples
     found = check(out)  # CI sees it: a set whose write failed is not a pass
     assert [s.scenario for s in found] == [str(out / "loop.unsaved.json")]
     assert "write failed: " in found[0].detail
-    # --format csv writes it; a complete run of the name supersedes the unsaved set
-    assert main(["run", str(loop(0.02, plant=LONG)), "-o", str(out), "-q", "--format", "csv"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["loop.csv", "loop.json"]
 
 
 @pytest.mark.parametrize("kind", ["fifo", "device"])
