@@ -108,7 +108,7 @@ def libm_twin(loop):
     (engine.jit.compiled(elementary=False)): what engine/elementary.py's expm1 gains."""
     lib = jit.compiled(elementary=False)
     kernels = {name: getattr(lib, name) for name in lib.names}
-    return numba.njit(nogil=True, _nrt=False)(jit.rebuild(loop.py_func, kernels))
+    return numba.njit(nogil=True, _nrt=False)(jit.rebuild(loop.dispatcher.py_func, kernels))
 
 
 def loop_cost(sc, record, repeat):

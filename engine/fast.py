@@ -247,7 +247,8 @@ class _Layout:
                                 plan.column(f"{name}.{var}")[0]) for var in fm.initial])
         # the batched loop's text too (engine/batch.py)
         self.steps, self.nargs, self.pre = steps, nargs, tuple(cells.pre)
-        self.loop = loopgen.compiled(loopgen.source(steps, nargs, self.pre))
+        # a native library of the engine cache, else numba's dispatcher (engine/native.py)
+        self.loop = loopgen.Loop(loopgen.source(steps, nargs, self.pre))
         self.warm = False  # the loop has run once in this process (compiled or loaded)
         self._filled = {}
 
@@ -334,6 +335,13 @@ def run(sc, record="all", progress=None, **_):
     stops it between chunks, as the master (cosim.master.SignalTrap): the KeyboardInterrupt
     (cosim.Interrupted for a trapped signal) carries the samples so far in `.result`, marked
     incomplete."""
+    try:
+        return _run(sc, record)
+    except loopgen.Replay:  # the native loop raised: again from the start on numba's dispatcher
+        return _run(sc, record)
+
+
+def _run(sc, record):
     started = time.perf_counter()
     lay, args, buf, rec_sc, _ = _prepare(sc, record)
     loop, plan = lay.loop, lay.plan

@@ -18,15 +18,13 @@ the FMUs uses lists for both); see the core's docstrings for each layout. The mo
 every kernel by name (`from engine.jit import plant_step`).
 """
 import functools
-import hashlib
-import inspect
 import types
 
 import numba
 
 from fmus.pmp_model import bouc_wen, controllers, linear, plant, prandtl_ishlinskii
 
-from . import elementary
+from . import elementary, loopgen
 
 # every per-sample function of the core, by module (order does not matter: sorted by calls below)
 KERNELS = {
@@ -100,12 +98,9 @@ def compiled(elementary=True):
 
 def sources_digest():
     """sha256 of the sources the kernels are compiled from (the core's modules, this file and
-    elementary.py): a cache of compiled code that calls them is stale when it changes."""
-    h = hashlib.sha256()
-    for module in sorted({*KERNELS, inspect.getmodule(compiled), elementary}, key=lambda m: m.__name__):
-        with open(inspect.getsourcefile(module), "rb") as fh:
-            h.update(module.__name__.encode() + b"\0" + fh.read())
-    return h.hexdigest()
+    elementary.py; engine.loopgen.KERNEL_SOURCES): a cache of compiled code that calls them is
+    stale when it changes."""
+    return loopgen.sources_digest()
 
 
 globals().update({name: getattr(compiled(), name) for name in compiled().names})

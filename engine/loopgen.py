@@ -25,6 +25,8 @@ import stat
 import sys
 from pathlib import Path
 
+from . import native
+
 CHUNK = 200_000  # steps per compiled call: Ctrl-C is seen between calls (about 10 ms)
 
 
@@ -66,11 +68,28 @@ def cache_dir():
     return path
 
 
+# the modules the compiled kernels come from (engine/jit.py compiles the core's functions of the
+# first five; tests/engine/test_jit.py checks that the list holds all of jit.KERNELS'): a loop
+# compiled from them is stale when one of them changes
+KERNEL_SOURCES = ("fmus.pmp_model.bouc_wen", "fmus.pmp_model.controllers", "fmus.pmp_model.linear",
+                  "fmus.pmp_model.plant", "fmus.pmp_model.prandtl_ishlinskii", "engine.elementary",
+                  "engine.jit")
+
+
+def sources_digest():
+    """sha256 of KERNEL_SOURCES' files (each its module name, a NUL, its bytes; by name), read
+    without importing them: finding a cached loop imports no numba."""
+    h = hashlib.sha256()
+    for name in sorted(KERNEL_SOURCES):
+        with open(importlib.util.find_spec(name).origin, "rb") as fh:
+            h.update(name.encode() + b"\0" + fh.read())
+    return h.hexdigest()
+
+
 @functools.lru_cache(maxsize=None)
 def kernels_digest():
-    """The digest of the sources numba compiles (engine.jit.sources_digest), once a process."""
-    from engine import jit  # why: numba loads with the kernels, only when a loop is built
-    return jit.sources_digest()[:16]
+    """sources_digest, short, once a process."""
+    return sources_digest()[:16]
 
 
 class Cells:
@@ -176,9 +195,15 @@ def _batch_source(body, nargs, roles, pre):
 _loaded = {}
 
 
+def loop_key(text):
+    """The key of a generated loop text: its kernels' digest and the text."""
+    return hashlib.sha256((kernels_digest() + text).encode()).hexdigest()[:20]
+
+
 def compiled(text):
-    """The `loop` of a generated module text, written to and imported from the cache folder."""
-    key = hashlib.sha256((kernels_digest() + text).encode()).hexdigest()[:20]
+    """The `loop` of a generated module text (numba's dispatcher), written to and imported from
+    the cache folder."""
+    key = loop_key(text)
     if key in _loaded:
         return _loaded[key]
     folder = cache_dir()  # refused before anything is read from it
@@ -193,3 +218,53 @@ def compiled(text):
     spec.loader.exec_module(mod)
     _loaded[key] = mod.loop
     return mod.loop
+
+
+class Replay(Exception):
+    """The native loop raised (a numba exception cannot cross its C call): run again on numba's
+    dispatcher, which raises it where and as it did (Loop now uses the dispatcher)."""
+
+
+class Loop:
+    """loop(buf, k0, k1, *args) -> k1 of a generated text: the engine cache's native library for
+    these argument kinds when there is one (engine/native.py: no numba in the process), else
+    numba's dispatcher (`dispatcher`). A library missing is built where numba is not loaded yet
+    (numba would load for this loop alone; a process that has it keeps its dispatcher)."""
+
+    def __init__(self, text):
+        self.text, self.key = text, loop_key(text)
+        self._libraries = {}  # argument kinds -> native.Library, or None: the dispatcher
+
+    @property
+    def dispatcher(self):
+        return compiled(self.text)
+
+    def __call__(self, buf, k0, k1, *args):
+        kinds = native.kinds(buf, args) if native.enabled() else None
+        lib = self._libraries.get(kinds, False) if kinds is not None else None
+        if lib is False:
+            lib = self._libraries[kinds] = self._library(kinds)
+        if lib is None:
+            return self.dispatcher(buf, k0, k1, *args)
+        k = lib(buf, k0, k1, *args)
+        if k < 0:
+            self._libraries[kinds] = None
+            raise Replay(f"{self.key}: the native loop raised")
+        return k
+
+    def _library(self, kinds):
+        path = cache_dir() / native.name(self.key, kinds)
+        failed = path.with_name(path.name + native.FAILED)
+        if not path.exists():
+            if failed.exists() or "numba" in sys.modules:
+                return None
+            try:
+                native.build(self.dispatcher, kinds, path)
+            except RuntimeError as e:  # kept: a build that failed is not tried again
+                from fmus.pmp_model.files import write_text_atomic  # the one atomic write
+                write_text_atomic(failed, f"{e}\n")
+                return None
+        try:
+            return native.Library(path, kinds)
+        except OSError:  # not loadable here after all: numba's
+            return None

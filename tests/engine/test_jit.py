@@ -133,3 +133,9 @@ def test_controller_step_in_every_mode(mode):
     assert [s.tolist() for s in states] == mine  # every state left alike
     if mode in (1, 2, 4):
         assert c.pid.saturated != 0 or abs(c.pid.I) > 0  # the PID did run
+
+
+def test_the_loop_cache_digest_covers_every_kernel_module():
+    from engine import elementary, loopgen
+    modules = {m.__name__ for m in jit.KERNELS}
+    assert modules | {jit.__name__, elementary.__name__} == set(loopgen.KERNEL_SOURCES)
