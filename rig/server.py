@@ -122,6 +122,7 @@ class RigServer:
         self.kick = getattr(backend, "kick", None) or (lambda: None)
         self.tripped = getattr(backend, "tripped", None) or (lambda: False)
         self.turn_s = min(0.25, cfg.watchdog_ms * 1e-3 / 4)  # the loop's longest wait: a kick
+        self.outbox = None   # target mode: the loop's replies to the master, sent by its streamer
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((cfg.host, cfg.port))
@@ -140,6 +141,8 @@ class RigServer:
             raise BackendError(f"{self.backend.name} backend failed at sample {k}: {text}") from exc
 
     def _send(self, out):
+        if self.outbox is not None:  # target mode's loop: its replies go out from rig/streamer.py
+            out = self.outbox(out)
         for data, addr in out:
             try:
                 self.sock.sendto(data, addr)

@@ -9,7 +9,7 @@ each sample's row in memory shared with this process (an anonymous memfd: no nam
 and counts it; this process, on the other cores at normal priority, sends and logs what is
 counted. Stdlib only (and the stdlib DCP codec), so that it starts in tens of ms.
 
-The shared memory is HEADER int64 slots, then the rows (ROW float64s a sample):
+The shared memory is HEADER int64 slots:
 
     0 done       samples the loop has stored        (the loop writes)
     1 finished   1: the loop ended; send and log the rest, then exit
@@ -19,6 +19,14 @@ The shared memory is HEADER int64 slots, then the rows (ROW float64s a sample):
     5 logged     samples logged                     (this process writes)
     6 log_errno  the errno of a failed log write, 0 if none (the log stops; the sends go on)
     7 send_errors
+    8 out_put    replies the loop has put in the outbox  (the loop writes)
+    9 out_sent   replies sent                        (this process writes)
+    10 alive     counts up at each look: the loop sees the process go on
+
+then the outbox, OUTBOX slots of (length, IPv4 as int, port, OUT_BYTES bytes), then the rows
+(ROW float64s a sample). The outbox: the master's PDUs that the loop handles every block (its
+INF_state heartbeat, ...) are answered through it, because a UDP send from the loop's core cost
+it 100 µs and more (the receive path and the master's wake-up: an IPI, on a VM an exit).
 
 x86-64 keeps stores in order and loads in order, so a row written before `done` is counted is
 whole when this process reads it after reading `done`.
@@ -37,15 +45,21 @@ from fmus.pmp_dcp import pdu as P
 
 from .log import sample_line
 
-HEADER = 8
-DONE, FINISHED, T0, SEQ, SENT, LOGGED, LOG_ERRNO, SEND_ERRORS = range(HEADER)
+HEADER = 11
+DONE, FINISHED, T0, SEQ, SENT, LOGGED, LOG_ERRNO, SEND_ERRORS, OUT_PUT, OUT_SENT, ALIVE = range(HEADER)
+OUTBOX, OUT_BYTES = 16, 1024   # the loop's replies not yet sent; bytes a reply (a DCP PDU: < 100)
+SLOT = 3 * 8 + OUT_BYTES
 PERIOD_S = 0.0005    # how often it looks: half a block of 10 samples at 10 kHz
 FLUSH_ROWS = 1000    # the log is written this many rows at a time (and at the end)
 
 
 def size(rows, row):
     """Bytes of the shared memory for `rows` samples of `row` floats."""
-    return 8 * (HEADER + rows * row)
+    return ROWS_AT + 8 * rows * row
+
+
+OUT_AT = 8 * HEADER                      # the outbox's first slot
+ROWS_AT = OUT_AT + OUTBOX * SLOT         # the first row (a multiple of 8)
 
 
 class Stream:
@@ -54,7 +68,7 @@ class Stream:
     def __init__(self, mem, sock, addr, data_id, seq, log_fd, log_t0, rows, row, block, period_ns):
         self.mem, self.sock, self.addr, self.data_id = mem, sock, addr, data_id
         self.head = memoryview(mem)[:8 * HEADER].cast("q")
-        self.rows = memoryview(mem)[8 * HEADER:].cast("d")
+        self.rows = memoryview(mem)[ROWS_AT:].cast("d")
         self.n, self.row, self.block = rows, row, block
         self.log_fd, self.log_t0, self.period_ns = log_fd, log_t0, period_ns
         self.head[SEQ] = seq
@@ -65,8 +79,11 @@ class Stream:
             finished = self.head[FINISHED]  # read before done: the rows of a finished loop are all counted
             done = self.head[DONE]
             self._send(done, finished)
+            self._replies()
             self._log(done, finished)
-            if finished and self.head[SENT] == done and self.head[LOGGED] == done:
+            self.head[ALIVE] += 1
+            if (finished and self.head[SENT] == done and self.head[LOGGED] == done
+                    and self.head[OUT_SENT] == self.head[OUT_PUT]):
                 return
             if os.getppid() != parent:  # the server is gone: what it counted is logged, then end
                 self.head[FINISHED] = 1
@@ -86,6 +103,18 @@ class Stream:
             self.head[SEQ] = (seq + 1) & 0xFFFF
             sent += m
             self.head[SENT] = sent
+
+    def _replies(self):
+        sent, put = self.head[OUT_SENT], self.head[OUT_PUT]
+        while sent < put:
+            at = OUT_AT + (sent % OUTBOX) * SLOT
+            n, ip, port = struct.unpack_from("<qqq", self.mem, at)
+            try:
+                self.sock.sendto(self.mem[at + 24:at + 24 + n], (socket.inet_ntoa(struct.pack("!I", ip)), port))
+            except OSError:
+                self.head[SEND_ERRORS] += 1
+            sent += 1
+            self.head[OUT_SENT] = sent
 
     def _log(self, done, finished):
         logged, r = self.head[LOGGED], self.row

@@ -25,6 +25,7 @@ import contextlib
 import inspect
 import mmap
 import os
+import socket
 import struct
 import subprocess
 import sys
@@ -46,6 +47,7 @@ ROW = 9
 BLOCK = 10          # samples a block: 1 ms at 10 kHz
 CHUNK = 1024        # reference samples a CFG_parameter
 PERIOD_NS = round(DT * 1e9)
+CHECK_EVERY = 1000        # samples between two looks at the streamer's process
 STREAM_WAIT_S = 10.0     # the streamer's last rows after the loop: its time to send and log them
 CONTROLLER = tuple(n for n in inspect.signature(Controller.from_parameters).parameters
                    if n not in ("cls", "dt"))
@@ -196,6 +198,7 @@ class TargetLoop:
         y = backend.output()
         clock = time.monotonic_ns
         late_hw = getattr(backend, "late", 0)
+        s.outbox = self.stream.put   # the replies to what the master sends go out from the streamer
         for k in range(self.n):
             if hw:  # the DAQ's clock paces apply(); deadlines from the first sample on
                 start = clock()
@@ -230,7 +233,7 @@ class TargetLoop:
                 continue
             if self.done == self.n:
                 return None   # the master's STC_stop is handled by the server's loop
-            fault = self.stream.fault()
+            fault = self.stream.fault(k)
             if fault:
                 return ("fault", fault, False)
             s.poll()
@@ -259,6 +262,7 @@ class TargetLoop:
         """The loop ended: the streamer sends and logs the rest and exits; the DCP sequence
         numbers are the server's again. A log that failed is raised here, naming the log."""
         stream, self.stream = self.stream, None
+        s.outbox = None
         seq, errno = stream.finish()
         slave, d = s.slave, s.target_data_id
         if d is not None:
@@ -278,7 +282,7 @@ class SharedRows:
         os.ftruncate(self.fd, S.size(n, ROW))
         self.map = mmap.mmap(self.fd, S.size(n, ROW))
         self.head = np.frombuffer(self.map, dtype=np.int64, count=S.HEADER)
-        self.rows = np.frombuffer(self.map, dtype=np.float64, offset=8 * S.HEADER).reshape(n, ROW)
+        self.rows = np.frombuffer(self.map, dtype=np.float64, offset=S.ROWS_AT).reshape(n, ROW)
 
 
 class Stream:
@@ -299,15 +303,33 @@ class Stream:
         self.proc = subprocess.Popen([sys.executable, "-m", "rig.streamer", *map(str, argv)],
                                      pass_fds=fds, stdin=subprocess.DEVNULL, start_new_session=True)
 
-    def fault(self):
-        """Why the streamer cannot go on (one line), or None: checked every block by the loop."""
-        code = self.proc.poll()
+    def fault(self, k):
+        """Why the streamer cannot go on (one line), or None: checked every block by the loop (its
+        process every CHECK_EVERY samples: Popen.poll costs the loop ~7 µs)."""
+        code = self.proc.poll() if k % CHECK_EVERY == CHECK_EVERY - 1 else None
         if code is not None:
             return f"the streamer process (rig/streamer.py) ended with exit {code} mid-run"
         errno = int(self.shared.head[S.LOG_ERRNO])
         if errno:
             return f"the rig's sample log failed: {os.strerror(errno)}"
         return None
+
+    def put(self, out):
+        """The server's replies into the outbox (rig/streamer.py sends them); what does not fit
+        (a full outbox, a PDU over OUT_BYTES) is returned, for the server to send itself."""
+        shared, left = self.shared, []
+        head, mem = shared.head, shared.map
+        for data, addr in out:
+            put = int(head[S.OUT_PUT])
+            if left or put - int(head[S.OUT_SENT]) >= S.OUTBOX or len(data) > S.OUT_BYTES:
+                left.append((data, addr))   # in order: nothing after one sent directly is queued
+                continue
+            at = S.OUT_AT + (put % S.OUTBOX) * S.SLOT
+            ip = struct.unpack("!I", socket.inet_aton(addr[0]))[0]
+            struct.pack_into("<qqq", mem, at, len(data), ip, int(addr[1]))
+            mem[at + 24:at + 24 + len(data)] = data
+            head[S.OUT_PUT] = put + 1
+        return left
 
     def finish(self):
         """(next DAT sequence number, log errno or 0), once every counted row is sent and logged."""
