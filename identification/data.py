@@ -7,6 +7,7 @@ master's reference generators (`cosim.references.Sine`, `Chirp`); which ones the
 is `pmp/experiments.py`'s (docs/identification.md).
 """
 import csv
+import math
 import os
 
 import numpy as np
@@ -34,6 +35,7 @@ def load_recording(path, columns=None, dt=DT, dt_rtol=1e-3, min_samples=MIN_SAMP
     ext = os.path.splitext(path)[1].lower()
     columns = dict(columns or {})
     if os.path.isfile(path) and ext == ".mat":
+        check_mat_memory(path)
         try:
             mat = loadmat(path, simplify_cells=True)
         except Exception:  # noqa: BLE001 - the core's loader below says what is wrong with it
@@ -63,6 +65,37 @@ def check_memory(path):
     rows = int(size / max(len(head) / max(head.count(b"\n"), 1), 1.0))
     memory.check(rows * ROW_BYTES, f"a recording of about {rows} rows ({size / 2**20:.3g} MiB)",
                  path, advice="identify from a shorter part of it")
+
+
+# a .mat recording: loadmat and the checks hold about 3x its stored arrays at their peak
+# (measured: 73 B a row for t, u, y stored in 24 B), then the fit's arrays, as a CSV's: its
+# 550 B a row less the ~165 B of reading a CSV row by row into Python floats
+MAT_LOAD_FACTOR = 3
+FIT_ROW_BYTES = ROW_BYTES - 165
+_ITEMSIZE = {"double": 8, "single": 4, "int64": 8, "uint64": 8, "int32": 4, "uint32": 4,
+             "int16": 2, "uint16": 2, "int8": 1, "uint8": 1, "logical": 1}
+
+
+def check_mat_memory(path):
+    """Refuse a .mat recording whose arrays would not fit the memory limit, from its header
+    (scipy.io.whosmat: each variable's shape and class, nothing loaded): the stored bytes (at
+    least the file's size: a struct's fields, as `pmp run` writes signals.<fmu>.<var>, are not
+    listed) and the rows (the longest numeric variable). One line before it is read."""
+    from cosim import memory  # why here: the memory limit only matters for files this large
+    from scipy.io import whosmat  # why here: as loadmat, only .mat users pay for it
+    try:
+        listed = whosmat(path)
+    except Exception:  # noqa: BLE001 - not a readable .mat: the loader says what is wrong
+        return
+    rows, stored = 0, 0
+    for _, shape, cls in listed:
+        if cls in _ITEMSIZE:
+            stored += math.prod(shape) * _ITEMSIZE[cls]
+            rows = max(rows, max(shape, default=0))
+    size = os.path.getsize(path)
+    need = MAT_LOAD_FACTOR * max(stored, size) + rows * FIT_ROW_BYTES
+    memory.check(need, f"a recording of {rows} rows ({size / 2**20:.3g} MiB)", path,
+                 advice="identify from a shorter part of it")
 
 
 def _csv_header(path):

@@ -179,3 +179,36 @@ def test_a_recording_beyond_the_memory_limit_is_refused_before_it_is_read(tmp_pa
         load_recording(p)
     monkeypatch.setenv(memory.ENV, "1G")
     assert len(load_recording(p).t) == n
+
+
+@pytest.mark.parametrize("kind", ["recording", "pmp run"])
+def test_a_mat_recording_beyond_the_memory_limit_is_refused_from_its_header(tmp_path, monkeypatch,
+                                                                            kind):
+    """.mat recordings are in the memory check too (issue 20.6): the rows and bytes come from the
+    file's header (scipy.io.whosmat), the file is never loaded; under the limit it loads."""
+    from scipy.io import savemat
+
+    from cosim import memory
+    import identification.data as data
+    n = 20000
+    t = np.arange(n) * 1e-4
+    u, y = 18 + 18 * np.sin(2 * np.pi * t), np.cos(t)
+    p = tmp_path / "long.mat"
+    if kind == "recording":
+        savemat(p, {"t": t, "u": u, "y": y})
+    else:  # as cosim/resultset.py writes a run: t, data, signals.<fmu>.<var>
+        savemat(p, {"t": t.reshape(-1, 1), "data": np.column_stack([u, y]),
+                    "signals": {"rig": {"u": u, "y": y}}}, long_field_names=True)
+    monkeypatch.setenv(memory.ENV, "5M")  # 3 x 0.5 MB stored + 20000 x 385 B: about 9 MB
+    real = data.loadmat
+
+    def never(*a, **k):
+        raise AssertionError("the file was loaded before the check")
+    monkeypatch.setattr(data, "loadmat", never)
+    with pytest.raises(memory.MemoryLimitError, match=rf"^{p}: a recording of 20000 rows "
+                       r"\(0\.\d+ MiB\) needs [89]\.\d+ MiB, more than the memory limit of 4\.77 MiB"
+                       r" .*; identify from a shorter part"):
+        data.load_recording(p)
+    monkeypatch.setattr(data, "loadmat", real)
+    monkeypatch.setenv(memory.ENV, "20M")
+    assert len(data.load_recording(p).t) == n
