@@ -59,7 +59,8 @@ def _q(prefix, tag):
 def _literal(value):
     if isinstance(value, bool):
         return "true" if value else "false"
-    return repr(value) if isinstance(value, float) else str(value)
+    # float(): a numpy float is a float too, and its repr is np.float64(...) (numpy 2)
+    return repr(float(value)) if isinstance(value, float) else str(value)
 
 
 # --- writing --------------------------------------------------------------------------------------

@@ -32,6 +32,7 @@ from cosim.cli import apply_overrides
 from cosim.errors import ScenarioError
 from engine.engines import run_with
 from fmus.pmp_model import MODE_NAMES
+from fmus.pmp_model._check import shown  # numpy scalars as numbers in messages
 
 METRICS = ("max_percent", "rms_um", "max_abs_um")
 DEFAULT_METRICS = ("max_percent", "rms_um")
@@ -155,7 +156,7 @@ def _typed(sc, key, value):
         return value  # the override check names the unknown FMU
     if v is not None and v.type == "Integer":
         if not float(value).is_integer():
-            raise ScenarioError(sc.source, f"sweep {key}", f"{value!r}: {var} is Integer: the "
+            raise ScenarioError(sc.source, f"sweep {key}", f"{shown(value)}: {var} is Integer: the "
                                 "grid must give whole numbers")
         return int(value)
     return value

@@ -72,7 +72,8 @@ def csv_text(rows, cols):
     w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     for r in rows:
-        w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+        # float(): a numpy float is a float too, and its repr is np.float64(...) (numpy 2)
+        w.writerow({k: (repr(float(v)) if isinstance(v, float) else v) for k, v in r.items()})
     return buf.getvalue()
 
 

@@ -30,6 +30,8 @@ import warnings
 import numpy as np
 from scipy.optimize import OptimizeResult
 
+from fmus.pmp_model._check import shown  # numpy scalars as numbers in messages
+
 
 def _scalar(func, args, x):
     """func(x, *args) as a float; module level so that a process pool can pickle it."""
@@ -51,18 +53,18 @@ class CMTPDESolver:
         self.n_params = len(lo)
         self.D = int(popsize)
         if self.D < 4:
-            raise ValueError(f"cmtpde: popsize = {popsize!r}: each population needs at least 4 "
+            raise ValueError(f"cmtpde: popsize = {shown(popsize)}: each population needs at least 4 "
                              "individuals (DE/rand/1 draws three others)")
         self.maxiter = int(maxiter)
         if self.maxiter < 0:
-            raise ValueError(f"cmtpde: maxiter = {maxiter!r}: must be >= 0")
+            raise ValueError(f"cmtpde: maxiter = {shown(maxiter)}: must be >= 0")
         self.K = int(K)
         if self.K < 1:
-            raise ValueError(f"cmtpde: K = {K!r}: must be >= 1 (generations between exchanges)")
+            raise ValueError(f"cmtpde: K = {shown(K)}: must be >= 1 (generations between exchanges)")
         for name, val, lo_, hi_ in (("F1", F1, 0.0, 2.0), ("F2", F2, 0.0, 2.0),
                                     ("CR", CR, 0.0, 1.0), ("Pcm", Pcm, 0.0, 1.0)):
             if not lo_ <= float(val) <= hi_:
-                raise ValueError(f"cmtpde: {name} = {val!r}: must be within [{lo_}, {hi_}]")
+                raise ValueError(f"cmtpde: {name} = {shown(val)}: must be within [{lo_}, {hi_}]")
         self.F1, self.F2, self.CR, self.Pcm = float(F1), float(F2), float(CR), float(Pcm)
         self.tol, self.atol = float(tol), float(atol)
         self.rng = np.random.default_rng(rng)

@@ -22,6 +22,7 @@ import os
 import tomllib
 from pathlib import Path
 
+from fmus.pmp_model._check import shown  # numpy scalars as numbers in messages
 from fmus.pmp_model.bouc_wen import check_bw_parameters
 from fmus.pmp_model.files import dumps_toml, write_text_atomic
 from fmus.pmp_model.linear import LinearBlock
@@ -223,8 +224,8 @@ def check_fmu_tables(model, d, source):
             same = (isinstance(v, (int, float)) and not isinstance(v, bool)
                     and (float(v) == ref or (math.isnan(v) and math.isnan(ref))))
             if not same:
-                raise ValueError(f"{source}: [{name}] {k} = {v!r} differs from the identified "
-                                 f"value {ref!r} (the other tables); [{name}] is the copy for "
+                raise ValueError(f"{source}: [{name}] {k} = {shown(v)} differs from the identified "
+                                 f"value {shown(ref)} (the other tables); [{name}] is the copy for "
                                  "the FMU: change both, or remove the table")
 
 

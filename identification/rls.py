@@ -31,6 +31,7 @@ import math
 import numba
 import numpy as np
 
+from fmus.pmp_model._check import shown  # numpy scalars as numbers in messages
 from fmus.pmp_model.linear import DT, LinearBlock
 
 
@@ -117,9 +118,9 @@ class ARXRLS:
             raise ValueError(f"ARX orders: need na >= 0, nb >= 1, nk >= 0 (got na={na}, nb={nb}, "
                              f"nk={nk})")
         if not 0.0 < lam <= 1.0:
-            raise ValueError(f"RLS forgetting factor lambda = {lam!r}: must be in (0, 1]")
+            raise ValueError(f"RLS forgetting factor lambda = {shown(lam)}: must be in (0, 1]")
         if not p0 > 0.0:
-            raise ValueError(f"RLS p0 = {p0!r}: must be > 0")
+            raise ValueError(f"RLS p0 = {shown(p0)}: must be > 0")
         self.lam, self.p0 = float(lam), float(p0)
         self.reset_every, self.reset_trace = int(reset_every), float(reset_trace)
         self.iv_iterations = int(iv_iterations)

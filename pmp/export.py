@@ -101,7 +101,8 @@ def loop_of(sc: Scenario, work_dir: Path) -> Loop:
 def _literal(value):
     if isinstance(value, bool):
         return "true" if value else "false"
-    return repr(value) if isinstance(value, float) else str(value)
+    # float(): a numpy float is a float too, and its repr is np.float64(...) (numpy 2)
+    return repr(float(value)) if isinstance(value, float) else str(value)
 
 
 def _container_variables(loop: Loop, models):

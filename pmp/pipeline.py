@@ -22,6 +22,7 @@ from cosim.resultset import SetLock
 from engine.engines import run_with
 from fmus.build import ensure_fmus
 from fmus.pmp_model import RBWPlant
+from fmus.pmp_model._check import shown
 from fmus.pmp_model.files import atomic_open, check_output_dir, dumps_toml, write_text_atomic
 from fmus.pmp_model.recording import write_csv
 from pmp.experiments import EXCITATIONS, FMUS
@@ -36,7 +37,7 @@ RIG = {"noise_std": 0.01, "noise_seed": 5}  # the virtual rig's sensor noise whi
 
 def _rig_scenario(name, reference, duration, rig):
     """A scenario that drives the rig (PmpPlant.fmu) with `reference` and records u and y."""
-    body = "\n".join(f"{k} = {v!r}" for k, v in {**RIG, **rig}.items())
+    body = "\n".join(f"{k} = {shown(v)}" for k, v in {**RIG, **rig}.items())  # TOML numbers
     return f'''name = "rig_recording"
 duration = {duration}
 record = ["plant.u", "plant.y"]

@@ -17,6 +17,7 @@ In SRT the server's software clock paces sim and replay; a backend with `paced_b
 import time
 
 from fmus.pmp_model import RBWPlant
+from fmus.pmp_model._check import shown  # numpy scalars as numbers (the log's header)
 from fmus.pmp_model.recording import DEFAULT_COLUMNS, DT, load_recording
 
 from .hwwatchdog import SimAO
@@ -56,8 +57,8 @@ class SimBackend:
         return self.ao is not None and self.ao.expired()
 
     def describe(self):
-        shown = ", ".join(f"{k}={v!r}" for k, v in sorted(self.parameters.items())) or "PmpPlant.fmu defaults"
-        return f"sim (RBWPlant: {shown})"
+        text = ", ".join(f"{k}={shown(v)}" for k, v in sorted(self.parameters.items()))
+        return f"sim (RBWPlant: {text or 'PmpPlant.fmu defaults'})"
 
     def reset(self):
         self.plant = RBWPlant.from_parameters(**self.parameters)
