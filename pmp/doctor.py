@@ -112,7 +112,25 @@ def diagnose(host_tool=None) -> Report:
     rep.check(ok, f"numpy and scipy import with these lines (Python, numpy, scipy, prefix): {text}")
     if host_tool:
         _check_tool(rep, host_tool)
+    _check_own_home(rep)
     return rep
+
+
+def _check_own_home(rep):
+    """PYTHONHOME left set in the shell (an `eval` of the lines above outside a subshell): a
+    Python it does not fit dies in its own start-up, before any of its code runs (`Fatal Python
+    error: init_fs_encoding ... No module named 'encodings'`); nothing of pmp can say so then."""
+    home = os.environ.get("PYTHONHOME")
+    if home is None:
+        return
+    fits = os.path.realpath(home) == os.path.realpath(sys.base_prefix)
+    rep.check(fits, f"PYTHONHOME is set in this environment to {home}"
+              + (": this Python's base prefix, but every other Python started from here takes "
+                 "its standard library from there too" if fits else
+                 f", not this Python's base prefix {sys.base_prefix}"
+                 + (" (this one ignores it: -E)" if sys.flags.ignore_environment else ""))
+              + "; a Python it does not fit dies at start with `Fatal Python error: "
+              "init_fs_encoding`: set it in the FMI tool's environment only (a subshell)")
 
 
 def _check_tool(rep, name):

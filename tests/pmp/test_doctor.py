@@ -65,3 +65,20 @@ def test_a_host_tool_that_is_no_program_fails_the_check(capsys, tmp_path):
     assert not diagnose(str(fake)).ok
     assert main(["doctor", "--host-tool", "/bin/sh"]) in (0, 1)
     assert "host tool /bin/sh: an executable program" in capsys.readouterr().out
+
+
+def test_a_wrong_pythonhome_is_pythons_own_fatal_error_and_the_doctor_names_it(tmp_path):
+    """A known limit (docs/reliability.md): with PYTHONHOME wrong the interpreter dies in its own
+    start-up, before any code of pmp runs, so no message of ours can be given; Python's dump
+    names PYTHONHOME first. Run with -E (which ignores it), the doctor says it is set and wrong."""
+    env = {**os.environ, "PYTHONHOME": str(tmp_path / "no-python-here")}
+    proc = subprocess.run([sys.executable, "-m", "pmp.cli", "doctor"], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and proc.stdout == ""
+    assert f"PYTHONHOME = '{tmp_path / 'no-python-here'}'" in proc.stderr.splitlines()[1]
+    assert "Fatal Python error: init_fs_encoding" in proc.stderr
+    proc = subprocess.run([sys.executable, "-E", "-m", "pmp.cli", "doctor"], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    assert (f"FAIL PYTHONHOME is set in this environment to {tmp_path / 'no-python-here'}, not "
+            f"this Python's base prefix {sys.base_prefix} (this one ignores it: -E)") in proc.stdout
