@@ -1,40 +1,59 @@
-"""Identification on hidden platforms, before and after the output-error refinement, and its time.
+"""Identification benchmarks: the hidden stage family before and after (issue 16), `pmp identify`'s
+time on the two standard files, and hidden platforms before and after the output-error
+refinement (issue 8).
 
-    .venv/bin/python benchmarks/bench_identify.py [--platforms 10] [--seed0 1] [--popsize 20]
-        [--maxiter 200] [--skip-cli] [--skip-60s] [--skip-fmu]
+    .venv/bin/python benchmarks/bench_identify.py [--stages 0,1,...] [--structure both|all|...]
+        [--skip-family] [--skip-cli] [--skip-60s] [--platforms 0] [--seed0 1] [--popsize 20]
+        [--maxiter 200] [--skip-fmu]
 
-1. `--platforms` platforms drawn by tests/identification/platform.py (fn 500-1500 Hz, zeta
-   0.3-0.8, Bouc-Wen inside the search bounds), simulated independently of the model core (the
-   continuous model, finely sub-stepped, 5 nm noise, 16-bit ADC); identified from the two
-   standard excitations without (`refine=False`) and with the refinement. Prints per-parameter
-   relative errors, G's phase error at 100 Hz, and the validation table: RMS of the model's
-   prediction against unseen 1, 10, 50, 100 Hz sine and triangle runs, in units of the noise
-   RMS (the acceptance asks <= 2). The predictions are PmpPlant.fmu's with the identified
-   [plant] table through the master, unless --skip-fmu (then the model core's RBWPlant, which
-   the FMU runs).
-2. `pmp identify` on the two standard files (CSV), wall clock, as a user runs it.
-3. A 60 s recording of the sine (and the 5 s sweep) through `pmp identify`, wall clock.
+1. The family (benchmarks/bench_identify_stages.py, run from here with its options): each of the
+   10 stages of tests/identification/stages.py identified before (the paper's class on the two
+   standard excitations) and after (structure selection on the three excitations `pmp pipeline
+   --plant` records), and the unseen 1-100 Hz sines and triangles predicted, in units of the
+   stage's noise; the candidates table of the first stage.
+2. `pmp identify` (structure auto, the default) on the two standard files of the default
+   platform (`pmp pipeline`'s recordings: the virtual rig with 10 nm noise), as a user runs it:
+   wall clock, CPU seconds of the process, load average.
+3. A 60 s recording of the sine (and the 5 s sweep) of a hidden platform through `pmp identify`.
+4. `--platforms N` (default 0) platforms drawn by tests/identification/platform.py (fn 500-1500
+   Hz, zeta 0.3-0.8, Bouc-Wen inside the search bounds), simulated independently of the model
+   core (the continuous model, finely sub-stepped, 5 nm noise, 16-bit ADC); identified from the
+   two standard excitations without (`refine=False`) and with the refinement. Prints
+   per-parameter relative errors, G's phase error at 100 Hz, and the validation table: RMS of
+   the model's prediction against unseen 1, 10, 50, 100 Hz sine and triangle runs, in units of
+   the noise RMS (the acceptance asks <= 2). The predictions are PmpPlant.fmu's with the
+   identified [plant] table through the master, unless --skip-fmu (then the model core's
+   RBWPlant, which the FMU runs).
 
 Prints, does not assert. The default BW fit's time (moved here from the tests) is printed first.
 """
-import argparse
-import subprocess
-import sys
-import tempfile
-import time
-from pathlib import Path
+import os
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy, as pmp/cli.py (and why there)
 
-from cosim.references import Sine, Triangle
-from fmus.pmp_model import RBWPlant
-from fmus.pmp_model.bouc_wen import BoucWen
-from fmus.pmp_model.linear import DT, LinearBlock
-from fmus.pmp_model.recording import Recording, write_csv
-from identification.fit import fit_bouc_wen, identify
-from pmp.experiments import IDENT_SINE
-from tests.identification.excitations import ident_sine, ident_sweep
-from tests.identification.platform import NOISE_UM, draw, measure, plant_scenario, simulate
+import argparse  # noqa: E402
+import resource  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ is not installed
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the family's benchmark beside this
+
+import numpy as np  # noqa: E402
+
+import bench_identify_stages  # noqa: E402
+from cosim.references import Sine, Triangle  # noqa: E402
+from fmus.pmp_model import RBWPlant  # noqa: E402
+from fmus.pmp_model.bouc_wen import BoucWen  # noqa: E402
+from fmus.pmp_model.linear import DT, LinearBlock  # noqa: E402
+from fmus.pmp_model.recording import Recording, write_csv  # noqa: E402
+from identification.fit import fit_bouc_wen, identify  # noqa: E402
+from pmp.experiments import IDENT_SINE  # noqa: E402
+from tests.identification.excitations import ident_sine, ident_sweep  # noqa: E402
+from tests.identification.platform import NOISE_UM, draw, measure, plant_scenario, simulate  # noqa: E402
 
 NAMES = ("d", "alpha", "beta", "gamma", "fn", "zeta")
 VALIDATION = {1: 2.0, 10: 0.3, 50: 0.1, 100: 0.05}
@@ -137,6 +156,32 @@ def report(rows, title):
     print("max  " + "".join(f"{max(r[3][k] for r in rows):9.2f}" for k in keys))
 
 
+def timed_identify(paths, label):
+    """`pmp identify PATHS` in a child process: wall clock, its CPU seconds, the load average."""
+    with tempfile.TemporaryDirectory() as d:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "pmp.cli", "identify", *map(str, paths),
+                               "-o", str(Path(d) / "p.toml"), "-q"], capture_output=True,
+                              text=True)
+        seconds = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    status = "ok" if proc.returncode == 0 else f"FAILED: {proc.stderr.strip()[-300:]}"
+    print(f"pmp identify, {label}: {seconds:.1f} s wall clock, {cpu:.1f} s CPU, load average "
+          + " ".join(f"{x:.1f}" for x in os.getloadavg()) + f" ({status})", flush=True)
+
+
+def standard_files_time():
+    """The default platform's two standard recordings, as `pmp pipeline` records them."""
+    from fmus.build import ensure_fmus  # (the FMUs only when this part runs)
+    from pmp.experiments import FMUS
+    from pmp.pipeline import record
+    with tempfile.TemporaryDirectory() as d:
+        paths = record(d, ensure_fmus(FMUS), {})
+        timed_identify(paths, "the default platform's two standard files (3 s sine, 5 s sweep)")
+
+
 def cli_time(sine_seconds, label):
     p = draw(0)
     with tempfile.TemporaryDirectory() as d:
@@ -145,29 +190,26 @@ def cli_time(sine_seconds, label):
             path = Path(d) / f"{rec.source}.csv"
             write_csv(path, rec.t, rec.u, rec.y)
             paths.append(str(path))
-        t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "pmp.cli", "identify", *paths, "-o",
-                               str(Path(d) / "p.toml"), "-q"], capture_output=True, text=True)
-        seconds = time.perf_counter() - t0
-    status = "ok" if proc.returncode == 0 else f"FAILED: {proc.stderr.strip()[-300:]}"
-    print(f"pmp identify, {label}: {seconds:.1f} s wall clock ({status})", flush=True)
+        timed_identify(paths, label)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--platforms", type=int, default=10)
+    bench_identify_stages.add_arguments(ap)
+    ap.add_argument("--skip-family", action="store_true")
+    ap.add_argument("--platforms", type=int, default=0)
     ap.add_argument("--seed0", type=int, default=1)
-    ap.add_argument("--popsize", type=int, default=20)
-    ap.add_argument("--maxiter", type=int, default=200)
     ap.add_argument("--skip-cli", action="store_true")
     ap.add_argument("--skip-60s", action="store_true")
     ap.add_argument("--skip-fmu", action="store_true")
     args = ap.parse_args(argv)
     bw_fit_time()
     if not args.skip_cli:
-        cli_time(3.0, "the two standard files (3 s sine, 5 s sweep)")
+        standard_files_time()
     if not args.skip_60s:
-        cli_time(60.0, "a 60 s sine and the 5 s sweep")
+        cli_time(60.0, "a hidden platform's 60 s sine and 5 s sweep")
+    if not args.skip_family:
+        bench_identify_stages.run(args)
     if args.platforms:
         platforms(args)
 

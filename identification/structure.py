@@ -87,8 +87,10 @@ class OutputErrorProblem:
         self.u = [np.ascontiguousarray(u, dtype=float) for u, _ in records]
         self.y = [np.asarray(y, dtype=float) for _, y in records]
         cut = [int(round(len(u) * (1.0 - hold_out))) for u in self.u]
-        self.mask = [np.arange(len(u)) < c if part == "fit" else
-                     np.arange(len(u)) >= c if part == "judge" else np.ones(len(u), bool)
+        if part == "fit":  # the plant is causal: the estimation part is a record's head alone
+            self.u = [u[:c] for u, c in zip(self.u, cut)]
+            self.y = [y[:c] for y, c in zip(self.y, cut)]
+        self.mask = [np.arange(len(u)) >= c if part == "judge" else np.ones(len(u), bool)
                      for u, c in zip(self.u, cut)]
         self.n = int(sum(m.sum() for m in self.mask))
         self.structure, self.names, self.dt = structure, structure.names(taus), dt
@@ -141,7 +143,9 @@ class LinearProblem:
     def __init__(self, w, y, poles, delay, part="fit", hold_out=HOLD_OUT, dt=DT):
         self.w, self.y = np.asarray(w, float), np.asarray(y, float)
         cut = int(round(len(w) * (1.0 - hold_out)))
-        idx = np.arange(len(w))
+        if part == "fit":  # (causal, as OutputErrorProblem's)
+            self.w, self.y = self.w[:cut], self.y[:cut]
+        idx = np.arange(len(self.w))
         self.mask = idx < cut if part == "fit" else idx >= cut
         self.n = int(self.mask.sum())
         self.poles, self.delay, self.dt = poles, delay, dt
@@ -177,19 +181,33 @@ def fit_linear(w, y, poles, delay, dt=DT, starts=None):
     return best[0], judge.rms(best[0]), best[1]
 
 
-def select_linear(w_sweep, y_sweep, dt=DT):
+def select_linear(w_sweep, y_sweep, dt=DT, previous=None):
     """Stage 1: every (poles, delay), each started from its simpler neighbours' fits (the
-    simplest from FN_STARTS); returns (rows, (poles, delay), x of the chosen)."""
+    simplest from FN_STARTS), or with `previous` (rows of an earlier call) from that call's fit
+    of the same structure alone; returns (rows, (poles, delay), x of the chosen). A longer delay
+    is not tried once one predicts the held-out part REJECT times worse than the best shorter
+    one of its order: a delay only lags further (the rejected were pinned on zeta, ~30 % of
+    the stage's time)."""
     rows, fitted = [], {}
-    for poles, delay in itertools.product(range(3), range(MAX_DELAY + 1)):
-        starts = [fitted[k] for k in ((poles - 1, delay), (poles, delay - 1)) if k in fitted]
-        x, held, est = fit_linear(w_sweep, y_sweep, poles, delay, dt, starts or None)
-        fitted[(poles, delay)] = list(x)
-        rows.append({"poles": poles, "delay": delay, "x": x, "held_out_rms_um": held,
-                     "estimation_rms_um": est, "n_parameters": 2 + poles + (delay > 0),
-                     "pinned": linear_pinned(x)})
+    warm = {(r["poles"], r["delay"]): list(r["x"]) for r in previous or []}
+    for poles in range(3):
+        best = math.inf
+        for delay in range(MAX_DELAY + 1):
+            starts = ([warm[(poles, delay)]] if (poles, delay) in warm else
+                      [fitted[k] for k in ((poles - 1, delay), (poles, delay - 1)) if k in fitted])
+            x, held, est = fit_linear(w_sweep, y_sweep, poles, delay, dt, starts or None)
+            fitted[(poles, delay)] = list(x)
+            rows.append({"poles": poles, "delay": delay, "x": x, "held_out_rms_um": held,
+                         "estimation_rms_um": est, "n_parameters": 2 + poles + (delay > 0),
+                         "pinned": linear_pinned(x)})
+            if held > REJECT * best:
+                break
+            best = min(best, held)
     chosen = parsimonious([r for r in rows if not r["pinned"]] or rows)
     return rows, (chosen["poles"], chosen["delay"]), chosen["x"]
+
+
+REJECT = 3.0
 
 
 def linear_pinned(x):
@@ -253,7 +271,7 @@ def select(records, bw, w_sweep, y_sweep, bw_bounds, dt=DT, progress=None, max_n
     say = progress or (lambda text: None)
     say("structure selection, stage 1: linear block orders 2-4 and delays 0-3 on the "
         + ("wide chirp" if len(records) > 2 else "sweep"))
-    _, (poles, delay), lin_x = select_linear(w_sweep, y_sweep, dt)
+    lin_rows0, (poles, delay), lin_x = select_linear(w_sweep, y_sweep, dt)
     rows = []
     for creep, asym in ((0, False), (0, True), (3, False), (3, True)):
         st = Structure(creep, asym, poles, delay)
@@ -263,7 +281,7 @@ def select(records, bw, w_sweep, y_sweep, bw_bounds, dt=DT, progress=None, max_n
     best = choose(rows)
     say("structure selection, stage 3: the linear block again, with that hysteresis and creep")
     w, target = static_and_creep(records, best["structure"], best["x"], dt)
-    lin_rows, _, _ = select_linear(w, target, dt)
+    lin_rows, _, _ = select_linear(w, target, dt, previous=lin_rows0)
     st0 = best["structure"]
     done = {(r["structure"].poles, r["structure"].delay) for r in rows}
     ranked = sorted((r for r in lin_rows if not r["pinned"]), key=lambda r: r["held_out_rms_um"])
