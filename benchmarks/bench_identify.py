@@ -175,8 +175,8 @@ def timed_identify(paths, label):
 def standard_files_time():
     """The default platform's two standard recordings, as `pmp pipeline` records them."""
     from fmus.build import ensure_fmus  # (the FMUs only when this part runs)
-    from pmp.experiments import FMUS
-    from pmp.pipeline import record
+    from pmp.experiments import FMUS  # (as above)
+    from pmp.pipeline import record  # (as above)
     with tempfile.TemporaryDirectory() as d:
         paths = record(d, ensure_fmus(FMUS), {})
         timed_identify(paths, "the default platform's two standard files (3 s sine, 5 s sweep)")
