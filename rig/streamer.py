@@ -31,7 +31,7 @@ it 100 µs and more (the receive path and the master's wake-up: an IPI, on a VM 
 x86-64 keeps stores in order and loads in order, so a row written before `done` is counted is
 whole when this process reads it after reading `done`.
 
-    python -m rig.streamer MEMFD SOCKFD HOST PORT DATA_ID SEQ LOGFD LOG_T0 ROWS ROW BLOCK LOOP_CPU PERIOD_NS
+    python -m rig.streamer MEMFD SOCKFD HOST PORT DATA_ID SEQ LOGFD LOG_T0 ROWS ROW BLOCK LOOP_CPU
 """
 import mmap
 import os
@@ -65,12 +65,12 @@ ROWS_AT = OUT_AT + OUTBOX * SLOT         # the first row (a multiple of 8)
 class Stream:
     """This process's side: read the counted rows, send them in blocks, log them."""
 
-    def __init__(self, mem, sock, addr, data_id, seq, log_fd, log_t0, rows, row, block, period_ns):
+    def __init__(self, mem, sock, addr, data_id, seq, log_fd, log_t0, rows, row, block):
         self.mem, self.sock, self.addr, self.data_id = mem, sock, addr, data_id
         self.head = memoryview(mem)[:8 * HEADER].cast("q")
         self.rows = memoryview(mem)[ROWS_AT:].cast("d")
         self.n, self.row, self.block = rows, row, block
-        self.log_fd, self.log_t0, self.period_ns = log_fd, log_t0, period_ns
+        self.log_fd, self.log_t0 = log_fd, log_t0
         self.head[SEQ] = seq
         self.pending = []
 
@@ -123,9 +123,9 @@ class Stream:
             return
         t0 = self.head[T0] * 1e-9 - self.log_t0
         rows = self.rows
-        for k in range(logged, done):  # the row: k, y[k+1], u[k], u applied, e, ym, kc, lateness, busy
+        for k in range(logged, done):  # the row: k, y[k+1], u[k], u applied, e, ym, kc, lateness, busy, start
             base = k * r
-            wall = t0 + (k * self.period_ns + rows[base + 7]) * 1e-9
+            wall = t0 + rows[base + 9] * 1e-9
             self.pending.append(sample_line(k, wall, rows[base + 2], rows[base + 3], rows[base + 1]))
         self.head[LOGGED] = done
         if len(self.pending) >= FLUSH_ROWS or (finished and self.pending):
@@ -143,7 +143,7 @@ class Stream:
 
 def main(argv):
     (memfd, sockfd, host, port, data_id, seq, log_fd, log_t0, rows, row, block,
-     loop_cpu, period_ns) = argv
+     loop_cpu) = argv
     memfd, sockfd, log_fd, loop_cpu = int(memfd), int(sockfd), int(log_fd), int(loop_cpu)
     others = os.sched_getaffinity(0) - {loop_cpu}
     if others:  # off the loop's core
@@ -152,7 +152,7 @@ def main(argv):
     sock = socket.socket(fileno=sockfd)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server says when it ends, not a Ctrl-C
     Stream(mem, sock, (host, int(port)), int(data_id), int(seq), log_fd, float(log_t0),
-           int(rows), int(row), int(block), int(period_ns)).run(os.getppid())
+           int(rows), int(row), int(block)).run(os.getppid())
 
 
 if __name__ == "__main__":

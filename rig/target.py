@@ -7,7 +7,9 @@ each sample back in blocks. This module is the profile both ends share and the r
 
     vr 1          y, Float64 output (initialisation scope: y[0])
     vr 10         the record: Binary output of blocks of up to CFG_steps samples, ROW floats a
-                  sample (k, y[k+1], u[k], u applied, e, ym, kc, lateness ns, busy ns)
+                  sample (k, y[k+1], u[k], u applied, e, ym, kc, lateness ns, busy ns, start ns:
+                  the sample's start after deadline 0; with a DAQ's clock the deadlines follow
+                  its edges, so start - lateness is not always k periods)
     vr 90         samples N, UInt32 parameter
     vr 91         reference r[0..N], Binary parameter, in chunks: u32 first index + float64s
     vr 100 + i    the controller's parameters (Controller.from_parameters' names, in its order):
@@ -43,7 +45,7 @@ from . import streamer as S
 from .log import LogError
 
 Y_VR, RECORD_VR, SAMPLES_VR, REFERENCE_VR, PARAMETER_VR0 = 1, 10, 90, 91, 100
-ROW = 9
+ROW = 10
 BLOCK = 10          # samples a block: 1 ms at 10 kHz
 CHUNK = 1024        # reference samples a CFG_parameter
 PERIOD_NS = round(DT * 1e9)
@@ -218,11 +220,12 @@ class TargetLoop:
             lateness = start - pacer.deadline(k)
             if hw:  # the driver's late samples (wait_for_next_sample_clock) count as late
                 late, late_hw = backend.late != late_hw, backend.late
-                if late and lateness <= PERIOD_NS:
-                    lateness = PERIOD_NS + 1
+                if late:  # it missed edges and took a later one: the deadlines go on from there
+                    lateness = max(lateness, PERIOD_NS + 1)
+                    pacer.t0 = start + busy - (k + 1) * PERIOD_NS
             else:
                 late = lateness > PERIOD_NS
-            rows[k] = (k, y, u, ua, e, ym, kc, lateness, busy)
+            rows[k] = (k, y, u, ua, e, ym, kc, lateness, busy, start - head[S.T0])
             head[S.DONE] = self.done = k + 1   # counted after the row is whole: the streamer's
             s.k, s.u = k + 1, ua
             burst = burst + 1 if late else 0
@@ -297,7 +300,7 @@ class Stream:
             self.log_fd = s.log.fh.fileno()
         fds = [shared.fd, s.sock.fileno()] + ([self.log_fd] if self.log_fd >= 0 else [])
         argv = [shared.fd, s.sock.fileno(), addr[0], addr[1], s.target_data_id or 0, seq,
-                self.log_fd, repr(s.log.t0), shared.n, ROW, block, loop_cpu, PERIOD_NS]
+                self.log_fd, repr(s.log.t0), shared.n, ROW, block, loop_cpu]
         # its own session: a Ctrl-C or SIGTERM to the server's group does not cut the log short;
         # it ends itself when the server is gone
         self.proc = subprocess.Popen([sys.executable, "-m", "rig.streamer", *map(str, argv)],

@@ -23,11 +23,11 @@ def _receiver():
 def test_rows_are_sent_in_blocks_and_logged_as_the_log_writes_them(tmp_path):
     shared = T.SharedRows(25)
     for k in range(25):
-        shared.rows[k] = (k, 0.5 * k, 2.0 * k, 2.0 * k, 0.0, 0.0, 0.0, 1000 * k, 5000)
+        shared.rows[k] = (k, 0.5 * k, 2.0 * k, 2.0 * k, 0.0, 0.0, 0.0, 1000 * k, 5000, k * 101_000)
     shared.head[S.DONE], shared.head[S.T0] = 25, 3_000_000_000
     rx, tx = _receiver(), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     log = os.open(tmp_path / "log.csv", os.O_WRONLY | os.O_CREAT, 0o600)
-    st = S.Stream(shared.map, tx, rx.getsockname(), 3, 65534, log, 1.0, 25, T.ROW, 10, 100_000)
+    st = S.Stream(shared.map, tx, rx.getsockname(), 3, 65534, log, 1.0, 25, T.ROW, 10)
     st._send(25, False)            # two whole blocks; the last 5 rows wait for the end
     assert shared.head[S.SENT] == 20
     st._send(25, True)
@@ -41,7 +41,7 @@ def test_rows_are_sent_in_blocks_and_logged_as_the_log_writes_them(tmp_path):
     rows = np.frombuffer(b"".join(g[header:] for g in got), dtype="<f8").reshape(-1, T.ROW)
     assert np.array_equal(rows, shared.rows)
     lines = (tmp_path / "log.csv").read_text().splitlines(keepends=True)
-    # wall: deadline 0 (3 s on the clock) less the log's t0 (1 s), + k periods + its lateness
+    # wall: deadline 0 (3 s on the clock) less the log's t0 (1 s), + the sample's start after it
     assert lines == [sample_line(k, 2.0 + k * 1e-4 + k * 1e-6, 2.0 * k, 2.0 * k, 0.5 * k)
                      for k in range(25)]
 
@@ -55,7 +55,7 @@ def test_the_outbox_sends_the_loop_s_replies_in_order_and_hands_back_what_does_n
     left = T.Stream.put(loop_side, replies)
     assert left == replies[S.OUTBOX:]             # a full outbox: the server sends these itself
     big = (b"x" * (S.OUT_BYTES + 1), addr)
-    st = S.Stream(shared.map, tx, ("127.0.0.1", 9), 3, 0, -1, 0.0, 1, T.ROW, 10, 100_000)
+    st = S.Stream(shared.map, tx, ("127.0.0.1", 9), 3, 0, -1, 0.0, 1, T.ROW, 10)
     st._replies()
     assert [rx.recv(65536) for _ in range(S.OUTBOX)] == [d for d, _ in replies[:S.OUTBOX]]
     assert T.Stream.put(loop_side, [big, replies[0]]) == [big, replies[0]]   # order kept
