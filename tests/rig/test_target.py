@@ -2,6 +2,7 @@
 `pmp rig serve` processes: the run equals the FMU run, the timing report agrees with the rig's
 log, the watchdog, a forced stall, no rig, refusals. No assertion on speed (shared machine): a
 generous --late-burst keeps load from ending the runs that are not about it."""
+import contextlib
 import json
 import subprocess
 import sys
@@ -32,6 +33,24 @@ def lateness_from_log(rows):
     ks = np.array([int(r["k"]) for r in rows if not r["event"]])
     wall = np.array([float(r["wall_s"]) for r in rows if not r["event"]])
     return ks, (wall - t0 - ks * 1e-4) * 1e6
+
+
+@contextlib.contextmanager
+def running_master(fmu_dir, rig, tmp_path, duration=20):
+    """`pmp run --on-rig` in a process of its own, from the rig's target start until killed."""
+    cmd = [sys.executable, "-m", "pmp.cli", "run", str(RIG_SCENARIO), "--on-rig",
+           f"127.0.0.1:{rig.port}", "-o", str(tmp_path / "o"), "-q", "--duration", str(duration),
+           "--build-dir", str(fmu_dir)]
+    master = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while not (rig.logs() and "target start" in rig.logs()[-1].read_text()):
+            assert master.poll() is None and time.monotonic() < deadline, rig.stderr()
+            time.sleep(0.05)
+        yield master
+    finally:
+        master.kill()
+        master.wait(10)
 
 
 def test_target_run_equals_the_fmu_run_and_reports_its_timing(fmu_dir, rig_server, tmp_path, capsys):
@@ -65,19 +84,8 @@ def test_target_run_equals_the_fmu_run_and_reports_its_timing(fmu_dir, rig_serve
 
 def test_watchdog_fires_when_the_master_dies(fmu_dir, rig_server, tmp_path):
     rig = rig_server("--watchdog-ms", "300", *PATIENT)  # a heartbeat every 20 ms: slack for load
-    cmd = [sys.executable, "-m", "pmp.cli", "run", str(RIG_SCENARIO), "--on-rig",
-           f"127.0.0.1:{rig.port}", "-o", str(tmp_path / "o"), "-q", "--duration", "20",
-           "--build-dir", str(fmu_dir)]
-    master = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 60
-        while not (rig.logs() and "target start" in rig.logs()[-1].read_text()):
-            assert master.poll() is None and time.monotonic() < deadline, rig.stderr()
-            time.sleep(0.05)
+    with running_master(fmu_dir, rig, tmp_path):
         time.sleep(0.2)
-    finally:
-        master.kill()
-        master.wait(10)
     deadline = time.monotonic() + 10
     while "watchdog (master silent" not in rig.stderr():
         assert time.monotonic() < deadline, rig.stderr()
@@ -95,20 +103,9 @@ def test_a_killed_server_s_samples_are_all_in_its_log(fmu_dir, rig_server, tmp_p
     """The streamer process (rig/streamer.py) sends and logs the rows the loop counted: a SIGKILLed
     server's log holds every sample it ran, from 0 without a gap, not only the flushed ones."""
     rig = rig_server(*PATIENT)
-    cmd = [sys.executable, "-m", "pmp.cli", "run", str(RIG_SCENARIO), "--on-rig",
-           f"127.0.0.1:{rig.port}", "-o", str(tmp_path / "o"), "-q", "--duration", "20",
-           "--build-dir", str(fmu_dir)]
-    master = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 60
-        while not (rig.logs() and "target start" in rig.logs()[-1].read_text()):
-            assert master.poll() is None and time.monotonic() < deadline, rig.stderr()
-            time.sleep(0.05)
+    with running_master(fmu_dir, rig, tmp_path):
         time.sleep(0.35)   # 3,500 samples: more than one flush of 1,000 rows, not a multiple
         rig.kill()
-    finally:
-        master.kill()
-        master.wait(10)
     deadline = time.monotonic() + 10
     while True:   # the streamer sees its parent gone, logs what was counted, and exits
         ks = [int(r["k"]) for r in read_log(rig.logs()[-1]) if not r["event"]]
