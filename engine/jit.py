@@ -22,7 +22,7 @@ import types
 
 import numba
 
-from fmus.pmp_model import bouc_wen, controllers, linear, plant, prandtl_ishlinskii
+from fmus.pmp_model import bouc_wen, controllers, creep, linear, plant, prandtl_ishlinskii
 
 from . import elementary, loopgen
 
@@ -32,6 +32,7 @@ KERNELS = {
     linear: ("df2t_step", "df2t_rest"),
     prandtl_ishlinskii: ("pi_step",),
     controllers: ("pid_step", "mrac_step", "rdi_step", "controller_step"),
+    creep: ("creep_inverse_step",),
     plant: ("plant_step", "plant_measure"),
 }
 

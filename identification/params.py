@@ -56,14 +56,16 @@ def fmu_tables(bw, fn, zeta, ibw, pi_thresholds, pi_weights, extended=None):
 
     PmpPlant.fmu: the static BW (d, alpha, beta, gamma), fn, zeta, and the extended parts the
     structure selection chose (`extended`: d2, fp1, fp2, delay, creep_*; docs/model.md).
-    PmpController.fmu: the inverse BW (with its d2 where identified), fn, zeta and the PI
-    operators "pi_r[i]", "pi_w[i]" (i from 1).
+    PmpController.fmu: the inverse BW (with its d2 where identified), fn, zeta, the PI
+    operators "pi_r[i]", "pi_w[i]" (i from 1) and the identified creep modes under the plant's
+    names (creep_*: its inverse creep feed-forward, docs/model.md "Creep compensation").
     """
     lin = {"fn": float(fn), "zeta": float(zeta)}
     ctrl = {**{k: float(ibw[k]) for k in BW_NAMES + (("d2",) if "d2" in ibw else ())}, **lin}
     ctrl.update({f"pi_r[{i}]": float(r) for i, r in enumerate(pi_thresholds, 1)})
     ctrl.update({f"pi_w[{i}]": float(w) for i, w in enumerate(pi_weights, 1)})
     ext = {k: (int(v) if k == "delay" else float(v)) for k, v in (extended or {}).items()}
+    ctrl.update({k: v for k, v in ext.items() if k in CONTROLLER_CREEP})
     return {"plant": {**{k: float(bw[k]) for k in BW_NAMES}, **lin, **ext}, "controller": ctrl}
 
 
@@ -191,6 +193,8 @@ def from_dict(d, into, source="<dict>"):
 
 EXTENDED = ("d2", "fp1", "fp2", "delay", "creep_gain", "creep_tau", "creep_gain2", "creep_tau2",
             "creep_gain3", "creep_tau3")
+# the creep modes [controller] repeats (PmpController's inverse creep, docs/model.md)
+CONTROLLER_CREEP = EXTENDED[4:]
 
 
 def read_extended(table):
@@ -218,6 +222,8 @@ def check_fmu_tables(model, d, source):
             raise ValueError(f"{source}: [{name}] is not a table")
         for k, ref in want[name].items():
             v = t.get(k)
+            if v is None and name == "controller" and k in CONTROLLER_CREEP:
+                continue  # a file from before the controller took the creep: the model has it
             if v is None:
                 raise ValueError(f"{source}: table [{name}] lacks {k} (the FMU would use its "
                                  "default, not the identified value)")

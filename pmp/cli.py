@@ -85,7 +85,8 @@ def _tune(args):
     for mode, values in gains.items():
         shown = {**gains_only({mode: values})[mode],
                  **{f"tuning_{k}": v for k, v in values["tuning"].items()}}
-        print(f"{mode:9s} " + "  ".join(f"{k}={v:.6g}" for k, v in shown.items()))
+        print(f"{mode:9s} " + "  ".join(f"{k}={v:.6g}" if isinstance(v, float) else f"{k}={v!r}"
+                                        for k, v in shown.items()))
     print(f"written: {write_gains(gains, out)}")
     return 0
 

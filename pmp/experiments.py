@@ -42,6 +42,12 @@ IDENT_WIDE_DURATION = 2.0
 STAGE_EXCITATIONS = {**EXCITATIONS, "chirp_1_3000hz": (IDENT_WIDE, IDENT_WIDE_DURATION)}
 
 
+def tracking_duration(f):
+    """A tracking run at f Hz (Tables 1-3): one period to skip, then at least one period and
+    0.05 s to measure."""
+    return round(max(2.0 / f, 1.0 / f + 0.05), 6)
+
+
 # ---- scenario files, relative to the scenarios folder -------------------------------------------
 def table1_file(f):
     """Table 1 at f Hz: the platform against the identified model."""

@@ -33,9 +33,11 @@ def controller_parameters(ident):
 
 
 def tune_identified(path, max_evaluations=MAX_EVALUATIONS):
-    """pmp.tuning.tune_all (the one procedure) on the identified model of a parameter file."""
+    """pmp.tuning.tune_all (the one procedure) on the identified model of a parameter file, no
+    loop accepted that tracks the comparison's references worse than ICC there (against_icc)."""
     model, ctrl = tuning_inputs(read_identified(path))
-    return tune_all(plant_params=model, controller_params=ctrl, max_evaluations=max_evaluations)
+    return tune_all(plant_params=model, controller_params=ctrl, max_evaluations=max_evaluations,
+                    against_icc=True)
 
 
 def check_loops(gains, model, ctrl):

@@ -86,12 +86,16 @@ def _identify(sine, sweep, out, log, identify_options):
 
 def _tune_and_check(ident, out, log):
     model, ctrl = tuning_inputs(ident)
-    gains = tune_all(plant_params=model, controller_params=ctrl)
+    gains = tune_all(plant_params=model, controller_params=ctrl, against_icc=True)
     write_gains(gains, out / "gains.toml", note="(tuned on the identified model by pmp pipeline)")
     loops = check_loops(gains, model, ctrl)  # ValueError: nothing runs on the plant
     for mode, (rms, base) in loops.items():
+        t = gains[mode].get("tuning", {})
+        said = (f"; on the comparison's references at most {t['icc_ratio']:.2f}x ICC"
+                if "icc_ratio" in t else "") + \
+            (f", worse than ICC on {t['worse_than_icc']}" if "worse_than_icc" in t else "")
         print(f"  {mode:9s} r - y RMS {rms:.4f} um on the identified model's 23 Hz test tone "
-              f"(ICC {base:.4f} um): stable", file=log)
+              f"(ICC {base:.4f} um): stable{said}", file=log)
     return model, gains, loops
 
 

@@ -34,16 +34,14 @@ from fmus.pmp_model.files import write_text_atomic
 from identification import identify, load_recording
 from pmp.experiments import (CONTROLLERS, EXCITATIONS, FIG15, FMUS, FREQUENCIES, NOISE, ROBUSTNESS,
                              WAVES, fig15_file, robustness_file, scenario_name, table1_file,
-                             tracking_file)
+                             tracking_duration, tracking_file)
 from pmp.pipeline import record
 from pmp.tuning import read_gains
 
 HERE = Path(__file__).resolve().parent
 
 
-def duration(f):
-    """One period to skip, then at least one period and 0.05 s to measure."""
-    return round(max(2.0 / f, 1.0 / f + 0.05), 6)
+duration = tracking_duration  # one period to skip, then >= one period and 0.05 s to measure
 
 
 def _fmt(v):

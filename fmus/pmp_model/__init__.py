@@ -9,6 +9,7 @@ from .bouc_wen import (BW_DEFAULTS, IBW_DEFAULTS, BoucWen, InverseBoucWen, bw_in
                        bw_increment_n, check_bw_parameters)
 from .controllers import (MODE_LABELS, MODE_NAMES, MODES, MRAC, PID, Controller, LinearInverse,
                           mode_number, simulate_closed_loop)
+from .creep import CreepInverse
 from .linear import DT, FN_DEFAULT, ZETA_DEFAULT, LinearBlock
 from .metrics import error_figures, max_error_percent, rms_error
 from .plant import PlatformExtras, RBWPlant

@@ -7,11 +7,16 @@
     mode 4  rdi_pid   rate-dependent inverse + PID                     u = IBW(G^-1{r} + PID(r - y))
     mode 5  rdi_mrac  rate-dependent inverse + MRAC                    u = IBW(kc * G^-1{r})
 
+With identified creep (creep_gain > 0) the hysteresis inverse's input v passes the inverse creep
+first: IBW(v) becomes IBW(C^-1{v}), C^-1 solving w[k] + c[k+1] = v[k] with the creep modes run on
+w (`creep_inverse_step`, docs/model.md "Creep compensation"); likewise PI^-1.
+
 MRAC (MIT rule, eq. 20): ym = km*Gm{r}, e = ym - y, kc[k] = kc[k-1] + mu*tau*e[k]*ym[k], kc kept
 within [kc_min, kc_max]. With the rate-dependent inverse the compensated platform is ideally the
 identity, so its reference model is ym = km*r.
 
-Kernel form (docs/model.md): `pid_step`, `mrac_step`, `rdi_step` and `controller_step` are the
+Kernel form (docs/model.md): `pid_step`, `mrac_step`, `rdi_step`, `creep_inverse_step` and
+`controller_step` are the
 per-sample equations as plain functions of floats, indexable states (the blocks' own lists here,
 float64 arrays under numba) and parameter tuples; the classes hold the state and delegate.
 """
@@ -22,6 +27,7 @@ import numpy as np
 from ._check import finite, non_negative, positive
 from .bouc_wen import IBW_DEFAULTS, InverseBoucWen, bw_step
 from .linear import DT, FN_DEFAULT, ZETA_DEFAULT, LinearBlock, df2t_step
+from .creep import CREEP_DEFAULTS, CreepInverse, creep_inverse_step
 from .plant import AMPLIFIER
 from .prandtl_ishlinskii import (PI_DEFAULT_THRESHOLDS, PI_DEFAULT_WEIGHTS, PrandtlIshlinskii,
                                  pi_step)
@@ -111,33 +117,37 @@ def rdi_step(b, a, rh, wh, r, r_next):
 
 
 def controller_step(mode, bw_s, bw_p, pid_s, pid_p, mrac_s, mrac_p, b, a, zm, rh, wh, pi_z, pi_r,
-                    pi_w, u_min, u_max, r, y, r_next):
+                    pi_w, cr_s, cr_p, u_min, u_max, r, y, r_next):
     """u[k] of the controller in `mode` from r[k], y[k] and the preview r[k+1]; returns
     (u, e, ym, kc). States advance in place: bw_s (IBW), pid_s, mrac_s, zm (Gm's DF2T state; empty
     under the rate-dependent inverse, whose reference model is ym = km*r), rh and wh (the
-    rate-dependent inverse's histories), pi_z (the inverse PI's operators). b, a: the linear block
-    (Gm and the inverse). The amplifier clamp [u_min, u_max] reports to the PID (anti-windup)."""
+    rate-dependent inverse's histories), pi_z (the inverse PI's operators), cr_s (the inverse
+    creep's modes; cr_p's first gain 0: none). b, a: the linear block (Gm and the inverse). The
+    amplifier clamp [u_min, u_max] reports to the PID (anti-windup)."""
     # the reference model runs in every mode (ym is always on offer); kc adapts under MRAC only
     x = r if mode >= 4 else df2t_step(b, a, zm, r)
     kc = mrac_step(mrac_s, mrac_p, x, y, mode == 3 or mode == 5)
+    # v: the desired static output (the hysteresis inverse's input), then the inverse creep
     if mode == 0:
-        u = bw_step(bw_s, bw_p, r)
+        v = r
         e = r - y
     elif mode == 3:
-        u = bw_step(bw_s, bw_p, kc * r)
+        v = kc * r
         e = mrac_s[2]
     elif mode == 1 or mode == 2:
         e = r - y
         v = r + pid_step(pid_s, pid_p, e)
-        u = bw_step(bw_s, bw_p, v) if mode == 1 else pi_step(pi_z, pi_r, pi_w, v)
     else:
         wd = rdi_step(b, a, rh, wh, r, r_next)
         if mode == 4:
             e = r - y
-            u = bw_step(bw_s, bw_p, wd + pid_step(pid_s, pid_p, e))
+            v = wd + pid_step(pid_s, pid_p, e)
         else:
             e = mrac_s[2]
-            u = bw_step(bw_s, bw_p, kc * wd)
+            v = kc * wd
+    if cr_p[0] != 0.0:  # a branch: without creep the samples are the paper's to the bit
+        v = creep_inverse_step(cr_s, cr_p, v)
+    u = pi_step(pi_z, pi_r, pi_w, v) if mode == 2 else bw_step(bw_s, bw_p, v)
     # the amplifier's range: report it to the PID so that its integrator does not wind up
     if u > u_max:
         u = u_max
@@ -271,7 +281,7 @@ class Controller:
     structure. The blocks are fixed at construction: the kernel works on their own state lists."""
 
     def __init__(self, mode="ibw_mrac", ibw=None, linear=None, pi=None, pid=None, mrac=None,
-                 u_min=AMPLIFIER["u_min"], u_max=AMPLIFIER["u_max"], dt=DT):
+                 u_min=AMPLIFIER["u_min"], u_max=AMPLIFIER["u_max"], dt=DT, creep=None):
         self.mode = mode_number(mode)
         self.ibw = ibw if ibw is not None else InverseBoucWen()
         self.linear = linear if linear is not None else LinearBlock.second_order(dt=dt)
@@ -284,6 +294,7 @@ class Controller:
         mrac.Gm = None if rdi else self.linear.copy()
         self.mrac = mrac
         self.lin_inv = LinearInverse(self.linear) if rdi else None
+        self.creep = creep if creep is not None else CreepInverse(dt=dt)
         self.u_min = finite("u_min", u_min)
         self.u_max = finite("u_max", u_max)
         if not self.u_min < self.u_max:
@@ -298,17 +309,26 @@ class Controller:
                         pid_limit=PID_DEFAULTS["limit"], mu=MRAC_DEFAULTS["mu"],
                         km=MRAC_DEFAULTS["km"], kc0=MRAC_DEFAULTS["kc0"],
                         kc_min=MRAC_DEFAULTS["kc_min"], kc_max=MRAC_DEFAULTS["kc_max"],
-                        u_min=AMPLIFIER["u_min"], u_max=AMPLIFIER["u_max"], dt=DT):
+                        u_min=AMPLIFIER["u_min"], u_max=AMPLIFIER["u_max"],
+                        creep_gain=CREEP_DEFAULTS["creep_gain"],
+                        creep_tau=CREEP_DEFAULTS["creep_tau"],
+                        creep_gain2=CREEP_DEFAULTS["creep_gain2"],
+                        creep_tau2=CREEP_DEFAULTS["creep_tau2"],
+                        creep_gain3=CREEP_DEFAULTS["creep_gain3"],
+                        creep_tau3=CREEP_DEFAULTS["creep_tau3"], dt=DT):
         """The controller from the flat parameter names the FMU uses (its variables' defaults:
         the wrapper reads them from this signature). pi_r, pi_w None: the default PI model.
         d2: the inverse's polynomial input term, u = d' r + d2 r^2 - H' (docs/model.md,
-        "Asymmetry"), which compensates an identified asymmetric stage."""
+        "Asymmetry"), which compensates an identified asymmetric stage. creep_*: the identified
+        creep modes under the plant's names, compensated by the inverse creep feed-forward
+        (docs/model.md, "Creep compensation"; gains 0: none)."""
         pi = PrandtlIshlinskii(pi_r if pi_r is not None else PI_DEFAULT_THRESHOLDS,
                                pi_w if pi_w is not None else PI_DEFAULT_WEIGHTS)
         return cls(mode, InverseBoucWen(d, alpha, beta, gamma, d2=d2),
                    LinearBlock.second_order(fn, zeta, dt), pi,
                    PID(kp, ki, kd, tf, pid_limit, dt), MRAC(mu, km, kc0, kc_min, kc_max, dt=dt),
-                   u_min, u_max, dt)
+                   u_min, u_max, dt, CreepInverse(creep_gain, creep_tau, creep_gain2, creep_tau2,
+                                                  creep_gain3, creep_tau3, dt))
 
     def kernel_arguments(self):
         """controller_step's arguments before (r, y, r_next): the blocks' own states and parameters."""
@@ -317,13 +337,15 @@ class Controller:
         return (self.mode, self.ibw.s, self.ibw.p, self.pid.s, self.pid.p, self.mrac.s,
                 self.mrac.p, lin._b, lin._a, self.mrac.Gm.z if self.mrac.Gm is not None else [],
                 li.r_hist if li is not None else [], li.w_hist if li is not None else [],
-                self.pi_inv.z, self.pi_inv.r, self.pi_inv.w, self.u_min, self.u_max)
+                self.pi_inv.z, self.pi_inv.r, self.pi_inv.w, self.creep.s, self.creep.p,
+                self.u_min, self.u_max)
 
     def reset(self):
         self.ibw.reset()
         self.pi_inv.reset()
         self.pid.reset()
         self.mrac.reset()
+        self.creep.reset()
         if self.lin_inv is not None:
             self.lin_inv.reset()
         self._step = partial(controller_step, *self.kernel_arguments())  # arguments bound, in C
@@ -341,7 +363,7 @@ class Controller:
         return {"ibw": self.ibw.get_state(), "pi_inv": self.pi_inv.get_state(),
                 "pid": self.pid.get_state(), "mrac": self.mrac.get_state(),
                 "lin_inv": self.lin_inv.get_state() if self.lin_inv is not None else None,
-                "out": [self.u, self.e, self.ym, self.kc]}
+                "creep": self.creep.get_state(), "out": [self.u, self.e, self.ym, self.kc]}
 
     def set_state(self, s):
         self.ibw.set_state(s["ibw"])
@@ -350,6 +372,7 @@ class Controller:
         self.mrac.set_state(s["mrac"])
         if self.lin_inv is not None:
             self.lin_inv.set_state(s["lin_inv"])
+        self.creep.set_state(s.get("creep", [0.0, 0.0, 0.0]))  # a state saved before creep
         self.u, self.e, self.ym, self.kc = (float(x) for x in s["out"])
 
 

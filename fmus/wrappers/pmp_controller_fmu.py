@@ -44,6 +44,13 @@ META = {
     "kc_max": ("real", "1", "upper bound of kc"),
     "u_min": ("real", "V", "lower limit of the drive voltage"),
     "u_max": ("real", "V", "upper limit of the drive voltage"),
+    # the inverse creep feed-forward: the identified creep modes under PmpPlant's names
+    "creep_gain": ("real", "1", "identified creep mode 1: gain of w (0: no creep compensation)"),
+    "creep_tau": ("real", "s", "identified creep mode 1: time constant"),
+    "creep_gain2": ("real", "1", "identified creep mode 2: gain (needs creep_gain)"),
+    "creep_tau2": ("real", "s", "identified creep mode 2: time constant"),
+    "creep_gain3": ("real", "1", "identified creep mode 3: gain (needs creep_gain2)"),
+    "creep_tau3": ("real", "s", "identified creep mode 3: time constant"),
 }
 # not FMI variables: the sample time is the FMU's step; the PI arrays are indexed scalars below
 NOT_SCALAR = ("dt", "pi_r", "pi_w")

@@ -57,8 +57,13 @@ RIG = {"noise_std": 0.02, "noise_seed": 7, "adc_lsb": 0.005, "y_min": -1.0, "y_m
        "d2": 0.003, "fp1": 4000.0, "delay": 1, "creep_gain2": 0.02, "creep_tau2": 0.004}
 
 
+# the controller's inverse creep (docs/model.md, "Creep compensation") on the plant's modes
+CREEP = {k: v for k, v in RIG.items() if k.startswith("creep_")}
+
+
 def _closed_loop(mode, algorithm="gauss-seidel", timing=""):
     plant = "\n".join(f"{k} = {v!r}" for k, v in RIG.items())
+    creep = "\n".join(f"{k} = {v!r}" for k, v in CREEP.items())
     return f"""duration = 0.04
 algorithm = "{algorithm}"
 [[fmu]]
@@ -70,6 +75,7 @@ kp = 0.3
 ki = 3000.0
 kd = 1e-6
 mu = 5.0
+{creep}
 [[fmu]]
 name = "plant"
 path = "PmpPlant.fmu"

@@ -116,9 +116,15 @@ def test_plant_step_and_measure(extras):
     assert bw_s.tolist() == plant.bw.s and z.tolist() == plant.linear.z and s.tolist() == plant.s
 
 
+CREEP = dict(creep_gain=0.03, creep_tau=0.02, creep_gain2=0.02, creep_tau2=0.005, creep_gain3=0.01,
+             creep_tau3=0.001)
+
+
+@pytest.mark.parametrize("creep", [{}, CREEP], ids=["", "creep"])
 @pytest.mark.parametrize("mode", range(6))
-def test_controller_step_in_every_mode(mode):
-    params = dict(mode=mode, kp=0.3, ki=300.0, kd=1e-4, mu=0.05, u_max=40.0, fn=1200.0, zeta=0.6)
+def test_controller_step_in_every_mode(mode, creep):
+    params = dict(mode=mode, kp=0.3, ki=300.0, kd=1e-4, mu=0.05, u_max=40.0, fn=1200.0, zeta=0.6,
+                  **creep)
     c = Controller.from_parameters(**params)
     args = as_kernel(Controller.from_parameters(**params).kernel_arguments())
     rng = np.random.default_rng(10 + mode)

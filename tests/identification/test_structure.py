@@ -55,7 +55,10 @@ def test_the_parameter_file_carries_the_structure_to_the_fmus(fitted, tmp_path):
     assert back.extended_ == fitted.extended_
     plant = back.fmu_parameters()["plant"]
     assert plant["delay"] == STAGE["delay"] and "creep_gain2" in plant and "d2" in plant
-    assert "d2" in back.fmu_parameters()["controller"]  # the inverse carries the asymmetry
+    ctrl = back.fmu_parameters()["controller"]
+    assert "d2" in ctrl  # the inverse carries the asymmetry, and the creep (its feed-forward)
+    assert {k: ctrl[k] for k in plant if k.startswith("creep_")} == \
+        {k: v for k, v in plant.items() if k.startswith("creep_")} and "creep_gain2" in ctrl
     u = np.asarray(sine(10.0, 0.3)[1])
     np.testing.assert_allclose(back.predict(u)[1], fitted.predict(u)[1], atol=1e-12)
     assert "[structure]" in path.read_text()

@@ -1,11 +1,19 @@
-"""The frozen gains are what the one tuning procedure finds, and nothing nearby does better."""
+"""The frozen gains are what the one tuning procedure finds, and nothing nearby does better; on
+an identified model the procedure accepts no loop that tracks worse than ICC."""
 import math
+from pathlib import Path
 
 import pytest
 
 from cosim import Scenario
 from pmp.paper import SCENARIOS
-from pmp.tuning import TUNED, read_gains, tuning_cost, write_gains
+from pmp.tuning import (ICC_TOLERANCE, TUNED, gains_only, read_gains, reference_figures, tune, tune_all,
+                        tuning_cost, worse_than, write_gains)
+
+# `pmp pipeline --plant ForeignStage.fmu --set stage=0`'s identification (tests/fixtures/
+# foreign_stage, the test family's stage 0: sensor pole, delay, creep, asymmetry, its own
+# simulation), written before the controller took the creep (its [controller] lacks creep_*)
+FOREIGN = Path(__file__).with_name("foreign_stage0_params.toml")
 
 
 @pytest.mark.parametrize("mode", ["ibw_pid", "ibw_mrac", "rdi_pid"])
@@ -69,3 +77,52 @@ def test_a_gains_file_that_is_a_folder_or_not_utf8_is_one_line(tmp_path):
             read_gains(path)
     with pytest.raises(FileNotFoundError, match="run `pmp tune`"):
         read_gains(tmp_path / "none.toml")
+
+
+@pytest.fixture(scope="module")
+def foreign():
+    from pmp.stage import read_identified, tuning_inputs
+    from tests.identification.stage_runs import extended_model_parameters
+    from tests.identification.stages import ADC_LSB, family
+    model, ctrl = tuning_inputs(read_identified(FOREIGN))
+    stage = family()[0]
+    true = {**extended_model_parameters(stage), "noise_std": stage.noise_white, "adc_lsb": ADC_LSB}
+    return model, ctrl, true
+
+
+def test_on_an_identified_model_no_tuned_loop_tracks_worse_than_icc(foreign):
+    """Issue 16's acceptance on the fast engine: tuned on the identified model (as `pmp pipeline`
+    tunes), no feedback controller tracks a sine or triangle of Tables 2-3 worse than ICC there,
+    nor more than 10 % worse on the stage's true model; the best at 100 Hz is the same there."""
+    model, ctrl, true = foreign
+    assert ctrl["creep_gain2"] > 0.01  # the identified creep reaches the controller
+    tuned = tune_all(model, ctrl, against_icc=True)
+    icc, icc_true = (reference_figures("icc", {}, m, ctrl) for m in (model, true))
+    at_100 = {}
+    for mode, gains in gains_only(tuned).items():
+        assert worse_than(reference_figures(mode, gains, model, ctrl), icc) == [], mode
+        t = tuned[mode]["tuning"]
+        assert t["icc_ratio"] <= 1.0 + ICC_TOLERANCE and "worse_than_icc" not in t, mode
+        mine = reference_figures(mode, gains, true, ctrl)
+        assert worse_than(mine, icc_true, 0.10) == [], mode
+        at_100[mode] = mine["sine 100 Hz"][1]
+    best = min(at_100, key=at_100.get)
+    assert best == "rdi_pid" and at_100[best] < 0.25 * icc_true["sine 100 Hz"][1], at_100
+    # without the constraint the same procedure's IBW+PID is > 30 % worse than ICC in MAX % at
+    # the 100 Hz triangle's corners (what `pmp pipeline` measured on the stage before)
+    gains, _ = tune("ibw_pid", model, ctrl)
+    assert reference_figures("ibw_pid", gains, model, ctrl)["triangle 100 Hz"][0] > \
+        1.3 * icc["triangle 100 Hz"][0]
+
+
+def test_the_default_platforms_frozen_gains_are_not_held_to_it():
+    """The frozen gains predate the constraint and keep the default platform's figures: there
+    IBW+PID and IPI+PID are 9-27 % worse than ICC in MAX % on the 50 and 100 Hz triangles
+    (pmp/tuning.py's docstring), better everywhere in RMS."""
+    icc, frozen = reference_figures("icc", {}), read_gains()
+    for mode in ("ibw_pid", "ipi_pid"):
+        mine = reference_figures(mode, frozen[mode])
+        assert worse_than(mine, icc, 0.05) == ["triangle 50 Hz", "triangle 100 Hz"], mode
+        assert all(mine[k][1] < icc[k][1] for k in mine)
+        assert 1.05 < mine["triangle 50 Hz"][0] / icc["triangle 50 Hz"][0] < 1.12
+        assert 1.2 < mine["triangle 100 Hz"][0] / icc["triangle 100 Hz"][0] < 1.3
