@@ -44,9 +44,17 @@ def test_tune_on_an_identified_model_writes_gains_better_there(tmp_path, capsys)
     from pmp.tuning import tuning_cost
     model, ctrl = tuning_inputs(read_identified(IDENTIFIED))
     assert tuned["rdi_pid"] != frozen["rdi_pid"]
-    for mode in ("ibw_pid", "rdi_pid"):
-        own = tuning_cost(mode, tuned[mode], model, ctrl)
-        assert own <= tuning_cost(mode, frozen[mode], model, ctrl) * 1.001 and own < 0.03, mode
+    own = tuning_cost("rdi_pid", tuned["rdi_pid"], model, ctrl)
+    assert own <= tuning_cost("rdi_pid", frozen["rdi_pid"], model, ctrl) * 1.001 and own < 0.03
+    # held to ICC on the comparison's references there (pmp.tuning, against_icc), IBW+PID gives
+    # up the three tones' optimum, which the frozen gains sit at: 9-27 % worse than ICC in MAX %
+    # on the fast triangles (on the default platform, tests/pmp/test_tuning.py)
+    import tomllib
+    figures = {m: t["tuning"] for m, t in tomllib.loads(text).items()}
+    assert all(f["icc_ratio"] <= 1.02 or "worse_than_icc" in f for f in figures.values()), figures
+    assert figures["ibw_pid"]["icc_ratio"] < 1.1, figures
+    assert tuning_cost("ibw_pid", tuned["ibw_pid"], model, ctrl) > \
+        tuning_cost("ibw_pid", frozen["ibw_pid"], model, ctrl)
 
 
 def test_tune_with_parameters_never_writes_the_frozen_gains_unasked(tmp_path, monkeypatch, capsys):
