@@ -143,3 +143,16 @@ def test_new_model_parameters_flow_through_tuning_the_check_and_the_build(tmp_pa
     assert main(["build", "--parameters", str(tmp_path / "ext.toml"), "-o", str(tmp_path / "b")]) == 0
     md = starts(tmp_path / "b" / "PmpPlant.fmu")
     assert (float(md["d2"]), float(md["fp1"]), md["delay"]) == (0.03, 4000.0, "1")
+
+
+def test_the_identified_creep_reaches_the_baked_controller(tmp_path):
+    """`pmp build --parameters` on a stage with creep: PmpController.fmu starts with the
+    identified modes (its inverse creep feed-forward, docs/model.md "Creep compensation")."""
+    from tests.pmp.test_tuning import FOREIGN
+    ident = read_identified(FOREIGN)
+    path = ident.write(tmp_path / "p.toml")  # as `pmp identify` writes it today
+    assert main(["build", "--parameters", str(path), "-o", str(tmp_path / "b")]) == 0
+    md = starts(tmp_path / "b" / "PmpController.fmu")
+    want = {k: v for k, v in ident.fmu_parameters()["controller"].items() if k.startswith("creep_")}
+    assert len(want) == 6 and want["creep_gain2"] > 0.01
+    assert {k: float(md[k]) for k in want} == want
