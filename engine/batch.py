@@ -36,7 +36,7 @@ from cosim.results import Shortfall
 from cosim.spec import typed_value
 from fmus.pmp_model.plant import NOISE_BLOCK, noise_block, noise_samples, plant_measure
 
-from . import fast, loopgen, models
+from . import fast, loopgen, models, noise
 
 SUB_BYTES = 4 << 20  # buffer bytes stepped per compiled call (the runs' buffers stay in cache)
 MAX_CORNERS = 16  # 2^4: at most four varied values per FMU are checked at the box's corners
@@ -150,16 +150,33 @@ class Batch:
                 raise Unbatched(f"{key}: not a parameter the runs can share a loop over")
             by_fmu.setdefault(fname, []).append(var)
         self.varied = [_Varied(sc.fmu(f), names, offset[f]) for f, names in by_fmu.items()]
+        # each key's type where typed_value's checks reduce to it (a parameter, not a constant)
+        self._kinds = {}
+        for k in keys:
+            v = sc.fmu(k.partition(".")[0]).model.variables[k.partition(".")[2]]
+            self._kinds[k] = v.type if v.variability != "constant" else None
         self.fmus = fmus
         self.plant = next((fm for fm in fmus if fm.kind == "PmpPlant"), None)
         self.label = None
         self.loop_wall = 0.0  # s in the compiled calls (benchmarks/bench_engine.py)
+        self.bufs = None  # the sub-batches' run buffers (step)
 
     def typed(self, run):
-        """The run's values as Scenario.with_parameters types them (ScenarioError if refused)."""
-        sc = self.sc
-        return {k: typed_value(sc.source, f"override {k}", sc.fmu(k.split(".", 1)[0]).model,
-                               k.split(".", 1)[1], v) for k, v in run.values.items()}
+        """The run's values as Scenario.with_parameters types them (ScenarioError if refused):
+        a float for a Real, an int for an Integer, as typed_value gives them; any other value
+        (of another type, an Integer beyond 32 bits) goes through typed_value for its message."""
+        sc, kinds, out = self.sc, self._kinds, {}
+        for k, v in run.values.items():
+            kind, t = kinds.get(k), type(v)
+            if kind == "Real" and t is float:
+                out[k] = v
+            elif kind == "Real" and t is int or kind == "Integer" and t is int \
+                    and -2**31 <= v < 2**31:
+                out[k] = float(v) if kind == "Real" else v
+            else:
+                out[k] = typed_value(sc.source, f"override {k}", sc.fmu(k.split(".", 1)[0]).model,
+                                     k.split(".", 1)[1], v)
+        return out
 
     def check(self, values):
         """Every varied FMU's corners over these runs' values ([{key: value}])."""
@@ -213,15 +230,25 @@ def _noise(batch, values, out, n):
     start = sum(len(fm.args) for fm in batch.fmus[:j])
     base = models.values(pl.spec)
     rows = out[start + len(pl.args) - 1]
+    first = []  # runs whose noise is block 0's first n + 2 samples: drawn in one compiled call
+    std_key, seed_key = f"{pl.spec.name}.noise_std", f"{pl.spec.name}.noise_seed"
+    std0, seed0 = base.get("noise_std", 0.0), base.get("noise_seed", 0)
     for i, v in enumerate(values):
-        std = v.get(f"{pl.spec.name}.noise_std", base.get("noise_std", 0.0))
-        seed = int(v.get(f"{pl.spec.name}.noise_seed", base.get("noise_seed", 0)))
+        std = v.get(std_key, std0)
+        seed = int(v.get(seed_key, seed0))
         if not std > 0.0:
             rows[i] = 0.0
+        elif n + 2 <= NOISE_BLOCK and 0 <= seed < 2**32:  # noise.py's seeds: one uint32 word
+            first.append((i, seed))
         elif n + 2 <= NOISE_BLOCK:  # noise_samples' first block without its concatenation
             rows[i] = noise_block(seed, 0, n + 2)
         else:
             rows[i] = noise_samples(seed, 0, n + 2)
+    if first:
+        index = np.array([i for i, _ in first])
+        drawn = np.empty((len(first), n + 2))
+        noise.standard_normal_rows(np.array([s for _, s in first], dtype=np.int64), drawn)
+        rows[index] = drawn
 
 
 def _initial_y(batch, roles, out, bufs):
@@ -235,8 +262,9 @@ def _initial_y(batch, roles, out, bufs):
     z, s = pl.args[4], pl.args[5]
     p = out[start + 6]
     noise = out[start + len(pl.args) - 1]
-    for i in range(bufs.shape[0]):
-        bufs[i, row, col] = plant_measure(z, s, tuple(p[i].tolist()), float(noise[i, 0]))
+    first = noise[:, 0].tolist()
+    for i, pi in enumerate(p.tolist()):
+        bufs[i, row, col] = plant_measure(z, s, tuple(pi), first[i])
 
 
 def _figures(batch, bufs):
@@ -268,21 +296,24 @@ def _figures(batch, bufs):
 
 
 def _rows(batch, runs, values, figures, metrics, wall):
+    """Each run's row, as run_one makes it: the metric columns in [expect]'s order, then the
+    bounds missed (cosim.Shortfall's text)."""
     sc = batch.sc
+    many = len(sc.expect) > 1
+    columns, bounds = [], []  # (row key, values), (where, bound, key, values, label)
+    for x, (mx, rms, mabs) in zip(sc.expect, figures):
+        got = {"max_percent": mx.tolist(), "rms_um": rms.tolist(), "max_abs_um": mabs.tolist()}
+        columns += [(f"expect[{x.index}].{name}" if many else name, got[name]) for name in metrics]
+        where = f"expect[{x.index}]" if many else "expect"
+        bounds += [(f"{where}.{key}", bound, got[key], f"e = {x.label()}")
+                   for key, bound in x.bounds().items()]
     rows = []
-    for i, (run, v) in enumerate(zip(runs, values)):
+    for i, run in enumerate(runs):
         row = {"index": run.index, **run.values, "controller": batch.label, "engine": "fast"}
-        found = []
-        for x, (mx, rms, mabs) in zip(sc.expect, figures):
-            got = {"max_percent": float(mx[i]), "rms_um": float(rms[i]),
-                   "max_abs_um": float(mabs[i])}
-            for name in metrics:
-                row[name if len(sc.expect) <= 1 else f"expect[{x.index}].{name}"] = got[name]
-            where = f"expect[{x.index}]" if len(sc.expect) > 1 else "expect"
-            for key, bound in x.bounds().items():
-                if not (got[key] <= bound):  # NaN fails too
-                    found.append(Shortfall(sc.source, f"{where}.{key}", got[key], bound,
-                                           f"e = {x.label()}"))
+        for key, col in columns:
+            row[key] = col[i]
+        found = [Shortfall(sc.source, where, col[i], bound, label)
+                 for where, bound, col, label in bounds if not (col[i] <= bound)]  # NaN fails
         row.update(passed=not found, shortfalls="; ".join(str(s) for s in found), error="",
                    wall_s=wall)
         rows.append(row)
@@ -297,7 +328,11 @@ def step(batch, runs, values, metrics):
     lay = batch.lay
     loop = loopgen.compiled(loopgen.batch_source(lay.steps, lay.nargs, roles, lay.pre))
     base = batch.buf
-    bufs = np.empty((len(runs), base.shape[1], base.shape[0])).transpose(0, 2, 1)
+    # one allocation for all sub-batches of the task: a fresh 4 MB block each time cost its page
+    # faults (in a Dask worker, 2 ms a sub-batch: a tenth of its runs' time)
+    if batch.bufs is None or batch.bufs.shape[0] < len(runs):
+        batch.bufs = np.empty((len(runs), base.shape[1], base.shape[0])).transpose(0, 2, 1)
+    bufs = batch.bufs[:len(runs)]
     bufs[:] = base
     _initial_y(batch, roles, out, bufs)
     t1 = time.perf_counter()

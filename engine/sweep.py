@@ -131,35 +131,70 @@ def plan(sc, grids=(), monte_carlo=0, vary=(), seed=0) -> list:
         if names.count(n) > 1:
             raise ValueError(f"{n}: given more than once in --grid/--vary")
     seeded = [f for f in noise_fmus(sc) if f"{f}.noise_seed" not in names]
+    points = list(itertools.product(itertools.product(*[g.values for g in grids]),
+                                    range(max(1, monte_carlo))))
+    drawn = _draws(len(points), vary, len(seeded), seed)
+    integer = {n for n in names if _integer(sc, n)}  # the values _typed checks
     runs = []
-    for index, (point, _) in enumerate(itertools.product(
-            itertools.product(*[g.values for g in grids]), range(max(1, monte_carlo)))):
-        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+    for index, (point, _) in enumerate(points):
+        if drawn is None:
+            rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+            varied = [v.draw(rng) for v in vary]
+            seeds = [int(rng.integers(0, 2**31 - 1)) for _ in seeded]
+        else:
+            varied, seeds = drawn[0][index], drawn[1][index]
         values = dict(zip((g.name for g in grids), point))
-        values.update({v.name: v.draw(rng) for v in vary})
-        values = {k: _typed(sc, k, v) for k, v in values.items()}
-        values.update({f"{f}.noise_seed": int(rng.integers(0, 2**31 - 1)) for f in seeded})
+        values.update(zip((v.name for v in vary), varied))
+        values = {k: _typed(sc, k, v) if k in integer else v for k, v in values.items()}
+        values.update({f"{f}.noise_seed": s for f, s in zip(seeded, seeds)})
         runs.append(Run(index, values))
     if runs:
         apply_overrides(sc, runs[0].values)  # names and types: fail before any work
     return runs
 
 
-def _typed(sc, key, value):
-    """Integer variables take whole grid values (controller.mode=0:5:6); others stay floats."""
+# from this many runs on, plan draws in one compiled call (engine/noise.py: the same numbers as
+# each run's Generator, at about 0.3 us a run instead of 40-60 us; numba's import costs ~0.5 s)
+COMPILED_DRAWS = 5000
+
+
+def _draws(n, vary, n_seeds, seed):
+    """([[value of each Vary]], [[noise seed]]) of runs 0 .. n - 1, as each run's
+    default_rng(SeedSequence(seed, spawn_key=(i,))) draws them (Vary.draw, then integers(0,
+    2**31 - 1) per seed), or None: then plan draws them run by run (few runs, or a seed beyond
+    the compiled SeedSequence's one word)."""
+    if n < COMPILED_DRAWS or not (vary or n_seeds) or not 0 <= seed < 2**32 or n >= 2**32:
+        return None
+    from engine import noise  # why: numba loads only for a large plan
+    values = np.empty((n, len(vary)))
+    seeds = np.empty((n, n_seeds), dtype=np.int64)
+    noise.sweep_draws(seed, 0, np.array([v.dist == "normal" for v in vary], dtype=np.int64),
+                      np.array([v.a for v in vary], dtype=float),
+                      np.array([v.b for v in vary], dtype=float), n_seeds, values, seeds)
+    return values.tolist(), seeds.tolist()
+
+
+def _integer(sc, key):
+    """Whether `fmu.variable` is an Integer variable of the scenario (unknown names: no; the
+    override check names them)."""
     if key.startswith("reference.") or "." not in key:
-        return value
+        return False
     fname, var = key.split(".", 1)
     try:
         v = sc.fmu(fname).model.variables.get(var)
     except KeyError:
-        return value  # the override check names the unknown FMU
-    if v is not None and v.type == "Integer":
-        if not float(value).is_integer():
-            raise ScenarioError(sc.source, f"sweep {key}", f"{shown(value)}: {var} is Integer: the "
-                                "grid must give whole numbers")
-        return int(value)
-    return value
+        return False
+    return v is not None and v.type == "Integer"
+
+
+def _typed(sc, key, value):
+    """Integer variables take whole grid values (controller.mode=0:5:6); others stay floats."""
+    if not _integer(sc, key):
+        return value
+    if not float(value).is_integer():
+        raise ScenarioError(sc.source, f"sweep {key}", f"{shown(value)}: {key.split('.', 1)[1]} is "
+                            "Integer: the grid must give whole numbers")
+    return int(value)
 
 
 def controller_label(sc):
@@ -297,6 +332,23 @@ def batched(sc, runs, metrics):
     return [rows[r.index] for r in runs]
 
 
+class Task:
+    """A task's runs, opaque to Dask: `submit` walks a list argument element by element for
+    futures in it (1 s of the client's time for a 20,000-run sweep)."""
+    __slots__ = ("runs",)
+
+    def __init__(self, runs):
+        self.runs = runs
+
+    def __reduce__(self):
+        return Task, (self.runs,)
+
+
+def run_task(sc, task, engine, metrics):
+    """run_batch of a Task (a worker's call)."""
+    return run_batch(sc, task.runs, engine, metrics)
+
+
 @contextlib.contextmanager
 def client(workers=None, scheduler=None, worker_wait=WORKER_WAIT, say=None):
     """A Dask client: the given scheduler address, or a LocalCluster of `workers` processes (one
@@ -390,7 +442,7 @@ def execute(client, sc, runs, engine="fast", metrics=DEFAULT_METRICS, progress=N
     # scheduler dropped the data under the new tasks ("lost dependencies")
     base = client.scatter(sc, broadcast=True, hash=False)
     used = engine_used(sc, engine)
-    futures = {client.submit(run_batch, base, b, engine, tuple(metrics), pure=False): b
+    futures = {client.submit(run_task, base, Task(b), engine, tuple(metrics), pure=False): b
                for b in batches(runs, nworkers, used)}
     rows, reason = collect(client, futures, len(runs),
                            lambda batch, e: lost_rows(sc, batch, used, metrics, e), progress)
