@@ -37,6 +37,7 @@ import numpy as np
 from fmus.pmp_model.files import (StagedFiles, WriteError, check_output_dir, special_kind,
                                   write_text_atomic)
 
+from . import matfile
 from .errors import FMUError
 
 FORMATS = ("csv", "mat")
@@ -354,26 +355,30 @@ def _field_names(x):
 
 def _write_file(fmt, result, st, name):
     """One data file of the set, staged; returns its manifest entry (name, bytes, sha256)."""
-    with st.open(name) as f:  # read_set checks every file's digest
-        out = _Digesting(f) if fmt == "csv" else f  # savemat seeks back: .mat is read again
+    with st.open(name) as f:  # read_set checks every file's digest: hashed as it is written
+        out = _Digesting(f)
         (_write_csv if fmt == "csv" else _write_mat)(result, out)
-    return {"name": name, **(out.digest() if fmt == "csv" else _digest(st.path(name)))}
+    return {"name": name, **out.digest()}
 
 
 class _Digesting:
     """A write-only file that hashes what passes through it: the manifest's digest without
-    reading the file back (for a writer that never seeks: the CSV's)."""
+    reading the file back (for writers that never seek: the CSV's, cosim/matfile.py's). Takes
+    bytes or any contiguous buffer (a recording's column as it is in memory)."""
 
     def __init__(self, f):
         self._f, self._h, self._n = f, hashlib.sha256(), 0
 
     def write(self, data):
         self._h.update(data)
-        self._n += len(data)
+        self._n += memoryview(data).nbytes
         return self._f.write(data)
 
     def tell(self):
         return self._n
+
+    def flush(self):
+        return self._f.flush()
 
     def digest(self):
         return {"bytes": self._n, "sha256": self._h.hexdigest()}
@@ -419,13 +424,13 @@ def _write_csv(result, f):
 
 
 def _write_mat(result, f):
-    from scipy.io import savemat  # why here: scipy.io is only needed for .mat output
+    # savemat's bytes in one pass, each array from the recording's memory (cosim/matfile.py);
     # uncompressed: the buffer as it is (compression cost more than the simulation)
-    savemat(f, _mat_dict(result), long_field_names=True, do_compression=False)
+    matfile.write(_mat_dict(result), f)
 
 
 def _mat_dict(result):
-    """What the .mat holds (the arrays are views, not copies)."""
+    """What the .mat holds (the arrays are views, not copies; `data` as its columns)."""
     signals = {}
     for name, col in result.signals.items():
         parts = [_mat_name(p) for p in name.split(".", 1)]
@@ -435,7 +440,8 @@ def _mat_dict(result):
             signals.setdefault(parts[0], {})[parts[1]] = col
     meta = _mat_value(jsonable({k: v for k, v in result.metadata.items()
                                 if k != "scenario_text"}))
-    return {"t": result.t.reshape(-1, 1), "data": result.data,
+    return {"t": result.t.reshape(-1, 1),
+            "data": matfile.Columns([result.signals[k] for k in result.names], result.n),
             "names": np.array(result.names, dtype=object).reshape(-1, 1),
             "signals": signals, "metadata": meta,
             "scenario": result.metadata.get("scenario_text", ""),
