@@ -181,20 +181,19 @@ def fit_linear(w, y, poles, delay, dt=DT, starts=None):
     return best[0], judge.rms(best[0]), best[1]
 
 
-def select_linear(w_sweep, y_sweep, dt=DT, previous=None):
+def select_linear(w_sweep, y_sweep, dt=DT):
     """Stage 1: every (poles, delay), each started from its simpler neighbours' fits (the
-    simplest from FN_STARTS), or with `previous` (rows of an earlier call) from that call's fit
-    of the same structure alone; returns (rows, (poles, delay), x of the chosen). A longer delay
+    simplest from FN_STARTS); returns (rows, (poles, delay), x of the chosen). (Stage 3 started
+    from stage 1's fits instead: 25 % faster, but it chose another structure on stage 0 of the
+    hidden family, a worse one on the 100 Hz triangle without the wide chirp.) A longer delay
     is not tried once one predicts the held-out part REJECT times worse than the best shorter
     one of its order: a delay only lags further (the rejected were pinned on zeta, ~30 % of
     the stage's time)."""
     rows, fitted = [], {}
-    warm = {(r["poles"], r["delay"]): list(r["x"]) for r in previous or []}
     for poles in range(3):
         best = math.inf
         for delay in range(MAX_DELAY + 1):
-            starts = ([warm[(poles, delay)]] if (poles, delay) in warm else
-                      [fitted[k] for k in ((poles - 1, delay), (poles, delay - 1)) if k in fitted])
+            starts = [fitted[k] for k in ((poles - 1, delay), (poles, delay - 1)) if k in fitted]
             x, held, est = fit_linear(w_sweep, y_sweep, poles, delay, dt, starts or None)
             fitted[(poles, delay)] = list(x)
             rows.append({"poles": poles, "delay": delay, "x": x, "held_out_rms_um": held,
@@ -271,7 +270,7 @@ def select(records, bw, w_sweep, y_sweep, bw_bounds, dt=DT, progress=None, max_n
     say = progress or (lambda text: None)
     say("structure selection, stage 1: linear block orders 2-4 and delays 0-3 on the "
         + ("wide chirp" if len(records) > 2 else "sweep"))
-    lin_rows0, (poles, delay), lin_x = select_linear(w_sweep, y_sweep, dt)
+    _, (poles, delay), lin_x = select_linear(w_sweep, y_sweep, dt)
     rows = []
     for creep, asym in ((0, False), (0, True), (3, False), (3, True)):
         st = Structure(creep, asym, poles, delay)
@@ -281,7 +280,7 @@ def select(records, bw, w_sweep, y_sweep, bw_bounds, dt=DT, progress=None, max_n
     best = choose(rows)
     say("structure selection, stage 3: the linear block again, with that hysteresis and creep")
     w, target = static_and_creep(records, best["structure"], best["x"], dt)
-    lin_rows, _, _ = select_linear(w, target, dt, previous=lin_rows0)
+    lin_rows, _, _ = select_linear(w, target, dt)
     st0 = best["structure"]
     done = {(r["structure"].poles, r["structure"].delay) for r in rows}
     ranked = sorted((r for r in lin_rows if not r["pinned"]), key=lambda r: r["held_out_rms_um"])

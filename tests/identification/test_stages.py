@@ -5,7 +5,8 @@ deterministic per seed, each effect where its recipe says and nowhere else, the 
 states (logarithmic and Kelvin-Voigt creep, whole-sample delay), converged in its sub-steps, and
 ForeignStage.fmu (tests/fixtures/foreign_stage) giving the Python simulation's samples through
 the project's master. How well an identified model predicts the family is
-benchmarks/bench_identify_stages.py's and the extended identification's acceptance tests'.
+benchmarks/bench_identify.py's (bench_identify_stages.py) and the extended identification's
+acceptance tests'.
 """
 import dataclasses
 import inspect

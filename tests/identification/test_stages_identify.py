@@ -3,7 +3,8 @@ sub-stepped simulations, not the model core): `pmp identify` succeeds on a stage
 inside the extended class is predicted within 2x the noise on every unseen 1-100 Hz sine and
 triangle. The fits see what `pmp pipeline --plant` records on a stage of your own: the two
 standard excitations and the wide chirp to 3 kHz (pmp/experiments.py STAGE_EXCITATIONS). The
-suite checks two stages (one inside, one outside with every effect; each fit is 20-25 s of CPU);
+suite checks three stages (two inside, one outside with every effect; each fit is 20-25 s of
+CPU);
 benchmarks/bench_identify.py runs all ten, before and after, and docs/identification.md has its
 table."""
 import json
@@ -17,28 +18,42 @@ from tests.identification import stage_runs
 from tests.identification.stages import draw
 
 INSIDE, OUTSIDE_LOG_CREEP, EVERYTHING = 0, 5, 9
+# the suite's inside stages (the benchmark runs all four): 0 has a delay, 2 none and the worst
+# 100 Hz triangle without the wide chirp (7.8x)
+INSIDE_STAGES = (0, 2)
 
 
 @pytest.fixture(scope="module")
-def inside_fit():
-    return RBWIdentification(structure="auto").fit(*stage_runs.identification_records(INSIDE))
+def inside_fits():
+    return {}
 
 
-def test_a_stage_inside_the_class_is_predicted_within_twice_the_noise(inside_fit):
-    assert draw(INSIDE).inside
-    ratios = stage_runs.prediction_ratios(INSIDE, lambda u: stage_runs.model_output(inside_fit, u))
-    # every unseen sine and triangle, 1-100 Hz (measured 1.00-1.01x; without the wide chirp the
-    # 100 Hz triangle was 3.8x: its harmonics reach the 1.3 kHz resonance, beyond the sweep)
+def inside_fit(fits, index):
+    if index not in fits:
+        fits[index] = RBWIdentification(structure="auto").fit(
+            *stage_runs.identification_records(index))
+    return fits[index]
+
+
+@pytest.mark.parametrize("index", INSIDE_STAGES)
+def test_a_stage_inside_the_class_is_predicted_within_twice_the_noise(index, inside_fits):
+    stage, model = draw(index), inside_fit(inside_fits, index)
+    assert stage.inside
+    ratios = stage_runs.prediction_ratios(index, lambda u: stage_runs.model_output(model, u))
+    # every unseen sine and triangle, 1-100 Hz (measured 1.00-1.02x; without the wide chirp the
+    # 100 Hz triangles were 3.8x and 7.8x: their harmonics reach the 1.3 kHz resonance, beyond
+    # the sweep)
     assert len(ratios) == 8 and max(ratios.values()) < 2.0, ratios
-    st, stage = inside_fit.structure_, draw(INSIDE)
-    # what the stage has: creep, the quadratic term, its sensor pole and its 1-sample delay
-    assert (st.creep, st.asymmetry, st.poles, st.delay) == (3, True, 1, 1), st.label
-    assert inside_fit.fn_ == pytest.approx(stage.fn, rel=0.02)
-    assert inside_fit.extended_["fp1"] == pytest.approx(stage.f_sensor, rel=0.05)
-    assert inside_fit.adequacy_["ratio"] < 1.5
+    # what the stage has: creep, the quadratic term, its sensor pole and its delay
+    st = model.structure_
+    assert (st.creep, st.asymmetry, st.poles, st.delay) == (3, True, 1, stage.delay), st.label
+    assert model.fn_ == pytest.approx(stage.fn, rel=0.02)
+    assert model.zeta_ == pytest.approx(stage.zeta, rel=0.05)
+    assert model.extended_["fp1"] == pytest.approx(stage.f_sensor, rel=0.05)
+    assert model.adequacy_["ratio"] < 1.5
 
 
-def test_the_paper_class_fails_where_structure_selection_holds(inside_fit):
+def test_the_paper_class_fails_where_structure_selection_holds():
     """Before: the RLS of the paper's path returns an unstable G or one far off on this stage."""
     sine, sweep = stage_runs.identification_pair(INSIDE)
     try:
