@@ -56,27 +56,42 @@ def test_a_stopped_server_drives_0_v_and_the_next_master_is_taken_at_once(rig_se
     other.stop()
 
 
+def _slow_step(m, u, pause):
+    """One NRT sample as DCPLib's master makes it, each of its two turnarounds `pause` s long:
+    DAT u + STC_do_step -> COMPUTED, (pause) STC_send_outputs -> DAT y + RUNNING, (pause)."""
+    m.send_u(u)
+    seq = m._request(P.STC_DO_STEP, P.RUNNING, 1)
+    m._expect("STC_do_step -> COMPUTED", {seq}, P.COMPUTED, (P.COMPUTING,))
+    time.sleep(pause)
+    seq = m._request(P.STC_SEND_OUTPUTS, P.COMPUTED)
+    m._expect("STC_send_outputs -> RUNNING + DAT y", {seq}, P.RUNNING, (P.SENDING_D,), True)
+    time.sleep(pause)
+    return m.y
+
+
 def test_a_slow_master_pausing_mid_run_keeps_its_u(rig_server):
-    """Armed by default: a master that pauses between two NRT samples for longer than the
-    timeout, yet never falls silent (a heartbeat every 30 ms, as DCPLib's master with
-    --initialize and the bridge under load pause between their PDUs), keeps its u on the AO,
-    and y goes on as the model core's. Before, the imitated watchdog was kicked by samples
-    only: it drove 0 V silently and y decayed for the rest of the run."""
-    rig = rig_server("--watchdog-ms", "100", *NOISE)
+    """Armed by default: a master that takes longer than the timeout between two NRT samples,
+    yet is never silent that long, keeps its u on the AO and y goes on as the model core's:
+    (a) heartbeats every 30 ms through a pause of three timeouts; (b) samples whose two
+    turnarounds take 120 ms each (240 ms between samples, 200 ms timeout), as DCPLib's master
+    with --initialize makes them, slowed. Before, the imitated watchdog was kicked by samples
+    only: it drove 0 V silently in both, and y decayed for the rest of the run."""
+    rig = rig_server("--watchdog-ms", "200", *NOISE)
     path = re.search(r"the AO is (\S+), driven to 0 V", rig.stderr())
     assert path, rig.stderr()  # armed without being asked
     ao = Path(path.group(1))
     m = master(rig.port, timeout=1.0)
     m.start()  # through STC_initialize and the INITIALIZING state, as --initialize
-    u = [29.8] * 10 + [12.5] * 10
+    u = [29.8] * 10 + [12.5] * 3 + [20.0] * 5
     ys = [m.step(uk) for uk in u[:10]]
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 0.4:  # four timeouts without a sample, never silent
+    while time.monotonic() - t0 < 0.6:  # three timeouts without a sample, never silent
         assert m.ping() == P.RUNNING
         time.sleep(0.03)
-    volts, _, _, expired = _ao(ao)
-    assert (volts, expired) == (29.8, 0)  # the last u is still out
-    ys += [m.step(uk) for uk in u[10:]]
+    assert _ao(ao)[0] == 29.8 and _ao(ao)[3] == 0  # the last u is still out
+    ys += [_slow_step(m, uk, 0.12) for uk in u[10:13]]
+    assert _ao(ao)[0] == 12.5 and _ao(ao)[3] == 0
+    ys += [m.step(uk) for uk in u[13:]]
     m.stop()
     _, want = core_run(u, noise_std=0.01, noise_seed=1)
     assert np.max(np.abs(np.array(ys) - want)) <= 1e-12
