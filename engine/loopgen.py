@@ -71,7 +71,8 @@ def cache_dir():
 # the modules the compiled kernels come from (engine/jit.py compiles the core's functions of the
 # first five; tests/engine/test_jit.py checks that the list holds all of jit.KERNELS'): a loop
 # compiled from them is stale when one of them changes
-KERNEL_SOURCES = ("fmus.pmp_model.bouc_wen", "fmus.pmp_model.controllers", "fmus.pmp_model.linear",
+KERNEL_SOURCES = ("fmus.pmp_model.bouc_wen", "fmus.pmp_model.controllers", "fmus.pmp_model.creep",
+                  "fmus.pmp_model.linear",
                   "fmus.pmp_model.plant", "fmus.pmp_model.prandtl_ishlinskii", "engine.elementary",
                   "engine.jit")
 
