@@ -69,7 +69,7 @@ def cache_dir():
 
 
 # the modules the compiled kernels come from (engine/jit.py compiles the core's functions of the
-# first five; tests/engine/test_jit.py checks that the list holds all of jit.KERNELS'): a loop
+# first six; tests/engine/test_jit.py checks that the list holds all of jit.KERNELS'): a loop
 # compiled from them is stale when one of them changes
 KERNEL_SOURCES = ("fmus.pmp_model.bouc_wen", "fmus.pmp_model.controllers", "fmus.pmp_model.creep",
                   "fmus.pmp_model.linear",
