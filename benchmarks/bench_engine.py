@@ -211,15 +211,27 @@ def sweep_speedup(runs, repeat=5, warm=8):
           f"(medians {med[p1] / med[p2]:.2f}x)")
 
 
+CPU = {}  # command -> best CPU s (user + system) of its fresh processes, beside the wall time
+
+
 def _pmp(args, repeat=3):
-    """(best wall s, stdout) of `pmp ARGS` in fresh processes."""
+    """(best wall s, stdout) of `pmp ARGS` in fresh processes; its best CPU time in CPU."""
+    import resource  # why: the children's CPU time (POSIX), only here
     exe = Path(sys.executable).with_name("pmp")
-    best, out = math.inf, ""
+    best, out, cpu = math.inf, "", math.inf
     for _ in range(repeat):
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
         p = subprocess.run([str(exe), *map(str, args)], capture_output=True, text=True, check=True)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         best, out = min(best, time.perf_counter() - t), p.stdout
+        cpu = min(cpu, r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+    CPU[" ".join(map(str, args))] = cpu
     return best, out
+
+
+def _cpu(args):
+    return CPU[" ".join(map(str, args))]
 
 
 def _import_s():
@@ -230,13 +242,16 @@ def _import_s():
 
 
 def startup(repeat):
+    run = ["run", SCENARIO, "--engine", "fast", "--no-write", "-q"]
     version, _ = _pmp(["--version"], repeat)
-    run_s, out = _pmp(["run", SCENARIO, "--engine", "fast", "--no-write", "-q"], repeat)
+    run_s, out = _pmp(run, repeat)
     print(f"0a. start-up, fresh processes, best of {repeat} (target: 1 s each; load average "
-          f"{os.getloadavg()[0]:.1f})")
+          f"{os.getloadavg()[0]:.1f}; CPU: user + system)")
     print(f"   import pmp.cli                         {_import_s():6.3f} s")
-    print(f"   pmp --version                          {version:6.3f} s")
-    print(f"   pmp run --engine fast, 0.06 s, warm    {run_s:6.3f} s   ({out.splitlines()[0]})")
+    print(f"   pmp --version                          {version:6.3f} s  CPU "
+          f"{_cpu(['--version']):6.3f} s")
+    print(f"   pmp run --engine fast, 0.06 s, warm    {run_s:6.3f} s  CPU {_cpu(run):6.3f} s   "
+          f"({out.splitlines()[0]})")
 
 
 def results(repeat):
@@ -245,17 +260,19 @@ def results(repeat):
     with tempfile.TemporaryDirectory() as tmp:
         for label, extra in (("--no-write", ["--no-write"]),
                              ("--format mat", ["--format", "mat", "-o", tmp])):
-            w = {d: _pmp(["run", SCENARIO, "--engine", "fast", "--duration", d, "-q", *extra],
-                         repeat) for d in (1, 200)}
+            cmd = {d: ["run", SCENARIO, "--engine", "fast", "--duration", d, "-q", *extra]
+                   for d in (1, 200)}
+            w = {d: _pmp(cmd[d], repeat) for d in (1, 200)}
+            cpu = _cpu(cmd[200]) - _cpu(cmd[1])
             loop = re.search(r"loop ([\d.]+)x", w[200][1])
             print(f"   {label:13s} 1 s {w[1][0]:6.3f} s, 200 s {w[200][0]:6.3f} s: the 199 s at "
-                  f"{199 / (w[200][0] - w[1][0]):6.0f}x real time (the 200 s loop alone "
-                  f"{loop.group(1) if loop else '?'}x)")
+                  f"{199 / (w[200][0] - w[1][0]):6.0f}x real time, {199 / cpu:6.0f}x of CPU "
+                  f"time (the 200 s loop alone {loop.group(1) if loop else '?'}x)")
 
 
 def _batched(sc, plan):
-    """engine.sweep.batched's path, timed: (rows, s in all, s in the compiled calls)."""
-    t = time.perf_counter()
+    """engine.sweep.batched's path, timed: (rows, s in all, s in the compiled calls, CPU s)."""
+    t, c = time.perf_counter(), time.process_time()
     b = batch.Batch(sc, plan)
     b.label = sw.controller_label(sc)
     values = [b.typed(r) for r in plan]
@@ -263,7 +280,7 @@ def _batched(sc, plan):
     rows = []
     for part in batch.sub_batches(b, list(zip(plan, values))):
         rows += batch.step(b, [r for r, _ in part], [v for _, v in part], sw.DEFAULT_METRICS)
-    return rows, time.perf_counter() - t, b.loop_wall
+    return rows, time.perf_counter() - t, b.loop_wall, time.process_time() - c
 
 
 def sweeps(runs, repeat):
@@ -278,11 +295,12 @@ def sweeps(runs, repeat):
         whole = sc.with_duration(runs * sc.duration)
         single = min(_timed(lambda: [fast.run(whole, record="metrics").metrics_for(x)
                                      for x in whole.expect]) for _ in range(repeat))
-    rows, t, loop = min(got, key=lambda g: g[1])
+    rows, t, loop, cpu = min(got, key=lambda g: g[1])
     same = _table(rows[:len(some)]) == _table([sw.run_one(sc, r, "fast", sw.DEFAULT_METRICS)
                                                 for r in some])
     print(f"0c. {runs} Monte Carlo runs of {sc.duration:g} s ({SCENARIO.name}, plant.d varied, "
-          f"each its own noise), best of {repeat}, in this process")
+          f"each its own noise), best of {repeat}, in this process (load average "
+          f"{os.getloadavg()[0]:.1f}; the batched runs' CPU {cpu / runs * 1e6:.1f} us a run)")
     print(f"   one by one (run_one)     {one / len(some) * 1e6:8.1f} us a run")
     print(f"   batched (engine.batch)   {t / runs * 1e6:8.1f} us a run: "
           f"{one / len(some) / (t / runs):.1f}x faster; its compiled calls "
@@ -301,10 +319,12 @@ def _timed(f):
 
 def monte_carlo(plants):
     with tempfile.TemporaryDirectory() as tmp:
-        wall, out = _pmp(["sweep", SCENARIO, "--monte-carlo", plants, "--vary",
-                          "plant.d=normal(1.0988,0.02)", "--workers", "1", "-q", "-o", tmp], 1)
+        cmd = ["sweep", SCENARIO, "--monte-carlo", plants, "--vary",
+               "plant.d=normal(1.0988,0.02)", "--workers", "1", "-q", "-o", tmp]
+        wall, out = _pmp(cmd, 1)
     print(f"0d. pmp sweep --monte-carlo {plants} --workers 1 (the 100 Hz scenario, one core): "
-          f"{wall:.1f} s end to end (target 15 s for 100,000): {out.splitlines()[0]}")
+          f"{wall:.1f} s end to end, CPU {_cpu(cmd):.1f} s with its worker (target 15 s for "
+          f"100,000; load average {os.getloadavg()[0]:.1f}): {out.splitlines()[0]}")
 
 
 def main(argv=None):
