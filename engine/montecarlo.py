@@ -65,15 +65,15 @@ def scenarios(study, build_dir=None):
     return out
 
 
-def run_plants(scs, runs, metrics):
-    """One Dask task: every scenario on each of these plants; rows of plant, controller,
-    frequency, the metrics and the error (if any)."""
-    rows = []
+def run_plants(scs, task, metrics):
+    """One Dask task: every scenario on each of these plants (a sweep.Task); rows of plant,
+    controller, frequency, the metrics and the error (if any), as sweep.Rows (one pickle)."""
+    runs, rows = task.runs, []
     for (c, f), sc in scs.items():  # each scenario's runs in one compiled call (engine/batch.py)
         for run, row in zip(runs, sw.run_batch(sc, runs, "fast", metrics)):
             rows.append({"plant": run.index, "controller": c, "frequency_hz": f,
                          **{m: row[m] for m in metrics}, "error": row["error"]})
-    return rows
+    return sw.Rows(rows)
 
 
 def run_study(path, build_dir=None, workers=None, scheduler=None, progress=None):
@@ -97,7 +97,8 @@ def run_study(path, build_dir=None, workers=None, scheduler=None, progress=None)
         n = max(1, len(client.scheduler_info().get("workers", {})))
         size = max(1, math.ceil(len(runs) / (8 * n)))
         remote = client.scatter(scs, broadcast=True)
-        futures = {client.submit(run_plants, remote, runs[i:i + size], metrics, pure=False):
+        futures = {client.submit(run_plants, remote, sw.Task(runs[i:i + size]), metrics,
+                                 pure=False):
                    runs[i:i + size] for i in range(0, len(runs), size)}
         rows, reason = sw.collect(client, futures, len(runs) * len(scs), lost, progress)
     if reason is not None:  # the study is one figure: an interrupted one is not shown

@@ -344,9 +344,18 @@ class Task:
         return Task, (self.runs,)
 
 
+class Rows(Task):
+    """A task's rows on their way back, one pickle (Dask serialised a list of row dicts element
+    by element: 50 us a row of the worker's time)."""
+    __slots__ = ()
+
+    def __reduce__(self):
+        return Rows, (self.runs,)
+
+
 def run_task(sc, task, engine, metrics):
-    """run_batch of a Task (a worker's call)."""
-    return run_batch(sc, task.runs, engine, metrics)
+    """run_batch of a Task (a worker's call), its rows as Rows."""
+    return Rows(run_batch(sc, task.runs, engine, metrics))
 
 
 @contextlib.contextmanager
@@ -461,6 +470,7 @@ def collect(client, futures, total, lost, progress=None):
         for fut in as_completed(list(futures)):
             try:
                 got = fut.result()
+                got = got.runs if isinstance(got, Rows) else got
             except Exception as e:  # noqa: BLE001 - a lost task's runs are rows, not a crash
                 got = lost(futures[fut], e)
             rows.extend(got)
