@@ -17,6 +17,7 @@ machine, not once per run) and is never reused after the core's equations change
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import importlib.util
@@ -221,6 +222,12 @@ def compiled(text):
     return mod.loop
 
 
+def builds_here():
+    """Whether this process builds a missing native library: not when numba is loaded already
+    (its dispatcher costs nothing more here, a build seconds)."""
+    return "numba" not in sys.modules
+
+
 class Replay(Exception):
     """The native loop raised (a numba exception cannot cross its C call): run again on numba's
     dispatcher, which raises it where and as it did (Loop now uses the dispatcher)."""
@@ -257,13 +264,15 @@ class Loop:
         path = cache_dir() / native.name(self.key, kinds)
         failed = path.with_name(path.name + native.FAILED)
         if not path.exists():
-            if failed.exists() or "numba" in sys.modules:
+            if failed.exists() or not builds_here():
                 return None
             try:
                 native.build(self.dispatcher, kinds, path)
-            except RuntimeError as e:  # kept: a build that failed is not tried again
-                from fmus.pmp_model.files import write_text_atomic  # the one atomic write
-                write_text_atomic(failed, f"{e}\n")
+            except Exception as e:  # noqa: BLE001 - numba's then (which raises what is its own)
+                if not isinstance(e, OSError):  # cc or numba refused it: not tried again
+                    from fmus.pmp_model.files import write_text_atomic  # the one atomic write
+                    with contextlib.suppress(OSError):
+                        write_text_atomic(failed, f"{e}\n")
                 return None
         try:
             return native.Library(path, kinds)

@@ -344,13 +344,16 @@ class Task:
         return Task, (self.runs,)
 
 
-class Rows(Task):
+class Rows:
     """A task's rows on their way back, one pickle (Dask serialised a list of row dicts element
     by element: 50 us a row of the worker's time)."""
-    __slots__ = ()
+    __slots__ = ("rows",)
+
+    def __init__(self, rows):
+        self.rows = rows
 
     def __reduce__(self):
-        return Rows, (self.runs,)
+        return Rows, (self.rows,)
 
 
 def run_task(sc, task, engine, metrics):
@@ -470,7 +473,7 @@ def collect(client, futures, total, lost, progress=None):
         for fut in as_completed(list(futures)):
             try:
                 got = fut.result()
-                got = got.runs if isinstance(got, Rows) else got
+                got = got.rows if isinstance(got, Rows) else got
             except Exception as e:  # noqa: BLE001 - a lost task's runs are rows, not a crash
                 got = lost(futures[fut], e)
             rows.extend(got)

@@ -96,3 +96,21 @@ def test_a_cached_run_imports_neither_numba_nor_scipy(fmu_dir):
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                              env=env, cwd=ROOT, check=True).stdout
     assert "MAX 6.346 %" in out and out.strip().endswith("[]"), out
+
+
+def test_a_build_that_fails_is_numbas_and_not_tried_again(tmp_path, monkeypatch):
+    monkeypatch.setenv("PMP_ENGINE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(loopgen, "builds_here", lambda: True)
+    calls = []
+
+    def refused(*a):
+        calls.append(a)
+        raise RuntimeError("cc failed: no such thing")
+
+    monkeypatch.setattr(native, "build", refused)
+    text = loopgen.source([["buf[k + 1, 0] = buf[k + 1, 1] * a0"]], 1)
+    buf = np.ones((4, 2), order="F")
+    assert loopgen.Loop(text)(buf, 0, 2, 3.0) == 2 and buf[1, 0] == 3.0  # numba's dispatcher
+    marker = next((tmp_path / "cache").glob("native_*.so.failed"))
+    assert marker.read_text() == "cc failed: no such thing\n"
+    assert loopgen.Loop(text)(buf, 0, 2, 3.0) == 2 and len(calls) == 1  # not tried again
