@@ -69,11 +69,14 @@ def csv_text(rows, cols):
     """CSV text of rows (dicts) in the columns `cols` (others left out); floats as repr, so that
     every figure reads back to the bit (runs.csv, summary.csv, the Monte Carlo study's table)."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        # float(): a numpy float is a float too, and its repr is np.float64(...) (numpy 2)
-        w.writerow({k: (repr(float(v)) if isinstance(v, float) else v) for k, v in r.items()})
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    blank = [""] * len(cols)
+    # csv.DictWriter's rows (a missing column empty), without its per-row dict and list: a
+    # 100,000-run table 0.94 -> 0.77 s, the same text; float(): a numpy float is a float too,
+    # and its repr is np.float64(...) (numpy 2)
+    w.writerows([repr(float(v)) if isinstance(v, float) else v for v in map(r.get, cols, blank)]
+                for r in rows)
     return buf.getvalue()
 
 
