@@ -18,7 +18,7 @@ SCENARIOS = ROOT / "scenarios"
 pytestmark = pytest.mark.skipif(not native.enabled(), reason="no C compiler or not Linux")
 
 
-def _fresh(lay, args, buf):
+def _fresh(args, buf):
     return buf.copy(order="K"), [a.copy() if isinstance(a, np.ndarray) else a for a in args]
 
 
@@ -32,7 +32,7 @@ def test_the_library_gives_the_dispatchers_samples_to_the_bit(fmu_dir, tmp_path,
     path = tmp_path / "loop.so"
     native.build(lay.loop.dispatcher, kinds, path)
     lib = native.Library(path, kinds)
-    (b1, a1), (b2, a2) = _fresh(lay, args, buf), _fresh(lay, args, buf)
+    (b1, a1), (b2, a2) = _fresh(args, buf), _fresh(args, buf)
     k = 0
     while k < sc.n_steps:  # in chunks, as fast.run steps it
         k1 = min(sc.n_steps, k + 500)
