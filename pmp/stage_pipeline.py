@@ -22,7 +22,7 @@ from cosim import run
 from fmus.build import build_all, ensure_fmus
 from fmus.pmp_model.files import atomic_open, check_output_dir
 from fmus.pmp_model.recording import write_csv
-from pmp.experiments import EXCITATIONS, FMUS
+from pmp.experiments import EXCITATIONS, FMUS, STAGE_EXCITATIONS
 from pmp.paper import RESULT_NAMES, Comparison, report
 from pmp.plant_fmu import PlantFMU
 from pmp.stage import check_loops, controller_parameters, tuning_inputs
@@ -35,8 +35,9 @@ FORMATS = (".csv", ".mat")
 
 
 def recording_files(folder):
-    """(sine, sweep): the excitation recordings in `folder`, named as the pipeline writes them
-    (sine_1hz, sweep_1_100hz; .csv or .mat); ValueError in one line naming what is missing."""
+    """[sine, sweep(, wide)]: the excitation recordings in `folder`, named as the pipeline writes
+    them (sine_1hz, sweep_1_100hz and, when there, chirp_1_3000hz; .csv or .mat); ValueError in
+    one line naming what is missing."""
     folder = Path(folder)
     if not folder.is_dir():
         raise ValueError(f"--recordings {folder}: " + ("is a file" if folder.exists() else
@@ -46,6 +47,8 @@ def recording_files(folder):
     for name in EXCITATIONS:
         have = [folder / f"{name}{ext}" for ext in FORMATS if (folder / f"{name}{ext}").is_file()]
         (found if have else missing).append(have[0] if have else f"{name}.csv")
+    for name in STAGE_EXCITATIONS.keys() - EXCITATIONS.keys():  # the wide chirp: if recorded
+        found += [folder / f"{name}{ext}" for ext in FORMATS if (folder / f"{name}{ext}").is_file()][:1]
     if missing:
         raise ValueError(f"--recordings {folder}: no {' or '.join(missing)} (.csv or .mat); "
                          "expected the two excitation recordings `pmp pipeline` writes into "
@@ -58,7 +61,7 @@ def record_on(platform, out_dir):
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for name, (reference, duration) in EXCITATIONS.items():
+    for name, (reference, duration) in STAGE_EXCITATIONS.items():
         res = run(platform.recording_scenario(name, reference, duration), progress=False)
         path = out_dir / f"{name}.csv"
         with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
@@ -76,9 +79,11 @@ def _platform(plant, signals, bridge, build_dir, timeout_ms, values):
     return None
 
 
-def _identify(sine, sweep, out, log, identify_options):
+def _identify(records, out, log, identify_options):
     from identification import identify  # numba: loaded only when the pipeline runs
-    ident = identify(sine, sweep, **identify_options)
+    # the wide chirp is structure selection's (the default here); the paper's class takes two
+    wide = records[2:] if identify_options.get("structure", "auto") == "auto" else []
+    ident = identify(*records[:2], *wide, **identify_options)
     ident.write(out / "params.toml")
     print(ident.summary(), file=log)
     return ident
@@ -111,9 +116,9 @@ def stage_pipeline(out_dir="pipeline", build_dir=None, plant=None, signals=None,
     check_output_dir(out, WRITTEN + (() if recordings else RESULT_NAMES))
     check_output_dir(out / FMU_DIR, tuple(f"{n}.fmu" for n in BAKED))
     if recordings is not None:
-        sine, sweep = recording_files(recordings)
+        records = recording_files(recordings)
     else:
-        check_output_dir(out / "recordings", tuple(f"{n}.csv" for n in EXCITATIONS))
+        check_output_dir(out / "recordings", tuple(f"{n}.csv" for n in STAGE_EXCITATIONS))
     if recordings is None:  # the runs' FMUs; the baked ones are built from the sources
         build_dir = ensure_fmus(FMUS + (("PmpBridge",) if bridge else ()), build_dir)
     platform = _platform(plant, signals, bridge, build_dir, timeout_ms, plant_parameters)
@@ -122,11 +127,11 @@ def stage_pipeline(out_dir="pipeline", build_dir=None, plant=None, signals=None,
     if platform is not None:
         print(f"1/{steps} recording the excitation responses of the {platform.label} "
               "(through the master) ...", file=log)
-        sine, sweep = record_on(platform, out / "recordings")
+        records = record_on(platform, out / "recordings")
     else:
-        print(f"1/{steps} reading the recordings {sine} and {sweep} ...", file=log)
+        print(f"1/{steps} reading the recordings {', '.join(map(str, records))} ...", file=log)
     print(f"2/{steps} identifying ...", file=log)
-    ident = _identify(sine, sweep, out, log, identify_options or {})
+    ident = _identify(records, out, log, identify_options or {})
     print(f"3/{steps} tuning the feedback gains on the identified model ...", file=log)
     print(f"4/{steps} checking each tuned loop on the identified model ...", file=log)
     model, gains, loops = _tune_and_check(ident, out, log)

@@ -33,7 +33,7 @@ def test_other_names_are_wired_where_u_and_y_were(fmu_dir, tmp_path, monkeypatch
     assert wires == {("plant.ym", "controller.y"), ("controller.u", "plant.r")}
     assert sc.fmu("plant").parameters == {}  # the experiments' 10 nm noise is not the plant's
     assert sc.expect[0].actual == "plant.ym"
-    monkeypatch.setattr(stage_pipeline, "EXCITATIONS", SHORT)
+    monkeypatch.setattr(stage_pipeline, "STAGE_EXCITATIONS", SHORT)
     u, y = recorded(record_on(ctrl, tmp_path)[0])
     core = Controller.from_parameters()
     want = [(core.step(r, 0.0, 0.0), core.ym)[1] for r in u]  # y, r_next unconnected: 0
@@ -66,7 +66,7 @@ def test_a_perturbation_the_plant_lacks_is_named(fmu_dir):
 
 def test_the_bridge_records_what_the_plant_fmu_records(fmu_dir, tmp_path, monkeypatch):
     stage = {"d": 1.15, "fn": 1300.0, "noise_std": 0.006, "noise_seed": 3}
-    monkeypatch.setattr(stage_pipeline, "EXCITATIONS", SHORT)
+    monkeypatch.setattr(stage_pipeline, "STAGE_EXCITATIONS", SHORT)
     rig = RigProcess(tmp_path, "--backend", "sim", *[a for k, v in stage.items()
                                                      for a in ("--set", f"{k}={v}")])
     try:
