@@ -51,6 +51,9 @@ def test_a_stage_inside_the_class_is_predicted_within_twice_the_noise(index, ins
     assert model.zeta_ == pytest.approx(stage.zeta, rel=0.05)
     assert model.extended_["fp1"] == pytest.approx(stage.f_sensor, rel=0.05)
     assert model.adequacy_["ratio"] < 1.5
+    # the first static fit is only structure selection's start (stage 2's pressed alpha's bound):
+    # its bounds are not the model's, so no warning (the final fit's own bounds would be)
+    assert not [w for w in model.warnings_ if w.startswith("Bouc-Wen fit (CMTPDE)")], model.warnings_
 
 
 def test_the_paper_class_fails_where_structure_selection_holds():
