@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.io import loadmat, savemat
 
-from cosim import Scenario, matfile, resultset
+from cosim import Scenario, matfile, setfiles
 from engine import fast
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -25,7 +25,7 @@ def _savemat(mdict):
 def test_a_runs_mat_is_savemats_bytes(fmu_dir, scenario):
     sc = Scenario.load(ROOT / "scenarios" / scenario, build_dir=fmu_dir).with_duration(0.05)
     res = fast.run(sc)
-    mdict = resultset._mat_dict(res)
+    mdict = setfiles._mat_dict(res)
     assert isinstance(mdict["data"], matfile.Columns)
     got = io.BytesIO()
     matfile.write(mdict, got)
@@ -50,7 +50,7 @@ def test_other_values_and_an_empty_recording_go_through_scipy():
 
 def test_the_digest_is_of_the_bytes_written(tmp_path):
     f = io.BytesIO()
-    d = resultset._Digesting(f)
+    d = setfiles._Digesting(f)
     col = np.arange(5.0)
     d.write(b"abc")
     d.write(memoryview(col))

@@ -60,7 +60,7 @@ def wait_for(stream, marker, timeout=60):
 
 KILL_BETWEEN_FILES = """
 import glob, sys, time
-import cosim.resultset as rs
+import cosim.setfiles as sf
 from cosim import Scenario, run
 
 def half_written_mat(result, f):  # the new CSV is complete (staged); the MAT only half written
@@ -77,7 +77,7 @@ def half_written_mat(result, f):  # the new CSV is complete (staged); the MAT on
     print("between files", flush=True)
     time.sleep(60)
 
-rs._write_mat = half_written_mat
+sf._write_mat = half_written_mat
 run(Scenario.load(sys.argv[1]).with_duration(0.02).with_name("loop"), sys.argv[2])
 """
 

@@ -8,18 +8,18 @@ import pyarrow as pa
 import pyarrow.csv as pa_csv
 import pytest
 
-from cosim import resultset
+from cosim import setfiles
 
 
-@pytest.mark.parametrize("n", [1, 7, resultset.CSV_CHUNK - 1, resultset.CSV_CHUNK,
-                               resultset.CSV_CHUNK + 1, 3 * resultset.CSV_CHUNK + 11])
+@pytest.mark.parametrize("n", [1, 7, setfiles.CSV_CHUNK - 1, setfiles.CSV_CHUNK,
+                               setfiles.CSV_CHUNK + 1, 3 * setfiles.CSV_CHUNK + 11])
 def test_chunked_csv_equals_one_write_csv(n):
     rng = np.random.default_rng(n)
     t, data = np.arange(n) * 1e-4, rng.standard_normal((n, 3)) * 10.0 ** rng.integers(-9, 9, 3)
     names = ["plant.y", "controller.u", "e"]
     res = types.SimpleNamespace(t=t, names=names, signals=dict(zip(names, data.T)))
-    got = resultset._Digesting(io.BytesIO())
-    resultset._write_csv(res, got)
+    got = setfiles._Digesting(io.BytesIO())
+    setfiles._write_csv(res, got)
     ref = io.BytesIO()
     pa_csv.write_csv(pa.table({"t": t, "plant.y": data[:, 0], "controller.u": data[:, 1],
                                "e": data[:, 2]}), ref,
