@@ -113,8 +113,23 @@ def test_a_killed_server_s_samples_are_all_in_its_log(fmu_dir, rig_server, tmp_p
             break
         time.sleep(0.1)
     assert ks == list(range(len(ks))) and len(ks) > 1000 and len(ks) % 1000, (len(ks), rig.stderr())
-    leftover = subprocess.run(["pgrep", "-f", f"rig.streamer .* {rig.port} "], capture_output=True)
-    assert leftover.returncode == 1, leftover.stdout
+    deadline = time.monotonic() + 10
+    while streamers() and time.monotonic() < deadline:  # it exits once it has logged them
+        time.sleep(0.1)
+    assert not streamers()
+
+
+def streamers():
+    """The pids of rig/streamer.py processes alive (the suite runs one test at a time)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        try:
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:   # not a process, or gone meanwhile
+            continue
+        if b"rig.streamer" in argv:
+            found.append(int(d.name))
+    return found
 
 
 def test_forced_stall_ends_at_0_v_with_the_run_incomplete(fmu_dir, rig_server, tmp_path, capsys):
