@@ -201,12 +201,12 @@ class TargetLoop:
         clock = time.monotonic_ns
         late_hw = getattr(backend, "late", 0)
         s.outbox = self.stream.put   # the replies to what the master sends go out from the streamer
+        t0, done_at = int(head[S.T0]), S.DONE   # locals: a shared-memory read a sample is ~0.4 us
         for k in range(self.n):
             if hw:  # the DAQ's clock paces apply(); deadlines from the first sample on
                 start = clock()
                 if k == 0:
-                    pacer.t0 = start
-                    head[S.T0] = start
+                    pacer.t0 = head[S.T0] = t0 = start
             else:
                 start = pacer.wait(k)
             buf[k + 1, 2] = y
@@ -225,8 +225,8 @@ class TargetLoop:
                     pacer.t0 = start + busy - (k + 1) * PERIOD_NS
             else:
                 late = lateness > PERIOD_NS
-            rows[k] = (k, y, u, ua, e, ym, kc, lateness, busy, start - head[S.T0])
-            head[S.DONE] = self.done = k + 1   # counted after the row is whole: the streamer's
+            rows[k] = (k, y, u, ua, e, ym, kc, lateness, busy, start - t0)
+            head[done_at] = self.done = k + 1   # counted after the row is whole: the streamer's
             s.k, s.u = k + 1, ua
             burst = burst + 1 if late else 0
             if burst >= burst_limit:
