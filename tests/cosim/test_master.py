@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from tests.cosim.fixtures.cosim_fixtures import loop_text
+from tests.cosim.fixtures.cosim_fixtures import LOOP_WIRING, loop_text
 
 from cosim import FMUError, Master, Scenario, run
 from cosim.fmu import read_model_info
@@ -448,13 +448,7 @@ name = "controller"
 path = "CosimFxPControl.fmu"
 [fmu.parameters]
 kp = 0.5
-[[connection]]
-from = "plant.y"
-to = "controller.y"
-[[connection]]
-from = "controller.u"
-to = "plant.u"
-[reference]
+""" + LOOP_WIRING + """[reference]
 kind = "sine"
 amplitude = 18.0
 frequency = 100.0

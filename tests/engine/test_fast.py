@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.cosim.fixtures.cosim_fixtures import LOOP_WIRING
+
 from cosim import Interrupted, Scenario, run
 from cosim.check import files_to_check
 from engine import fast
@@ -82,13 +84,7 @@ path = "PmpPlant.fmu"
 {timing}
 [fmu.parameters]
 {plant}
-[[connection]]
-from = "plant.y"
-to = "controller.y"
-[[connection]]
-from = "controller.u"
-to = "plant.u"
-[reference]
+{LOOP_WIRING}[reference]
 kind = "triangle"
 amplitude = 18.0
 frequency = 50.0
