@@ -86,7 +86,7 @@ def run_scenario_cli(path, out_dir=None, duration=None, overrides=(), *, build_d
     starts."""
     sc = load_scenario(path, duration, overrides, build_dir)
     engine = engine or run_master
-    check_names(Result.empty(sc), sc.name, out_dir, formats)  # a .mat name: before any work
+    check_names(lambda: Result.empty(sc), sc.name, out_dir, formats)  # a .mat name: before any work
     memory.check_scenario(sc)  # before the range warnings sample its reference, any engine
     warn(sc)
     if out_dir is None:

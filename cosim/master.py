@@ -300,7 +300,7 @@ def run(scenario: Scenario, out_dir=None, *, progress=None, formats=FORMATS, hol
     A run stopped by an FMU error or a signal writes the samples so far as the incomplete set and
     re-raises the error with `.result`; one that never started writes nothing. real_time: each
     step starts at its deadline on the wall clock, and the metadata gets the timing report."""
-    check_names(Result.empty(scenario), scenario.name, out_dir, formats)  # before any work
+    check_names(lambda: Result.empty(scenario), scenario.name, out_dir, formats)  # before any work
     memory.check_scenario(scenario)  # before the range warnings sample its reference
     warn(scenario)
     master = Master(scenario, progress=progress, hold_gil=hold_gil, logging_on=logging_on,

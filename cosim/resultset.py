@@ -150,9 +150,10 @@ def output_set(out_dir, stem, formats=FORMATS):
 
 def check_names(preview, name, out_dir, formats=FORMATS):
     """Before a run (nothing done yet): OutputError if its .mat would refuse a field name.
-    preview: the run with no samples (Result.empty), named and described as the run will be."""
+    preview: () -> the run with no samples (Result.empty), named and described as the run will
+    be; made only when a .mat is to be written (the CLI's engine call has no out_dir)."""
     if out_dir is not None and "mat" in formats:
-        why = mat_name_problem(preview, Path(out_dir) / f"{safe_name(name)}.mat")
+        why = mat_name_problem(preview(), Path(out_dir) / f"{safe_name(name)}.mat")
         if why:
             raise OutputError(f"{why}; nothing was run")
 
