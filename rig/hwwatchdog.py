@@ -62,7 +62,6 @@ class SimAO:
             os.close(fd)
         self.words.f[TIMEOUT] = float(timeout_s)
         self.words.f[KICKED] = time.monotonic()
-        self.timeout_s = float(timeout_s)
         self.proc = subprocess.Popen([sys.executable, "-m", "rig.hwwatchdog", str(self.path),
                                       str(os.getpid())], stdin=subprocess.DEVNULL,
                                      start_new_session=True)  # a Ctrl-C to the server's group
