@@ -261,8 +261,7 @@ def _initial_y(batch, roles, out, bufs):
     row, col = next((r, c) for var, r, c in cells if var == "y")
     z, s = pl.args[4], pl.args[5]
     p = out[start + 6]
-    noise = out[start + len(pl.args) - 1]
-    first = noise[:, 0].tolist()
+    first = out[start + len(pl.args) - 1][:, 0].tolist()  # each run's first noise sample
     for i, pi in enumerate(p.tolist()):
         bufs[i, row, col] = plant_measure(z, s, tuple(pi), first[i])
 
