@@ -127,7 +127,7 @@ def name(loop_key, kinds_):
     return f"native_{h}.so"
 
 
-_C = {"a": ("double *", "int64_t"), "f": ("double",), "i": ("int64_t",)}
+_C = {"f": "double", "i": "int64_t"}  # a scalar argument's C type
 
 
 def _params(kinds_):
@@ -137,7 +137,7 @@ def _params(kinds_):
         if k == "a":
             out += [("double *", f"p{j}"), ("int64_t", f"n{j}")]
         elif k in ("f", "i"):
-            out.append((_C[k][0], f"a{j}"))
+            out.append((_C[k], f"a{j}"))
         else:
             out.append(("double *", f"p{j}"))
     return [("double *", "bufp"), ("int64_t", "nr"), ("int64_t", "nc"), ("int64_t", "k0"),
