@@ -211,11 +211,8 @@ def sweep_speedup(runs, repeat=5, warm=8):
           f"(medians {med[p1] / med[p2]:.2f}x)")
 
 
-CPU = {}  # command -> best CPU s (user + system) of its fresh processes, beside the wall time
-
-
 def _pmp(args, repeat=3):
-    """(best wall s, stdout) of `pmp ARGS` in fresh processes; its best CPU time in CPU."""
+    """(best wall s, stdout, best CPU s: user + system) of `pmp ARGS` in fresh processes."""
     import resource  # why: the children's CPU time (POSIX), only here
     exe = Path(sys.executable).with_name("pmp")
     best, out, cpu = math.inf, "", math.inf
@@ -226,12 +223,7 @@ def _pmp(args, repeat=3):
         r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         best, out = min(best, time.perf_counter() - t), p.stdout
         cpu = min(cpu, r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
-    CPU[" ".join(map(str, args))] = cpu
-    return best, out
-
-
-def _cpu(args):
-    return CPU[" ".join(map(str, args))]
+    return best, out, cpu
 
 
 def _import_s():
@@ -243,14 +235,14 @@ def _import_s():
 
 def startup(repeat):
     run = ["run", SCENARIO, "--engine", "fast", "--no-write", "-q"]
-    version, _ = _pmp(["--version"], repeat)
-    run_s, out = _pmp(run, repeat)
+    version, _, version_cpu = _pmp(["--version"], repeat)
+    run_s, out, run_cpu = _pmp(run, repeat)
     print(f"0a. start-up, fresh processes, best of {repeat} (target: 1 s each; load average "
           f"{os.getloadavg()[0]:.1f}; CPU: user + system)")
     print(f"   import pmp.cli                         {_import_s():6.3f} s")
     print(f"   pmp --version                          {version:6.3f} s  CPU "
-          f"{_cpu(['--version']):6.3f} s")
-    print(f"   pmp run --engine fast, 0.06 s, warm    {run_s:6.3f} s  CPU {_cpu(run):6.3f} s   "
+          f"{version_cpu:6.3f} s")
+    print(f"   pmp run --engine fast, 0.06 s, warm    {run_s:6.3f} s  CPU {run_cpu:6.3f} s   "
           f"({out.splitlines()[0]})")
 
 
@@ -263,7 +255,7 @@ def results(repeat):
             cmd = {d: ["run", SCENARIO, "--engine", "fast", "--duration", d, "-q", *extra]
                    for d in (1, 200)}
             w = {d: _pmp(cmd[d], repeat) for d in (1, 200)}
-            cpu = _cpu(cmd[200]) - _cpu(cmd[1])
+            cpu = w[200][2] - w[1][2]
             loop = re.search(r"loop ([\d.]+)x", w[200][1])
             print(f"   {label:13s} 1 s {w[1][0]:6.3f} s, 200 s {w[200][0]:6.3f} s: the 199 s at "
                   f"{199 / (w[200][0] - w[1][0]):6.0f}x real time, {199 / cpu:6.0f}x of CPU "
@@ -321,9 +313,9 @@ def monte_carlo(plants):
     with tempfile.TemporaryDirectory() as tmp:
         cmd = ["sweep", SCENARIO, "--monte-carlo", plants, "--vary",
                "plant.d=normal(1.0988,0.02)", "--workers", "1", "-q", "-o", tmp]
-        wall, out = _pmp(cmd, 1)
+        wall, out, cpu = _pmp(cmd, 1)
     print(f"0d. pmp sweep --monte-carlo {plants} --workers 1 (the 100 Hz scenario, one core): "
-          f"{wall:.1f} s end to end, CPU {_cpu(cmd):.1f} s with its worker (target 15 s for "
+          f"{wall:.1f} s end to end, CPU {cpu:.1f} s with its worker (target 15 s for "
           f"100,000; load average {os.getloadavg()[0]:.1f}): {out.splitlines()[0]}")
 
 
