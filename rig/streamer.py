@@ -51,15 +51,13 @@ OUTBOX, OUT_BYTES = 16, 1024   # the loop's replies not yet sent; bytes a reply 
 SLOT = 3 * 8 + OUT_BYTES
 PERIOD_S = 0.0005    # how often it looks: half a block of 10 samples at 10 kHz
 FLUSH_ROWS = 1000    # the log is written this many rows at a time (and at the end)
+OUT_AT = 8 * HEADER                      # the outbox's first slot
+ROWS_AT = OUT_AT + OUTBOX * SLOT         # the first row (a multiple of 8)
 
 
 def size(rows, row):
     """Bytes of the shared memory for `rows` samples of `row` floats."""
     return ROWS_AT + 8 * rows * row
-
-
-OUT_AT = 8 * HEADER                      # the outbox's first slot
-ROWS_AT = OUT_AT + OUTBOX * SLOT         # the first row (a multiple of 8)
 
 
 class Stream:
