@@ -119,8 +119,7 @@ class RigServer:
         self.sent_errors = 0
         self.srt = {"ticks": 0, "misses": 0, "misses_1ms": 0, "max_late_s": 0.0}
         self.target, self.target_ran, self.target_data_id = None, False, None
-        self.kick = getattr(backend, "kick", None) or (lambda: None)
-        self.tripped = getattr(backend, "tripped", None) or (lambda: False)
+        self.kick, self.tripped = backend.kick, backend.tripped  # every backend has both
         self.turn_s = min(0.25, cfg.watchdog_ms * 1e-3 / 4)  # the loop's longest wait: a kick
         self.outbox = None   # target mode: the loop's replies to the master, sent by its streamer
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
