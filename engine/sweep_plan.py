@@ -122,7 +122,7 @@ def plan(sc, grids=(), monte_carlo=0, vary=(), seed=0) -> list:
     points = list(itertools.product(itertools.product(*[g.values for g in grids]),
                                     range(max(1, monte_carlo))))
     drawn = _draws(len(points), vary, len(seeded), seed)
-    integer = {n for n in names if _integer(sc, n)}  # the values _typed checks
+    integer = {n for n in names if _integer(sc, n)}  # the values _whole checks
     runs = []
     for index, (point, _) in enumerate(points):
         if drawn is None:
@@ -133,7 +133,7 @@ def plan(sc, grids=(), monte_carlo=0, vary=(), seed=0) -> list:
             varied, seeds = drawn[0][index], drawn[1][index]
         values = dict(zip((g.name for g in grids), point))
         values.update(zip((v.name for v in vary), varied))
-        values = {k: _typed(sc, k, v) if k in integer else v for k, v in values.items()}
+        values = {k: _whole(sc, k, v) if k in integer else v for k, v in values.items()}
         values.update({f"{f}.noise_seed": s for f, s in zip(seeded, seeds)})
         runs.append(Run(index, values))
     if runs:
@@ -175,10 +175,9 @@ def _integer(sc, key):
     return v is not None and v.type == "Integer"
 
 
-def _typed(sc, key, value):
-    """Integer variables take whole grid values (controller.mode=0:5:6); others stay floats."""
-    if not _integer(sc, key):
-        return value
+def _whole(sc, key, value):
+    """An Integer variable's value (plan calls it for those, _integer) as an int: it takes whole
+    grid values only (controller.mode=0:5:6); the other variables' values stay floats."""
     if not float(value).is_integer():
         raise ScenarioError(sc.source, f"sweep {key}", f"{shown(value)}: {key.split('.', 1)[1]} is "
                             "Integer: the grid must give whole numbers")
