@@ -140,6 +140,8 @@ class Batch:
         self.sc, self.keys = sc, keys
         self.lay, self.args, self.buf, _, fmus = fast._prepare(sc, "metrics")
         by_fmu, offset = {}, {}
+        # each key's type where typed_value's checks reduce to it (a parameter, not a constant)
+        self._kinds = {}
         for fm, n in zip(fmus, itertools.accumulate([len(fm.args) for fm in fmus], initial=0)):
             offset[fm.spec.name] = n
         for key in keys:
@@ -149,12 +151,8 @@ class Batch:
             if v is None or v.causality != "parameter" or var == "mode":
                 raise Unbatched(f"{key}: not a parameter the runs can share a loop over")
             by_fmu.setdefault(fname, []).append(var)
+            self._kinds[key] = v.type if v.variability != "constant" else None
         self.varied = [_Varied(sc.fmu(f), names, offset[f]) for f, names in by_fmu.items()]
-        # each key's type where typed_value's checks reduce to it (a parameter, not a constant)
-        self._kinds = {}
-        for k in keys:
-            v = sc.fmu(k.partition(".")[0]).model.variables[k.partition(".")[2]]
-            self._kinds[k] = v.type if v.variability != "constant" else None
         self.fmus = fmus
         self.plant = next((fm for fm in fmus if fm.kind == "PmpPlant"), None)
         self.label = None
