@@ -42,11 +42,11 @@ def creep_inverse_step(cs, cp, v):
             num -= (1.0 - a3) * cs[2]
             den += a3 * g3
     w = num / den
-    cs[0] += dt / t1 * (g1 * w - cs[0])  # the plant's own update, in its form
+    cs[0] += a1 * (g1 * w - cs[0])  # the plant's own update, dt / tau_i as a_i above
     if g2 != 0.0:
-        cs[1] += dt / t2 * (g2 * w - cs[1])
+        cs[1] += a2 * (g2 * w - cs[1])
         if g3 != 0.0:
-            cs[2] += dt / t3 * (g3 * w - cs[2])
+            cs[2] += a3 * (g3 * w - cs[2])
     return w
 
 
