@@ -31,6 +31,7 @@ Procedure (the same for each controller):
   MAX %, IBW+PID and IPI+PID are 9-27 % worse than ICC on the 50 and 100 Hz triangles.
 """
 import math
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -109,14 +110,17 @@ def tune(mode, plant_params=None, controller_params=None, max_evaluations=MAX_EV
     return {n: float(10.0 ** v) for n, v in zip(names, res.x)}, float(res.fun)
 
 
+@lru_cache(maxsize=1)  # the same arrays for every cost evaluation (~12 % of one; read only)
 def comparison_references():
-    """{label: r} of the comparison's tracking references (Tables 2 and 3: 18 um sines and
+    """{label: (r, f)} of the comparison's tracking references (Tables 2 and 3: 18 um sines and
     triangles at FREQUENCIES), sampled as their scenarios are: r[0..n], n = duration / DT."""
     out = {}
     for wave, kind in (("sine", Sine), ("triangle", Triangle)):
         for f in FREQUENCIES:
             n = int(round(tracking_duration(f) / DT))
-            out[f"{wave} {f} Hz"] = (kind(amplitude=18.0, frequency=float(f)).sample(n + 1, DT), f)
+            r = kind(amplitude=18.0, frequency=float(f)).sample(n + 1, DT)
+            r.setflags(write=False)  # shared by every call (the cache)
+            out[f"{wave} {f} Hz"] = (r, f)
     return out
 
 
