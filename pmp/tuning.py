@@ -167,8 +167,9 @@ def tune_all(plant_params=None, controller_params=None, max_evaluations=MAX_EVAL
         if icc is not None:
             mine = reference_figures(mode, gains, plant_params, controller_params)
             figures["icc_ratio"] = 1.0 + icc_excess(mine, icc)
-            if worse_than(mine, icc):
-                figures["worse_than_icc"] = ", ".join(worse_than(mine, icc))
+            worse = worse_than(mine, icc)
+            if worse:
+                figures["worse_than_icc"] = ", ".join(worse)
         out[mode] = {**gains, "tuning": figures}
     return out
 
