@@ -44,11 +44,12 @@ def recording_files(folder):
                          "no such folder") + "; a folder with the two excitation recordings "
                          "is expected")
     found, missing = [], []
-    for name in EXCITATIONS:
-        have = [folder / f"{name}{ext}" for ext in FORMATS if (folder / f"{name}{ext}").is_file()]
-        (found if have else missing).append(have[0] if have else f"{name}.csv")
-    for name in STAGE_EXCITATIONS.keys() - EXCITATIONS.keys():  # the wide chirp: if recorded
-        found += [folder / f"{name}{ext}" for ext in FORMATS if (folder / f"{name}{ext}").is_file()][:1]
+    for name in STAGE_EXCITATIONS:  # the paper's two, then the wide chirp if it was recorded
+        path = next((p for p in (folder / f"{name}{ext}" for ext in FORMATS) if p.is_file()), None)
+        if path is not None:
+            found.append(path)
+        elif name in EXCITATIONS:
+            missing.append(f"{name}.csv")
     if missing:
         raise ValueError(f"--recordings {folder}: no {' or '.join(missing)} (.csv or .mat); "
                          "expected the two excitation recordings `pmp pipeline` writes into "
