@@ -4,8 +4,6 @@ noise, ADC or limits. No equation is written here (docs/identification.md, "Stru
 selection"): the output error of every candidate structure is judged on exactly what the FMU
 would compute for its parameters.
 """
-import math
-
 import numba
 import numpy as np
 
@@ -41,7 +39,8 @@ def simulate_plant_into(bw_p, b, a, p, u, out):
     w0 = core_bw_step([0.0, u0], bw_p, u0)  # no increment: H stays 0, the static output at rest
     z = [0.0] * (len(a) - 1)
     core_df2t_rest(list(b), list(a), z, w0)
-    s = np.array([p[4] * w0, 0.0, p[13] * w0, p[15] * w0])  # creep modes at rest: gain_i * w0
+    g1, g2, g3 = (p[i] for i in _GAINS)
+    s = np.array([g1 * w0, 0.0, g2 * w0, g3 * w0])  # creep modes at rest: gain_i * w0
     _run(np.array([0.0, u0]), bw_p, b, a, np.array(z, dtype=float), s, p, u, out)
 
 
@@ -88,7 +87,3 @@ def static(values, u):
     u = np.asarray(u, float)
     return BoucWen(values["d"], values["alpha"], values["beta"], values["gamma"],
                    v0=float(u[0]), d2=values.get("d2", 0.0)).simulate(u)
-
-
-def is_finite(y):
-    return bool(np.all(np.isfinite(y))) and math.isfinite(float(np.max(np.abs(y))))
