@@ -28,16 +28,18 @@ from scipy.signal import lfilter, lfilter_zi
 from fmus.pmp_model.linear import DT, MAX_DELAY, plant_poles, zoh_poles
 
 from . import plantsim
+from .refine import FN_BOUNDS, PENALTY, ZETA_BOUNDS
 
 HOLD_OUT = 0.2  # the last fifth of each record is never fitted, only predicted
 PARSIMONY = 0.03  # a candidate with more parameters must lower the held-out RMS by 3 %
 CREEP_TAUS = (1.0, 0.1, 0.01)  # s: the three modes' starts, a decade apart
 CREEP_TAU_SPAN = 10.0 ** 0.5  # each tau within half a decade of its start either way
-BOUNDS = {"d2": (-0.02, 0.02), "fn": (20.0, 20000.0), "zeta": (0.02, 5.0),
+BOUNDS = {"d2": (-0.02, 0.02), "fn": FN_BOUNDS, "zeta": ZETA_BOUNDS,
           "fp1": (100.0, 50000.0), "fp2": (100.0, 50000.0),
           "creep_gain": (-0.3, 0.5), "creep_gain2": (-0.3, 0.5), "creep_gain3": (-0.3, 0.5)}
 FN_STARTS = (300.0, 1000.0, 3000.0)
-PENALTY = 1e3  # um: the residual of a parameter set the core refuses
+LINEAR_NAMES = ("fn", "zeta", "fp1", "fp2")  # G: its resonance, then the extra real poles
+CREEP_SUFFIXES = ("", "2", "3")  # PmpPlant's creep modes: creep_gain, creep_gain2, ...
 
 
 @dataclass(frozen=True)
@@ -50,9 +52,9 @@ class Structure:
     def names(self, taus=False):
         """The fitted parameters; the creep modes' time constants only with taus (else they stay
         at CREEP_TAUS: the gains then enter linearly, which the candidates' short fits need)."""
-        n = ["d", "alpha", "beta", "gamma"] + (["d2"] if self.asymmetry else []) + ["fn", "zeta"]
-        n += ["fp1", "fp2"][:self.poles]
-        for s in ("", "2", "3")[:self.creep]:
+        n = ["d", "alpha", "beta", "gamma"] + (["d2"] if self.asymmetry else [])
+        n += LINEAR_NAMES[:2 + self.poles]
+        for s in CREEP_SUFFIXES[:self.creep]:
             n += [f"creep_gain{s}"] + ([f"creep_tau{s}"] if taus else [])
         return n
 
@@ -64,7 +66,7 @@ class Structure:
     def values(self, x, names=None):
         """{PmpPlant parameter: value} of the parameter vector x (delay included)."""
         v = dict(zip(names or self.names(), (float(t) for t in x)))
-        for i, s in enumerate(("", "2", "3")[:self.creep]):
+        for i, s in enumerate(CREEP_SUFFIXES[:self.creep]):
             v.setdefault(f"creep_tau{s}", CREEP_TAUS[i])
         v["delay"] = self.delay
         return v
@@ -72,14 +74,27 @@ class Structure:
 
 def bounds_of(names, bw_bounds):
     out = dict(zip(("d", "alpha", "beta", "gamma"), bw_bounds))
-    for i, s in enumerate(("", "2", "3")):
+    for i, s in enumerate(CREEP_SUFFIXES):
         t = CREEP_TAUS[i]
         out[f"creep_tau{s}"] = (t / CREEP_TAU_SPAN, t * CREEP_TAU_SPAN)
     out.update(BOUNDS)
     return [tuple(map(float, out[n])) for n in names]
 
 
-class OutputErrorProblem:
+class _Residuals:
+    """What both problems share: a refused or non-finite parameter set's residuals, the RMS."""
+
+    def penalised(self, r=None):
+        """r when it is finite, else (or with no r: the core refused the set) PENALTY's."""
+        if r is not None and np.all(np.isfinite(r)):
+            return r
+        return np.full(self.n, PENALTY / math.sqrt(self.n))
+
+    def rms(self, x):
+        return float(np.sqrt(np.sum(self.residuals(x) ** 2)))
+
+
+class OutputErrorProblem(_Residuals):
     """Residuals of a structure's plant output over records, per sqrt(samples), with a mask: the
     estimation samples (fit) or the held-out ones (judge)."""
 
@@ -109,13 +124,10 @@ class OutputErrorProblem:
         try:
             sims = self.simulate(x)
         except ValueError:  # beta <= |gamma|, a repeated pole: the core refuses the set
-            return np.full(self.n, PENALTY / math.sqrt(self.n))
+            return self.penalised()
         r = np.concatenate([(s - y)[m] for s, y, m in zip(sims, self.y, self.mask)])
         r /= math.sqrt(self.n)
-        return r if np.all(np.isfinite(r)) else np.full(self.n, PENALTY / math.sqrt(self.n))
-
-    def rms(self, x):
-        return float(np.sqrt(np.sum(self.residuals(x) ** 2)))
+        return self.penalised(r)
 
 
 def least_squares_fit(problem, x0, bounds, max_nfev=200):
@@ -137,7 +149,7 @@ def least_squares_fit(problem, x0, bounds, max_nfev=200):
 
 
 # ---- stage 1: the linear structure ------------------------------------------------------------
-class LinearProblem:
+class LinearProblem(_Residuals):
     """G alone (fn, zeta, fp...) from a given static output w to y: cheap (lfilter)."""
 
     def __init__(self, w, y, poles, delay, part="fit", hold_out=HOLD_OUT, dt=DT):
@@ -149,21 +161,18 @@ class LinearProblem:
         self.mask = idx < cut if part == "fit" else idx >= cut
         self.n = int(self.mask.sum())
         self.poles, self.delay, self.dt = poles, delay, dt
-        self.names = ["fn", "zeta", "fp1", "fp2"][:2 + poles]
+        self.names = list(LINEAR_NAMES[:2 + poles])
 
     def residuals(self, x):
         try:
             b, a = zoh_poles(plant_poles(x[0], x[1], tuple(x[2:])), self.dt)
         except ValueError:
-            return np.full(self.n, PENALTY / math.sqrt(self.n))
+            return self.penalised()
         b, a = (0.0,) * self.delay + b, a + (0.0,) * self.delay
         # from the steady state of the first input (unit DC gain), as the plant starts at rest
         ym, _ = lfilter(b, a, self.w, zi=lfilter_zi(b, a) * self.w[0])
         r = (ym - self.y)[self.mask] / math.sqrt(self.n)
-        return r if np.all(np.isfinite(r)) else np.full(self.n, PENALTY / math.sqrt(self.n))
-
-    def rms(self, x):
-        return float(np.sqrt(np.sum(self.residuals(x) ** 2)))
+        return self.penalised(r)
 
 
 def fit_linear(w, y, poles, delay, dt=DT, starts=None):
@@ -212,7 +221,7 @@ REJECT = 3.0
 def linear_pinned(x):
     """A linear fit whose zeta or a corner ended on its bound: the data did not set it (a corner
     at 50 kHz is a pole the data do not want; the structure with one fewer says the same)."""
-    names = ["fn", "zeta", "fp1", "fp2"][:len(x)]
+    names = LINEAR_NAMES[:len(x)]
     return any(not (BOUNDS[n][0] * 1.001 < v < BOUNDS[n][1] * 0.999)
                for n, v in zip(names, x) if n != "fn")
 
@@ -232,9 +241,9 @@ def start_vector(structure, bw, linear_x, previous=None):
     """x0 of a structure: the BW fit, the linear stage's G, small creep, no asymmetry; values of
     a previous fit (a dict) where it has them."""
     start = dict(zip(("d", "alpha", "beta", "gamma"), bw))
-    start.update(zip(["fn", "zeta", "fp1", "fp2"], linear_x))
+    start.update(zip(LINEAR_NAMES, linear_x))
     start["d2"] = 0.0
-    for i, s in enumerate(("", "2", "3")):
+    for i, s in enumerate(CREEP_SUFFIXES):
         start[f"creep_gain{s}"], start[f"creep_tau{s}"] = 0.005, CREEP_TAUS[i]
     start.update(previous or {})
     return [start[n] for n in structure.names()]
@@ -291,7 +300,7 @@ def select(records, bw, w_sweep, y_sweep, bw_bounds, dt=DT, progress=None, max_n
         say(f"structure selection, stage 3: {st.label}")
         prev = {k: v for k, v in st0.values(best["x"]).items() if k in Structure(
             st0.creep, st0.asymmetry).names()}
-        prev.update(zip(["fn", "zeta", "fp1", "fp2"], lr["x"]))
+        prev.update(zip(LINEAR_NAMES, lr["x"]))
         rows.append(fit_candidate(records, st, start_vector(st, bw, lr["x"], prev), bw_bounds,
                                   dt, max_nfev))
     best = choose(rows)
@@ -336,4 +345,4 @@ PINNED_MARGIN = 1.2
 
 def pinned(row):
     """True when a structural parameter (not a creep gain near 0) ended on its bound."""
-    return any(n in ("fn", "zeta", "fp1", "fp2", "d2") for n in row["at_bound"])
+    return any(n in LINEAR_NAMES or n == "d2" for n in row["at_bound"])
