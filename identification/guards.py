@@ -40,7 +40,7 @@ def checked_records(sine, sweep, wide=None):
         if got != want and not (want == "sweep" and got == "wide"):  # a sweep beyond 500 Hz
             raise ValueError(f"{rec.source}: given as the {want} recording but its input looks "
                              f"like a {got} (mid-range crossing rate)")
-    return tuple(recs) if wide is not None else (recs[0], recs[1])
+    return tuple(recs)
 
 
 def check_stable(linear, r, res):
