@@ -14,6 +14,7 @@ from fmus.pmp_model.linear import LinearBlock
 
 from . import adequacy, plantsim, structure
 from .fitness import PARAMETER_NAMES
+from .outputs import bw_output
 
 METHOD = ("structure selection (held-out output error over creep/asymmetry/order/delay), "
           "scipy.optimize.least_squares (trf) of every parameter of the chosen structure jointly")
@@ -21,10 +22,11 @@ EXTENDED_NAMES = ("d2", "fp1", "fp2", "delay", "creep_gain", "creep_tau", "creep
                   "creep_tau2", "creep_gain3", "creep_tau3")
 
 
-def fit_extended(model, sine, head, sweep, seeds, fit_bouc_wen, bw_output, wide=None):
-    """Structure selection after the first BW fit; see the module docstring. wide: the wide
-    chirp's Recording or None; given, it is a third record of every output-error fit and the
-    linear stage's record (the sweep's otherwise): it is the one that covers the resonance."""
+def fit_extended(model, sine, head, sweep, seeds, fit_bouc_wen, wide=None):
+    """Structure selection after the first BW fit; see the module docstring (fit_bouc_wen:
+    fit.py's, which imports this module). wide: the wide chirp's Recording or None; given, it
+    is a third record of every output-error fit and the linear stage's record (the sweep's
+    otherwise): it is the one that covers the resonance."""
     model._say(f"Bouc-Wen fit (CMTPDE, {len(head.u)} samples), no linear block")
     res = fit_bouc_wen(head.u, head.y, linear=None, bounds=model.bw_bounds, rng=seeds[0],
                        **model._de())

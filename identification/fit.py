@@ -206,7 +206,7 @@ class RBWIdentification:
         self.extended_ = {}
         t0 = time.perf_counter()
         if self.structure == "auto":
-            fit_extended(self, sine, head, sweep, seeds, fit_bouc_wen, bw_output, *wide)
+            fit_extended(self, sine, head, sweep, seeds, fit_bouc_wen, *wide)
         else:
             self._alternate(head, sweep, seeds)
         self.timings_["bouc_wen_and_linear"] = time.perf_counter() - t0
