@@ -55,8 +55,11 @@ class CreepInverse:
     the identified creep modes, under the plant's names, run on the controller's own desired
     static output and taken off it. Gains all 0 (the default): none, the samples unchanged."""
 
-    def __init__(self, creep_gain=0.0, creep_tau=1.0, creep_gain2=0.0, creep_tau2=0.1,
-                 creep_gain3=0.0, creep_tau3=0.01, dt=DT):
+    def __init__(self, creep_gain=CREEP_DEFAULTS["creep_gain"],
+                 creep_tau=CREEP_DEFAULTS["creep_tau"], creep_gain2=CREEP_DEFAULTS["creep_gain2"],
+                 creep_tau2=CREEP_DEFAULTS["creep_tau2"],
+                 creep_gain3=CREEP_DEFAULTS["creep_gain3"],
+                 creep_tau3=CREEP_DEFAULTS["creep_tau3"], dt=DT):  # the plant's defaults
         values = dict(zip(CREEP_NAMES, (creep_gain, creep_tau, creep_gain2, creep_tau2,
                                         creep_gain3, creep_tau3)))
         x = PlatformExtras(**values)  # the plant's own checks: finite, tau > 0, modes in order
