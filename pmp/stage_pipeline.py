@@ -82,9 +82,11 @@ def _platform(plant, signals, bridge, build_dir, timeout_ms, values):
 
 def _identify(records, out, log, identify_options):
     from identification import identify  # numba: loaded only when the pipeline runs
-    # the wide chirp is structure selection's (the default here); the paper's class takes two
-    wide = records[2:] if identify_options.get("structure", "auto") == "auto" else []
-    ident = identify(*records[:2], *wide, **identify_options)
+    # structure selection is the default here (identify's own is the paper's class, rbw): it
+    # fits the wide chirp; the paper's class takes the two
+    options = {"structure": "auto", **identify_options}
+    wide = records[2:] if options["structure"] == "auto" else []
+    ident = identify(*records[:2], *wide, **options)
     ident.write(out / "params.toml")
     print(ident.summary(), file=log)
     return ident

@@ -136,3 +136,27 @@ def test_an_unstable_tuned_loop_stops_before_any_run_on_the_plant(plant_run, tmp
     assert len(err) == 1 and err[0].startswith("pmp pipeline: error: ibw_pid (kp = 5, "), err
     assert "unstable on it" in err[0] and "nothing was run on the plant" in err[0]
     assert not (again / "fmus" / "PmpController.fmu").exists()
+
+
+def test_structure_selection_is_the_default_and_fits_the_wide_chirp(tmp_path, monkeypatch):
+    """From Python with no identify options the pipeline identifies as its CLI does (structure
+    auto, the three recordings), not by identify()'s own default (rbw, which refuses the chirp)."""
+    import identification
+    from pmp import stage_pipeline
+    calls = []
+
+    class Fitted:
+        def write(self, path):
+            calls.append(("write", path))
+
+        def summary(self):
+            return "fitted"
+
+    def identify(*records, **options):
+        calls.append((records, options))
+        return Fitted()
+    monkeypatch.setattr(identification, "identify", identify)
+    stage_pipeline._identify(["sine", "sweep", "chirp"], tmp_path, io.StringIO(), {})
+    stage_pipeline._identify(["sine", "sweep", "chirp"], tmp_path, io.StringIO(), {"structure": "rbw"})
+    assert calls[0] == (("sine", "sweep", "chirp"), {"structure": "auto"})
+    assert calls[2] == (("sine", "sweep"), {"structure": "rbw"})
