@@ -2,8 +2,8 @@
 
 The runs and their values come from engine/sweep_plan.py (`plan`, `parse_grid`, `parse_vary`,
 `spread`: re-exported here). This module runs them: a run's table row (`run_one`), a task's runs
-(`run_batch`, fast runs batched by engine/batch.py), the Dask client (`client`, `probe_scheduler`)
-and the tasks' fan-out and collection (`batches`, `execute`, `collect`; `Task`, `Rows` cross the
+(`run_batch`, fast runs batched by engine/batch.py; `warm`, a worker's first task), the Dask
+client (engine/cluster.py's `client`, `probe_scheduler`, `Starting`: re-exported) and the tasks' fan-out and collection (`batches`, `execute`, `collect`; `Task`, `Rows` cross the
 scheduler as one pickle each). A failing run, or a task lost as a whole, is a row with its error;
 the table is the same whatever the number of workers or the order they finish in.
 """
@@ -12,14 +12,13 @@ from __future__ import annotations
 import contextlib
 import functools
 import gc
-import logging
 import math
-import socket
-import struct
 import time
 
 from cosim.cli import apply_overrides
 from cosim.errors import ScenarioError
+from engine.cluster import (  # noqa: F401 - re-exported: engine.sweep is the sweep's API
+    CONNECT_WAIT, WORKER_WAIT, Starting, client, probe_scheduler)
 from engine.engines import run_with
 from engine.sweep_plan import (  # noqa: F401 - re-exported: engine.sweep is the sweep's API
     COMPILED_DRAWS, Grid, Run, Vary, noise_fmus, parse_grid, parse_vary, plan, spread)
@@ -27,8 +26,6 @@ from fmus.pmp_model import MODE_NAMES
 
 METRICS = ("max_percent", "rms_um", "max_abs_um")
 DEFAULT_METRICS = ("max_percent", "rms_um")
-WORKER_WAIT = 60.0  # s: how long a sweep waits for the first worker of an existing cluster
-CONNECT_WAIT = 10.0  # s: how long an address may take to answer as a Dask scheduler
 
 
 def controller_label(sc):
@@ -195,72 +192,14 @@ def run_task(sc, task, engine, metrics):
     return Rows(run_batch(sc, task.runs, engine, metrics))
 
 
-@contextlib.contextmanager
-def client(workers=None, scheduler=None, worker_wait=WORKER_WAIT, say=None):
-    """A Dask client: the given scheduler address, or a LocalCluster of `workers` processes (one
-    thread each: numba and the FMUs hold the GIL; the nanny gives each one BLAS thread).
-
-    Every wait on a remote end is bounded: the address must answer as a Dask scheduler within
-    CONNECT_WAIT s (probe_scheduler; a plain HTTP server there used to hang the client for ever),
-    and a cluster with no worker is said so (`say`) and given up after `worker_wait` s."""
-    from dask.distributed import Client, LocalCluster  # why: dask loads only where sweeps run
-    if scheduler:
-        probe_scheduler(scheduler)
-        with Client(scheduler, timeout=f"{CONNECT_WAIT:g}s") as c:
-            if not c.scheduler_info().get("workers") and say is not None:
-                say(f"the scheduler at {scheduler} has no worker yet; waiting up to "
-                    f"{worker_wait:g} s for one (--worker-wait)")
-            try:  # a cluster without workers would leave the sweep waiting for ever
-                c.wait_for_workers(1, timeout=worker_wait)
-            except TimeoutError:
-                raise TimeoutError(f"no worker joined the scheduler at {scheduler} within "
-                                   f"{worker_wait:g} s (start one: dask worker {scheduler})") from None
-            yield c
-        return
-    import dask  # why: as above
-    kw = {"n_workers": workers} if workers else {}
-    # loopback only (issue 20.4): the scheduler, the workers and the scheduler's HTTP server
-    # (health, metrics: dashboard_address, a free port) listen on 127.0.0.1, not the network;
-    # no worker profiler: its stack sampling every 10 ms costs a fast sweep run a quarter of its
-    # time (0.40 -> 0.30 ms), for a dashboard view this cluster does not serve
-    with dask.config.set({"distributed.worker.profile.enabled": False}), \
-            LocalCluster(threads_per_worker=1, processes=True, host="127.0.0.1",
-                         dashboard_address="127.0.0.1:0",
-                         worker_dashboard_address=None, silence_logs=logging.ERROR, **kw) as lc, \
-            Client(lc) as c:
-        yield c
-
-
-def probe_scheduler(address, timeout=None):
-    """Raise OSError (one line) unless `address` (tcp://HOST:PORT) answers as a Dask scheduler
-    within `timeout` s: a scheduler speaks first, a message of a few frames (8 bytes of length,
-    8 of frame count); something else (an HTTP server waits for a request, SSH sends a banner)
-    would leave dask's handshake waiting for ever. Other schemes (tls://) go to dask as given."""
-    timeout = CONNECT_WAIT if timeout is None else timeout
-    scheme, _, rest = str(address).rpartition("://")
-    if scheme not in ("", "tcp"):
-        return
-    host, _, port = rest.rpartition(":")
-    try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout) as sock:
-            sock.settimeout(timeout)
-            head = b""
-            while len(head) < 16:
-                got = sock.recv(16 - len(head))
-                if not got:
-                    break
-                head += got
-    except ValueError:
-        raise OSError(f"--scheduler {address}: expected tcp://HOST:PORT") from None
-    except socket.timeout:
-        raise OSError(f"--scheduler {address}: no Dask scheduler answered within {timeout:g} s "
-                      "(something listens there but says nothing: not a Dask scheduler?)") from None
-    except OSError as e:
-        raise OSError(f"--scheduler {address}: cannot connect ({e.strerror or e})") from None
-    total, frames = struct.unpack("<QQ", head) if len(head) == 16 else (0, 0)
-    if not (16 < total < 1 << 24 and 1 <= frames <= 64):
-        raise OSError(f"--scheduler {address}: not a Dask scheduler (it answered "
-                      f"{head[:16]!r}); start one with: dask scheduler")
+def warm(sc, engine):
+    """A worker's first task, sent while the client still plans (engine.cluster.Starting): one
+    nominal run of a fast sweep through run_batch, so that numba and the batched loop are loaded
+    (~0.7 s in a fresh worker) before the sweep's tasks come. Its row is dropped. A run of more
+    than one compiled chunk (a long scenario) is not worth it: nothing is run."""
+    from engine import loopgen  # why: as engine_used (numba loads only where fast runs do)
+    if engine_used(sc, engine) == "fast" and sc.n_steps <= loopgen.CHUNK:
+        run_batch(sc, [Run(-1, {})], "fast", DEFAULT_METRICS)
 
 
 # runs a task at most, by engine: a batched fast run is about 0.05 ms (engine/batch.py) and a

@@ -118,30 +118,39 @@ def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", met
     if not worker_wait > 0:
         raise ValueError(f"--worker-wait {worker_wait}: seconds > 0")
     check_output_dir(out_dir, ("runs.csv", "runs.parquet", "summary.csv", "summary.json"))
-    runs = sw.plan(sc, grids, monte_carlo, vary, seed)
+    # names and values checked on the first run's plan before anything starts (the same checks
+    # as the whole plan's: plan types every grid value and overrides run 0)
+    sw.plan(sc, grids, 1 if isinstance(monte_carlo, int) and monte_carlo > 1 else monte_carlo,
+            vary, seed)
     cols = sw.metric_columns(sc, metrics)
-    meta = {"scenario": str(scenario), "seed": seed, "engine": engine, "runs_planned": len(runs),
-            "grid": {g.name: list(g.values) for g in grids}, "monte_carlo": monte_carlo,
-            "vary": {v.name: f"{v.dist}({v.a!r},{v.b!r})" for v in vary}, "metrics": cols}
-    t0 = time.perf_counter()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    with SetLock(out, "sweep"), _sigterm_as_interrupt():  # one sweep at a time in a folder
-        table.remove_temps(out)
-        try:
-            with sw.client(workers, scheduler, worker_wait, say=_say) as client:
+    # the cluster starts, and its worker loads the loop, while the whole plan is drawn (100,000
+    # runs: 1.4 s) and while the table is written (its shutdown, 0.5 s)
+    with _sigterm_as_interrupt(), \
+            sw.Starting(workers, scheduler, worker_wait, say=_say, warm=(sw.warm, sc, engine)) as st:
+        runs = sw.plan(sc, grids, monte_carlo, vary, seed)
+        meta = {"scenario": str(scenario), "seed": seed, "engine": engine,
+                "runs_planned": len(runs), "grid": {g.name: list(g.values) for g in grids},
+                "monte_carlo": monte_carlo, "metrics": cols,
+                "vary": {v.name: f"{v.dist}({v.a!r},{v.b!r})" for v in vary}}
+        t0 = time.perf_counter()
+        out.mkdir(parents=True, exist_ok=True)
+        with SetLock(out, "sweep"):  # one sweep at a time in a folder
+            table.remove_temps(out)
+            try:
+                client = st.client()
                 meta["workers"] = len(client.scheduler_info().get("workers", {}))
                 rows, complete, reason = sw.execute(
                     client, sc, runs, engine, metrics,
                     progress if callable(progress) else Bar(progress))
-        except KeyboardInterrupt as e:  # during cluster start-up or shutdown
-            rows, complete = locals().get("rows", []), False
-            reason = "interrupted" if getattr(e, "signame", "SIGINT") == "SIGINT" else e.signame
-        meta.update(complete=complete, stopped=reason, runs=len(rows),
-                    failed=sum(1 for r in rows if r["error"]),
-                    passed=sum(1 for r in rows if r["passed"]), wall_s=time.perf_counter() - t0)
-        paths = table.write(out, rows, cols, meta,
-                            extra=lambda st, tag: figures(st, tag, rows, cols, grids))
+            except KeyboardInterrupt as e:  # during cluster start-up
+                rows, complete = locals().get("rows", []), False
+                reason = "interrupted" if getattr(e, "signame", "SIGINT") == "SIGINT" else e.signame
+            meta.update(complete=complete, stopped=reason, runs=len(rows),
+                        failed=sum(1 for r in rows if r["error"]),
+                        passed=sum(1 for r in rows if r["passed"]), wall_s=time.perf_counter() - t0)
+            paths = table.write(out, rows, cols, meta,
+                                extra=lambda st_, tag: figures(st_, tag, rows, cols, grids))
     _report(rows, meta, cols, paths, stream)
     return rows, meta, paths
 
