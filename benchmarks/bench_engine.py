@@ -267,11 +267,12 @@ def _batched(sc, plan):
     t, c = time.perf_counter(), time.process_time()
     b = batch.Batch(sc, plan)
     b.label = sw.controller_label(sc)
-    values = [b.typed(r) for r in plan]
-    b.check(values)
+    runs, columns, _ = b.columns(plan)
+    b.check(columns)
     rows = []
-    for part in batch.sub_batches(b, list(zip(plan, values))):
-        rows += batch.step(b, [r for r, _ in part], [v for _, v in part], sw.DEFAULT_METRICS)
+    for part in batch.sub_batches(b, len(runs)):
+        rows += batch.step(b, runs[part], {k: c[part] for k, c in columns.items()},
+                           sw.DEFAULT_METRICS)
     return rows, time.perf_counter() - t, b.loop_wall, time.process_time() - c
 
 

@@ -16,10 +16,12 @@ the plant and controller built by the core's constructors, a Result, numpy's met
   box whose corners pass holds no run they refuse); a task whose corners fail runs one by one,
   so each failing run is its row with the constructor's message.
 - the runs step in one compiled call over their own buffers (engine.loopgen.batch_source: each
-  run the loop of the single run), sub-batches of SUB_BYTES of buffer;
-- the metrics of each [expect] are numpy's over the runs' rows at once (max and min are exact
-  in any order; the mean of e^2 reduces each row's contiguous samples pairwise, as it does for
-  one run), and a bound's shortfall is cosim.Shortfall's text.
+  run the loop of the single run), sub-batches of SUB_BYTES of buffer, filled once a task when
+  no run rereads a cell the last one left (loopgen.Cells.rereadable); the values go a column at
+  a time, each run's noise row is drawn by engine/noise.py and its y[0] is the compiled
+  plant_measure's, all runs of a sub-batch in one call each;
+- the metrics of each [expect] over the runs' buffers at once and the rows a column at a time
+  (engine/batch_rows.py), a bound's shortfall cosim.Shortfall's text.
 
 So a row is the same, to the bit, whatever the batching and the number of workers
 (tests/engine/test_batch.py checks it against run_one).
@@ -27,16 +29,15 @@ So a row is the same, to the bit, whatever the batching and the number of worker
 from __future__ import annotations
 
 import itertools
-import math
 import time
 
 import numpy as np
 
-from cosim.results import Shortfall
+from cosim.errors import ScenarioError
 from cosim.spec import typed_value
-from fmus.pmp_model.plant import NOISE_BLOCK, noise_block, noise_samples, plant_measure
+from fmus.pmp_model.plant import NOISE_BLOCK, noise_block, noise_samples
 
-from . import fast, loopgen, models, noise
+from . import batch_rows, fast, loopgen, models, noise
 
 SUB_BYTES = 4 << 20  # buffer bytes stepped per compiled call (the runs' buffers stay in cache)
 MAX_CORNERS = 16  # 2^4: at most four varied values per FMU are checked at the box's corners
@@ -155,6 +156,9 @@ class Batch:
         self.varied = [_Varied(sc.fmu(f), names, offset[f]) for f, names in by_fmu.items()]
         self.fmus = fmus
         self.plant = next((fm for fm in fmus if fm.kind == "PmpPlant"), None)
+        # the plant's noise row: its last kernel argument (engine.fast's _lines)
+        self.noise_arg = None if self.plant is None else \
+            offset[self.plant.spec.name] + len(self.plant.args) - 1
         self.label = None
         self.loop_wall = 0.0  # s in the compiled calls (benchmarks/bench_engine.py)
         self.bufs = None  # the sub-batches' run buffers (step)
@@ -176,30 +180,56 @@ class Batch:
                                      k.split(".", 1)[1], v)
         return out
 
-    def check(self, values):
-        """Every varied FMU's corners over these runs' values ([{key: value}])."""
+    def columns(self, runs):
+        """(runs typed, {key: their typed values, in order}, runs refused): typed() of each run,
+        a column at a time where every value of a key is already its type (a float for a Real,
+        an int within 32 bits for an Integer: what typed() would give back unchanged)."""
+        cols = {k: [r.values[k] for r in runs] for k in self.keys}
+        if all(self._as_typed(k, col) for k, col in cols.items()):
+            return runs, cols, []
+        kept, refused, values = [], [], []
+        for r in runs:
+            try:
+                values.append(self.typed(r))
+                kept.append(r)
+            except ScenarioError:  # this run's row carries the message (run_one)
+                refused.append(r)
+        return kept, {k: [v[k] for v in values] for k in self.keys}, refused
+
+    def _as_typed(self, key, col):
+        kind, types = self._kinds.get(key), set(map(type, col))
+        if kind == "Real":
+            return types <= {float}
+        return kind == "Integer" and types <= {int} and \
+            (not col or -2**31 <= min(col) and max(col) < 2**31)
+
+    def check(self, columns):
+        """Every varied FMU's corners over these runs' values ({key: column})."""
         for vr in self.varied:
-            table = {n: [v[f"{vr.spec.name}.{n}"] for v in values] for n in vr.names}
-            if any(isinstance(x, float) and not math.isfinite(x) for col in table.values()
-                   for x in col):
+            table = {n: columns[f"{vr.spec.name}.{n}"] for n in vr.names}
+            if not all(np.isfinite(np.array(col, dtype=float)).all() for col in table.values()):
                 raise Unbatched(f"{vr.spec.name}: a value is not finite")
             vr.check_corners(table)
 
 
-def _stacks(batch, values):
-    """(roles, arguments) of the batched loop for these runs' values."""
-    R, n = len(values), batch.sc.n_steps
+def _stacks(batch, columns, R):
+    """(roles, arguments) of the batched loop for these runs' values ({key: column of R})."""
+    n = batch.sc.n_steps
     roles, out = [], []
     placed = {}  # (global arg, index) -> column of values
     for vr in batch.varied:
         for name, places in vr.where.items():
-            col = np.array([v[f"{vr.spec.name}.{name}"] for v in values], dtype=float)
+            col = np.array(columns[f"{vr.spec.name}.{name}"], dtype=float)
             for j, m in places:
                 placed[(vr.offset + j, m)] = col
+    noise_arg = batch.noise_arg
     # every state array, parameter tuple and float a run's own (varied or not), so that one
     # compiled loop serves a topology whatever a sweep varies; ints (the mode) are shared
     for j, a in enumerate(batch.args):
-        if isinstance(a, np.ndarray):
+        if j == noise_arg:  # filled by _noise
+            roles.append("row")
+            out.append(np.empty((R, n + 2)))
+        elif isinstance(a, np.ndarray):
             roles.append("row")
             out.append(np.repeat(a[None], R, axis=0))
         elif isinstance(a, tuple):
@@ -215,131 +245,100 @@ def _stacks(batch, values):
         else:
             roles.append("shared")
             out.append(a)
-    if batch.plant is not None:
-        _noise(batch, values, out, n)
+    if noise_arg is not None:
+        _noise(batch, columns, out[noise_arg], n)
     return roles, out
 
 
-def _noise(batch, values, out, n):
+def _noise(batch, columns, rows, n):
     """The plant's noise rows (its last kernel argument): each run's seed and noise_std, drawn as
-    RBWPlant draws them (engine.models._plant: none when noise_std is 0)."""
-    pl = batch.plant
-    j = batch.fmus.index(pl)
-    start = sum(len(fm.args) for fm in batch.fmus[:j])
+    RBWPlant draws them (engine.models._plant: none when noise_std is 0); the runs whose noise is
+    block 0's first n + 2 samples of a one-word seed (noise.py's) in one compiled call."""
+    pl, R = batch.plant, len(rows)
     base = models.values(pl.spec)
-    rows = out[start + len(pl.args) - 1]
-    first = []  # runs whose noise is block 0's first n + 2 samples: drawn in one compiled call
     std_key, seed_key = f"{pl.spec.name}.noise_std", f"{pl.spec.name}.noise_seed"
-    std0, seed0 = base.get("noise_std", 0.0), base.get("noise_seed", 0)
-    for i, v in enumerate(values):
-        std = v.get(std_key, std0)
-        seed = int(v.get(seed_key, seed0))
-        if not std > 0.0:
-            rows[i] = 0.0
-        elif n + 2 <= NOISE_BLOCK and 0 <= seed < 2**32:  # noise.py's seeds: one uint32 word
-            first.append((i, seed))
-        elif n + 2 <= NOISE_BLOCK:  # noise_samples' first block without its concatenation
-            rows[i] = noise_block(seed, 0, n + 2)
-        else:
-            rows[i] = noise_samples(seed, 0, n + 2)
-    if first:
-        index = np.array([i for i, _ in first])
-        drawn = np.empty((len(first), n + 2))
-        noise.standard_normal_rows(np.array([s for _, s in first], dtype=np.int64), drawn)
-        rows[index] = drawn
+    std = np.array(columns[std_key], dtype=float) if std_key in columns else \
+        np.full(R, float(base.get("noise_std", 0.0)))
+    seeds = columns.get(seed_key)
+    seeds = [int(base.get("noise_seed", 0))] * R if seeds is None else \
+        seeds if batch._kinds[seed_key] == "Integer" else [int(s) for s in seeds]
+    seed = np.array(seeds, dtype=np.int64)
+    noisy = std > 0.0  # not NaN
+    short = n + 2 <= NOISE_BLOCK
+    drawn = noisy & (0 <= seed) & (seed < 2**32) if short else np.zeros(R, dtype=bool)
+    if drawn.all():
+        noise.standard_normal_rows(seed, rows)
+        return
+    rows[~noisy] = 0.0
+    if drawn.any():
+        index = np.flatnonzero(drawn)
+        got = np.empty((len(index), n + 2))
+        noise.standard_normal_rows(seed[index], got)
+        rows[index] = got
+    for i in np.flatnonzero(noisy & ~drawn).tolist():
+        # noise_samples' first block without its concatenation when it suffices
+        rows[i] = noise_block(seeds[i], 0, n + 2) if short else noise_samples(seeds[i], 0, n + 2)
 
 
-def _initial_y(batch, roles, out, bufs):
-    """The plant's y[0] of each run (models.initial_y of its own arguments and noise)."""
+def _initial_y_source(n_p):
+    """A module text: each run's y[0], the kernel plant_measure of the nominal z and s, its own p
+    (a row of n_p floats) and its first noise sample (models.initial_y), into its buffer cell."""
+    p = "".join(f"p[i, {m}], " for m in range(n_p))
+    return ("# generated by engine/batch.py: each run's y[0] (models.initial_y), a batch at once\n"
+            "import numba\n"
+            "from engine.jit import plant_measure\n\n\n"
+            "@numba.njit(cache=True, nogil=True)\n"
+            "def loop(bufs, row, col, z, s, p, noise):\n"
+            "    for i in range(bufs.shape[0]):\n"
+            f"        bufs[i, row, col] = plant_measure(z, s, ({p}), noise[i, 0])\n"
+            "    return bufs.shape[0]\n")
+
+
+def _initial_y(batch, out, bufs):
+    """The plant's y[0] of each run (models.initial_y of its own arguments and noise), compiled
+    (loopgen.compiled: cached with the kernels' digest, as the loops)."""
     pl = batch.plant
     if pl is None:
         return
     start = sum(len(fm.args) for fm in batch.fmus[:batch.fmus.index(pl)])
     cells = batch.lay.cells[batch.fmus.index(pl)]
     row, col = next((r, c) for var, r, c in cells if var == "y")
-    z, s = pl.args[4], pl.args[5]
     p = out[start + 6]
-    first = out[start + len(pl.args) - 1][:, 0].tolist()  # each run's first noise sample
-    for i, pi in enumerate(p.tolist()):
-        bufs[i, row, col] = plant_measure(z, s, tuple(pi), first[i])
+    initial_y = loopgen.compiled(_initial_y_source(p.shape[1]))
+    initial_y(bufs, row, col, pl.args[4], pl.args[5], p, out[start + len(pl.args) - 1])
 
 
-def _figures(batch, bufs):
-    """[{expect index: (max_percent, rms_um, max_abs_um)}] of each run, as Result.metrics_for."""
-    sc, plan, n = batch.sc, batch.lay.plan, batch.sc.n_steps
-
-    def signal(name):
-        col, off = plan.column(name)
-        return bufs[:, 1 + off:1 + off + n, col]
-
-    out = []
-    for x in sc.expect:
-        desired = x.desired
-        if desired is None and sc.reference is not None and x.error is None:
-            desired = sc.reference.name
-        e = signal(x.error) if x.error is not None else signal(desired) - signal(x.actual)
-        scale = signal(x.span or desired or (sc.reference.name if sc.reference else None))
-        k0 = int(round(sc.skip_seconds(x) / sc.step_size))
-        if n - k0 <= 0:
-            raise Unbatched("nothing left after the skip")
-        e, r = np.ascontiguousarray(e[:, k0:]), scale[:, k0:]
-        span = np.max(r, axis=1) - np.min(r, axis=1)
-        if not np.all(span > 0.0):
-            raise Unbatched("a reference without span")
-        mabs = np.max(np.abs(e), axis=1)
-        rms = np.sqrt(np.mean(e * e, axis=1))
-        out.append((100.0 * mabs / span, rms, mabs))
-    return out
-
-
-def _rows(batch, runs, values, figures, metrics, wall):
-    """Each run's row, as run_one makes it: the metric columns in [expect]'s order, then the
-    bounds missed (cosim.Shortfall's text)."""
-    sc = batch.sc
-    many = len(sc.expect) > 1
-    columns, bounds = [], []  # (row key, values), (where, bound, key, values, label)
-    for x, (mx, rms, mabs) in zip(sc.expect, figures):
-        got = {"max_percent": mx.tolist(), "rms_um": rms.tolist(), "max_abs_um": mabs.tolist()}
-        columns += [(f"expect[{x.index}].{name}" if many else name, got[name]) for name in metrics]
-        where = f"expect[{x.index}]" if many else "expect"
-        bounds += [(f"{where}.{key}", bound, got[key], f"e = {x.label()}")
-                   for key, bound in x.bounds().items()]
-    rows = []
-    for i, run in enumerate(runs):
-        row = {"index": run.index, **run.values, "controller": batch.label, "engine": "fast"}
-        for key, col in columns:
-            row[key] = col[i]
-        found = [Shortfall(sc.source, where, col[i], bound, label)
-                 for where, bound, col, label in bounds if not (col[i] <= bound)]  # NaN fails
-        row.update(passed=not found, shortfalls="; ".join(str(s) for s in found), error="",
-                   wall_s=wall)
-        rows.append(row)
-    return rows
-
-
-def step(batch, runs, values, metrics):
-    """The rows of these runs (values: each one's typed values) from one compiled call a
+def step(batch, runs, columns, metrics):
+    """The rows of these runs (columns: {key: their typed values}) from one compiled call a
     sub-batch. Raises Unbatched if they cannot be given so."""
     t0 = time.perf_counter()
-    roles, out = _stacks(batch, values)
+    R = len(runs)
+    roles, out = _stacks(batch, columns, R)
     lay = batch.lay
     loop = loopgen.compiled(loopgen.batch_source(lay.steps, lay.nargs, roles, lay.pre))
     base = batch.buf
     # one allocation for all sub-batches of the task: a fresh 4 MB block each time cost its page
-    # faults (in a Dask worker, 2 ms a sub-batch: a tenth of its runs' time)
-    if batch.bufs is None or batch.bufs.shape[0] < len(runs):
-        batch.bufs = np.empty((len(runs), base.shape[1], base.shape[0])).transpose(0, 2, 1)
-    bufs = batch.bufs[:len(runs)]
-    bufs[:] = base
-    _initial_y(batch, roles, out, bufs)
+    # faults (in a Dask worker, 2 ms a sub-batch: a tenth of its runs' time); filled once when
+    # a run reads no cell a previous one left (loopgen.Cells.rereadable: a copy of the filled
+    # buffer a run cost 3 us of 55)
+    if batch.bufs is None or batch.bufs.shape[0] < R:
+        batch.bufs = np.empty((R, base.shape[1], base.shape[0])).transpose(0, 2, 1)
+        batch.bufs[:] = base
+    elif not lay.rereadable:
+        batch.bufs[:R] = base
+    bufs = batch.bufs[:R]
+    _initial_y(batch, out, bufs)
     t1 = time.perf_counter()
     loop(bufs, batch.sc.n_steps, *out)
     batch.loop_wall += time.perf_counter() - t1
-    figures = _figures(batch, bufs)
-    return _rows(batch, runs, values, figures, metrics, (time.perf_counter() - t0) / len(runs))
+    try:
+        figures = batch_rows.figures(batch, bufs)
+    except batch_rows.Unfigured as e:
+        raise Unbatched(str(e)) from None
+    return batch_rows.rows(batch, runs, figures, metrics, (time.perf_counter() - t0) / R)
 
 
-def sub_batches(batch, runs):
-    """The runs cut into calls of at most SUB_BYTES of buffer."""
+def sub_batches(batch, n):
+    """Slices of n runs in calls of at most SUB_BYTES of buffer."""
     size = max(1, SUB_BYTES // (8 * batch.buf.size))
-    return [runs[i:i + size] for i in range(0, len(runs), size)]
+    return [slice(i, i + size) for i in range(0, n, size)]

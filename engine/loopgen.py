@@ -106,6 +106,7 @@ class Cells:
     def __init__(self, carried=()):
         self.carried = frozenset(carried)
         self.pre, self._names, self._written = [], {}, set()
+        self._reads = []  # (row, col, written before in the step) of each buffer read made
 
     def read(self, row, col):
         """The expression of cell (k + row, col) at this point of the step."""
@@ -116,8 +117,22 @@ class Cells:
             line = f"c{col} = buf[k0 + 1, {col}]"
             if line not in self.pre:
                 self.pre.append(line)
+                self._reads.append((1, col, False))  # before step k0 (row k0 + 1)
             return f"c{col}"
+        self._reads.append((row, col, (row, col) in self._written))
         return f"buf[k + {row}, {col}]"
+
+    def rereadable(self):
+        """Whether a buffer the loop has stepped can be stepped again for another run as it is,
+        without its first filling again: every cell the loop reads is one it never writes or one
+        the run writes before that read (at an earlier step, or earlier in the same step), so a
+        run reads nothing a previous one left (engine/batch.py reuses its runs' buffers)."""
+        writes = {}
+        for row, col in self._written:
+            writes.setdefault(col, []).append(row)
+        # cell (k + row, col) read at step k is written at step k + row - w, from step 0 on
+        return not any(row > w or row == w and not before
+                       for row, col, before in self._reads for w in writes.get(col, ()))
 
     def assigned(self, name):
         """A kernel call assigns `name`: cells held in it so far are no longer."""

@@ -16,7 +16,6 @@ import math
 import time
 
 from cosim.cli import apply_overrides
-from cosim.errors import ScenarioError
 from engine.cluster import (  # noqa: F401 - re-exported: engine.sweep is the sweep's API
     CONNECT_WAIT, WORKER_WAIT, Starting, client, probe_scheduler)
 from engine.engines import run_with
@@ -144,21 +143,18 @@ def batched(sc, runs, metrics):
         b.label = controller_label(sc)
     except Exception:  # noqa: BLE001 - not batchable (Unbatched) or refused: run_one says why
         return [run_one(sc, r, "fast", metrics) for r in runs]
-    rows, todo = {}, []
-    for r in runs:
-        try:
-            todo.append((r, b.typed(r)))
-        except ScenarioError:  # this run's row carries the message
-            rows[r.index] = run_one(sc, r, "fast", metrics)
+    todo, columns, refused = b.columns(runs)
+    rows = {r.index: run_one(sc, r, "fast", metrics) for r in refused}  # each with its message
     try:
-        b.check([v for _, v in todo])
+        b.check(columns)
     except batch.Unbatched:  # a constructor may refuse one of them: each says so in its row
-        todo, rows = [], {**rows, **{r.index: run_one(sc, r, "fast", metrics) for r, _ in todo}}
-    for part in batch.sub_batches(b, todo):
+        rows.update((r.index, run_one(sc, r, "fast", metrics)) for r in todo)
+        todo = []
+    for part in batch.sub_batches(b, len(todo)):
         try:
-            got = batch.step(b, [r for r, _ in part], [v for _, v in part], metrics)
+            got = batch.step(b, todo[part], {k: c[part] for k, c in columns.items()}, metrics)
         except batch.Unbatched:
-            got = [run_one(sc, r, "fast", metrics) for r, _ in part]
+            got = [run_one(sc, r, "fast", metrics) for r in todo[part]]
         rows.update((row["index"], row) for row in got)
     return [rows[r.index] for r in runs]
 

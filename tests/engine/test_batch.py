@@ -1,12 +1,14 @@
 """engine/batch.py: a sweep's runs in one compiled call give each run's row of engine.sweep.run_one,
 to the bit, whatever the batching; what cannot be batched (a mode, a discretised fn, a refused
 value) is run one by one with the same rows."""
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from cosim import Scenario
+from cosim.spec import Expectation
 from engine import batch
 from engine import sweep as sw
 
@@ -83,3 +85,51 @@ def test_row_means_are_numpys_one_run_means():
     for m in (1, 7, 8, 9, 127, 128, 129, 500, 1000, 4097, 19901):
         x = rng.standard_normal((5, m)) * 10.0 ** rng.integers(-6, 6, (5, 1))
         assert np.mean(x * x, axis=1).tolist() == [np.mean(r * r) for r in x]
+
+
+def test_noise_seeds_and_stds_skips_and_several_expects_read_as_one_by_one(tracking):
+    """The vectorised pieces (the typed columns, each run's noise and y[0], the compiled
+    figures, the rows built a column at a time): every run's row is run_one's, for noise off
+    (std 0) and on, any seed, an error signal with its own skip beside desired - actual."""
+    sc = dataclasses.replace(tracking, expect=(
+        dataclasses.replace(tracking.expect[0], index=0, max_abs_um=2.275),
+        Expectation(index=1, error="controller.e", span="controller.r", skip=0.023,
+                    rms_um=0.0795)))
+    runs = sw.plan(sc, [sw.parse_grid("plant.noise_std=0:0.04:3"),
+                        sw.parse_grid("plant.noise_seed=1:2147483647:3")], 4,
+                   [sw.parse_vary("plant.d=normal(1.0988,0.02)")], seed=2)
+    want = _table(_one_by_one(sc, runs))
+    assert len(want) == 36 and 0 < sum(r["passed"] for r in want) < 36
+    assert {r["plant.noise_seed"] for r in want} == {1, 1073741824, 2147483647}
+    assert len({r["expect[1].rms_um"] for r in want}) == 36  # every run its own numbers
+    assert _table(sw.run_batch(sc, runs, "fast", sw.METRICS)) == want
+    b = batch.Batch(sc, runs)
+    assert b.columns(runs)[1]["plant.noise_seed"] == [r.values["plant.noise_seed"] for r in runs]
+
+
+def test_values_to_convert_or_refuse_are_typed_run_by_run(tracking):
+    """An Integer given for a Real goes as its float, a fraction for an Integer is that run's
+    error (ScenarioError, as run_one says it); the other rows are batched."""
+    runs = [sw.Run(0, {"plant.d": 1, "plant.noise_seed": 3}),
+            sw.Run(1, {"plant.d": 1.05, "plant.noise_seed": 2.5}),
+            sw.Run(2, {"plant.d": 1.1, "plant.noise_seed": 4})]
+    b = batch.Batch(tracking, runs)
+    kept, columns, refused = b.columns(runs)
+    assert [r.index for r in kept] == [0, 2] and [r.index for r in refused] == [1]
+    assert columns == {"plant.d": [1.0, 1.1], "plant.noise_seed": [3, 4]}
+    assert type(columns["plant.d"][0]) is float
+    rows = sw.run_batch(tracking, runs, "fast", sw.METRICS)
+    assert rows[1]["error"] and not rows[0]["error"] and not rows[2]["error"]
+    assert _table(rows) == _table(_one_by_one(tracking, runs))
+    one = _one_by_one(tracking, runs[:1])[0]
+    assert [(k, type(v)) for k, v in rows[0].items()] == [(k, type(v)) for k, v in one.items()]
+
+
+def test_a_run_reads_nothing_the_last_one_left(tracking, monkeypatch):
+    """The sub-batches reuse their buffers unfilled when the loop rereads none of its own cells
+    (loopgen.Cells.rereadable): a sub-batch after one of other values gives its own rows."""
+    assert batch.fast._prepare(tracking, "metrics")[0].rereadable
+    runs = sw.plan(tracking, [sw.parse_grid("plant.d=0.9:1.3:6")], 0, seed=1)
+    monkeypatch.setattr(batch, "SUB_BYTES", 8 * 602 * 8 * 3)
+    got = sw.run_batch(tracking, runs[::-1], "fast", sw.METRICS)[::-1]
+    assert _table(got) == _table(_one_by_one(tracking, runs))
