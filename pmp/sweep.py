@@ -177,39 +177,56 @@ def _report(rows, meta, cols, paths, stream):
 def figures(staged, tag, rows, cols, grids):
     """hist_<metric>[.incomplete].png (one panel per controller) and, for a 2-D grid,
     heatmap_<metric>[.incomplete].png (the mean over the draws at each grid point), staged with
-    the table (engine.table.write: one unit); returns {key: file name}."""
+    the table (engine.table.write: one unit); returns {key: file name}. The data as columns
+    (engine.table.Column): masks, not a pass over the rows per panel or grid point."""
     import matplotlib  # why: figures only (and a headless backend before pyplot loads)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # why: after the backend is chosen
     written = {}
-    ok = [r for r in rows if not r["error"]]
-    labels = sorted({r["controller"] for r in ok}) or [""]
+    ok = ~np.fromiter(map(bool, table.Column.of(rows, "error").values), bool, len(rows))
+    controller = np.fromiter(table.Column.of(rows, "controller").values, object, len(rows))
+    labels = sorted(set(controller[ok])) or [""]
+    heat = _grid_masks(rows, ok, grids) if len(grids) == 2 else None
     for metric in cols:
+        col = table.Column.of(rows, metric)
         fig, axes = plt.subplots(1, len(labels), figsize=(3.6 * len(labels) + 1, 3.2),
                                  squeeze=False)
         for ax, label in zip(axes[0], labels):
-            x = np.array([r[metric] for r in ok if r["controller"] == label], dtype=float)
+            x = col.select(ok & (controller == label))
             ax.hist(x[np.isfinite(x)], bins=min(40, max(5, len(x) // 10)), color="tab:blue")
             ax.set_title(label or "runs", fontsize=9)
             ax.set_xlabel(metric)
         axes[0][0].set_ylabel("runs")
         written[f"hist_{metric}"] = _stage(fig, staged, f"hist_{_safe(metric)}{tag}.png", plt)
-        if len(grids) == 2:
+        if heat:
             gx, gy = grids
-            z = np.full((len(gy.values), len(gx.values)), np.nan)
-            for i, vy in enumerate(gy.values):
-                for j, vx in enumerate(gx.values):
-                    vals = [r[metric] for r in ok if np.isclose(r[gx.name], vx)
-                            and np.isclose(r[gy.name], vy)]
-                    z[i, j] = np.mean(vals) if vals else np.nan
             fig, ax = plt.subplots(figsize=(5.5, 4.2))
-            im = ax.pcolormesh(gx.values, gy.values, z, shading="nearest")
+            im = ax.pcolormesh(gx.values, gy.values, _grid_means(col.select(ok), *heat),
+                               shading="nearest")
             fig.colorbar(im, ax=ax, label=metric)
             ax.set_xlabel(gx.name)
             ax.set_ylabel(gy.name)
             written[f"heatmap_{metric}"] = _stage(fig, staged, f"heatmap_{_safe(metric)}{tag}.png",
                                                   plt)
     return written
+
+
+def _grid_masks(rows, ok, grids):
+    """For each value of each of the two grids, which runs without an error were at it
+    (np.isclose: a grid value's float may not be the drawn one to the bit)."""
+    return tuple([np.isclose(at, v) for v in g.values]
+                 for g in grids for at in [table.Column.of(rows, g.name).select(ok)])
+
+
+def _grid_means(x, at_x, at_y):
+    """z[i, j]: the mean of x over the runs at the grid point (x value j, y value i), NaN where
+    there is none."""
+    z = np.full((len(at_y), len(at_x)), np.nan)
+    for i, my in enumerate(at_y):
+        for j, mx in enumerate(at_x):
+            vals = x[mx & my]
+            z[i, j] = np.mean(vals) if len(vals) else np.nan
+    return z
 
 
 def _safe(name):
