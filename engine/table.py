@@ -130,31 +130,35 @@ def csv_text(rows, cols):
     """CSV text of rows (dicts) in the columns `cols` (others left out, a missing one empty);
     floats as repr, so that every figure reads back to the bit (runs.csv, summary.csv, the Monte
     Carlo study's table). The text csv.writer gives, made column by column."""
-    return _csv(cols, [Column.of(rows, c) for c in cols], len(rows))
+    return "".join(_csv(cols, [Column.of(rows, c) for c in cols], len(rows)))
 
 
-def _csv(cols, typed, n):
-    """The CSV text of n rows in these columns (Column, in the order of `cols`)."""
+def _csv(cols, typed, n, chunk=50_000):
+    """The CSV text of n rows in these columns (Column, in the order of `cols`), in pieces of
+    `chunk` rows (a million rows' fields are never all held at once)."""
     if len(cols) < 2:  # csv.writer writes a lone empty field as "" (no column: empty lines)
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(cols)
         w.writerows([[_field(v)] for v in typed[0].values] if typed else [[]] * n)
-        return buf.getvalue()
-    head = ",".join(_quoted([_field(c) for c in cols]))
-    body = "\n".join(map(",".join, zip(*map(_fields, typed))))  # 2 columns: never empty
-    return head + "\n" + (body + "\n" if body else "")
+        yield buf.getvalue()
+        return
+    yield ",".join(_quoted([_field(c) for c in cols])) + "\n"
+    for lo in range(0, n, chunk):
+        hi = min(n, lo + chunk)
+        yield "\n".join(map(",".join, zip(*(_fields(c, lo, hi) for c in typed)))) + "\n"
 
 
-def _fields(col):
-    """A column's CSV fields as csv.writer writes its values: a float as repr(float(v)) (a numpy
-    float is a float too, and its repr is np.float64(...)), None empty, a str as it is, anything
-    else str(v); quoted where it must be."""
+def _fields(col, lo, hi):
+    """A column's CSV fields (rows lo to hi) as csv.writer writes its values: a float as
+    repr(float(v)) (a numpy float is a float too, and its repr is np.float64(...)), None empty,
+    a str as it is, anything else str(v); quoted where it must be."""
     if col.types <= FLOATS:  # repr: digits, '.', 'e', a sign, nan, inf: never quoted
-        return _reprs(col.floats)
+        return _reprs(col.floats[lo:hi])
+    values = col.values[lo:hi]
     if col.types <= {int} or col.types <= {bool}:
-        return list(map(str, col.values))
-    return _quoted(col.values if col.types <= {str} else list(map(_field, col.values)))
+        return list(map(str, values))
+    return _quoted(values if col.types <= {str} else list(map(_field, values)))
 
 
 def _reprs(x):
@@ -246,6 +250,11 @@ def _parquet(f, typed, cols, meta):
     f.write(sink.getvalue())
 
 
+def _write_text(f, pieces):
+    for piece in pieces:
+        f.write(piece.encode())
+
+
 def _put(staged, name, write):
     """Stage the file `name`, written by write(handle); returns its digest (summary.json's)."""
     with staged.open(name) as fh:
@@ -289,8 +298,8 @@ def write(out_dir, rows, metric_cols, meta, extra=None):
     with StagedFiles(out) as st:
         try:
             summ_cols = list(summ[0]) if summ else ["metric"]
-            files = {"csv": _put(st, names["csv"], lambda f: f.write(
-                         _csv(cols, [typed[c] for c in cols], len(rows)).encode())),
+            files = {"csv": _put(st, names["csv"], lambda f: _write_text(
+                         f, _csv(cols, [typed[c] for c in cols], len(rows)))),
                      "parquet": _put(st, names["parquet"],
                                      lambda f: _parquet(f, typed, cols, meta)),
                      "summary_csv": _put(st, names["summary_csv"], lambda f: f.write(

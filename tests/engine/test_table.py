@@ -126,6 +126,10 @@ def test_the_files_are_the_row_by_row_writers_bytes(tmp_path, variant):
     assert table.columns(rows, metrics) == ref.columns(rows, metrics)
     # (json: NaN equals NaN, a float's repr is to the bit, an int stays an int)
     assert json.dumps(table.summary(rows, metrics)) == json.dumps(ref.summary(rows, metrics))
+    cols, typed = table.frame(rows, metrics)  # in pieces of 7 rows, as of 50,000: the same text
+    pieces = list(table._csv(cols, [typed[c] for c in cols], len(rows), chunk=7))
+    assert len(pieces) == 1 + math.ceil(len(rows) / 7) and "".join(pieces) == ref.csv_text(
+        rows, ref.columns(rows, metrics))
     if variant == "mixed":  # the figures that could go astray
         text = expected["runs.csv"].decode()
         assert text.count('"ibw,mrac"') == 20 and '"q""x"' in text and ",-0.0," in text
