@@ -37,7 +37,7 @@ from cosim.errors import ScenarioError
 from cosim.spec import typed_value
 from fmus.pmp_model.plant import NOISE_BLOCK, noise_block, noise_samples
 
-from . import batch_rows, fast, loopgen, models, noise
+from . import batch_rows, fast, loopgen, models, noise, scratch
 
 SUB_BYTES = 4 << 20  # buffer bytes stepped per compiled call (the runs' buffers stay in cache)
 MAX_CORNERS = 16  # 2^4: at most four varied values per FMU are checked at the box's corners
@@ -161,7 +161,7 @@ class Batch:
             offset[self.plant.spec.name] + len(self.plant.args) - 1
         self.label = None
         self.loop_wall = 0.0  # s in the compiled calls (benchmarks/bench_engine.py)
-        self.bufs = None  # the sub-batches' run buffers (step)
+        self.token = object()  # whose the thread's run buffers last were (engine/scratch.py)
 
     def typed(self, run):
         """The run's values as Scenario.with_parameters types them (ScenarioError if refused):
@@ -228,7 +228,7 @@ def _stacks(batch, columns, R):
     for j, a in enumerate(batch.args):
         if j == noise_arg:  # filled by _noise
             roles.append("row")
-            out.append(np.empty((R, n + 2)))
+            out.append(scratch.array("noise", (R, n + 2))[0])
         elif isinstance(a, np.ndarray):
             roles.append("row")
             out.append(np.repeat(a[None], R, axis=0))
@@ -317,16 +317,14 @@ def step(batch, runs, columns, metrics):
     lay = batch.lay
     loop = loopgen.compiled(loopgen.batch_source(lay.steps, lay.nargs, roles, lay.pre))
     base = batch.buf
-    # one allocation for all sub-batches of the task: a fresh 4 MB block each time cost its page
-    # faults (in a Dask worker, 2 ms a sub-batch: a tenth of its runs' time); filled once when
-    # a run reads no cell a previous one left (loopgen.Cells.rereadable: a copy of the filled
-    # buffer a run cost 3 us of 55)
-    if batch.bufs is None or batch.bufs.shape[0] < R:
-        batch.bufs = np.empty((R, base.shape[1], base.shape[0])).transpose(0, 2, 1)
-        batch.bufs[:] = base
-    elif not lay.rereadable:
-        batch.bufs[:R] = base
-    bufs = batch.bufs[:R]
+    # the thread's buffers of the last sub-batch (engine/scratch.py: a fresh 4 MB block cost a
+    # Dask worker 2 ms of page faults a sub-batch), filled again only when another batch had
+    # them or a run may read a cell the last one left (loopgen.Cells.rereadable: a copy of the
+    # filled buffer a run cost 3 us of 55)
+    bufs, ours = scratch.array("bufs", (R, base.shape[1], base.shape[0]), batch.token)
+    bufs = bufs.transpose(0, 2, 1)  # each run's buffer column-major, as engine.fast's
+    if not (ours and lay.rereadable):
+        bufs[:] = base
     _initial_y(batch, out, bufs)
     t1 = time.perf_counter()
     loop(bufs, batch.sc.n_steps, *out)

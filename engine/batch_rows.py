@@ -17,6 +17,8 @@ import numpy as np
 
 from cosim.results import Shortfall
 
+from . import scratch
+
 
 class Unfigured(Exception):
     """No figures for these runs here (engine.batch.Unbatched says why)."""
@@ -43,7 +45,8 @@ def figures(batch, bufs):
         a = d if x.error is not None else signal(x.actual)[:, k0:]
         r = signal(x.span or desired or (sc.reference.name if sc.reference else None))[:, k0:]
         R = len(bufs)
-        squares, span, mabs = np.empty(d.shape), np.empty(R), np.empty(R)
+        squares = scratch.array(("squares", x.index), d.shape)[0]
+        span, mabs = np.empty(R), np.empty(R)
         _errors(d, a, x.error is None, r, squares, span, mabs)
         if not np.all(span > 0.0):
             raise Unfigured("a reference without span")

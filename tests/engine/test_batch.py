@@ -133,3 +133,24 @@ def test_a_run_reads_nothing_the_last_one_left(tracking, monkeypatch):
     monkeypatch.setattr(batch, "SUB_BYTES", 8 * 602 * 8 * 3)
     got = sw.run_batch(tracking, runs[::-1], "fast", sw.METRICS)[::-1]
     assert _table(got) == _table(_one_by_one(tracking, runs))
+
+
+def test_two_batches_in_turns_in_one_thread_each_fill_their_buffers(tracking, monkeypatch):
+    """The run buffers are the thread's (engine/scratch.py): a batch whose buffers another one
+    had since (here another reference) fills them again."""
+    other = tracking.with_parameters({})
+    other = dataclasses.replace(other, reference=dataclasses.replace(
+        other.reference, signal=dataclasses.replace(other.reference.signal, amplitude=9.0)))
+    runs = sw.plan(tracking, [sw.parse_grid("plant.d=0.9:1.3:4")], 0, seed=1)
+    monkeypatch.setattr(batch, "SUB_BYTES", 8 * 602 * 8 * 2)
+    a, b = batch.Batch(tracking, runs), batch.Batch(other, runs)
+    a.label = b.label = sw.controller_label(tracking)
+    columns = a.columns(runs)[1]
+    got = {id(a): [], id(b): []}
+    for part in batch.sub_batches(a, len(runs)):
+        for x in (a, b):
+            got[id(x)] += batch.step(x, runs[part], {k: c[part] for k, c in columns.items()},
+                                     sw.METRICS)
+    assert _table(got[id(a)]) == _table(_one_by_one(tracking, runs))
+    assert _table(got[id(b)]) == _table(_one_by_one(other, runs))
+    assert got[id(a)][0]["rms_um"] != got[id(b)][0]["rms_um"]
