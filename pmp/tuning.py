@@ -13,7 +13,7 @@ Procedure (the same for each controller):
   gains doubled: every controller keeps a 6 dB gain margin (without it the search walks the
   MIT-rule rate up to where sensor noise alone sets off bursting);
 - search: Nelder-Mead over log10 of the gains (PID: kp, ki, kd; MRAC: mu) from one fixed start,
-  in the fast engine (engine.fast.closed_loop: the model core's kernels compiled, the same
+  in the fast engine (engine.closedloop.closed_loop: the model core's kernels compiled, the same
   samples as the FMUs);
 - ICC has no gains. Every controller gets the same budget of cost evaluations;
 - on an identified model (`pmp tune --parameters`, `pmp pipeline` on a stage of your own:
@@ -68,7 +68,7 @@ def tuning_cost(mode, gains, plant_params=None, controller_params=None):
 
 def tracking_rms(mode, gains, plant_params=None, controller_params=None):
     """RMS tracking error of one controller on the tuning reference."""
-    from engine.fast import closed_loop  # why: numba loads only when a tuning runs
+    from engine.closedloop import closed_loop  # why: numba loads only when a tuning runs
     r = tuning_reference()
     plant = {"noise_std": 0.01, "noise_seed": 1, **(plant_params or {})}
     ctrl = {"mode": mode, **(controller_params or {}), **gains}
@@ -127,7 +127,7 @@ def comparison_references():
 def reference_figures(mode, gains, plant_params=None, controller_params=None):
     """{label: (MAX %, RMS um)} of one controller on each comparison reference, the first period
     skipped (as the scenarios' metrics), on the plant with the comparison's sensor noise."""
-    from engine.fast import closed_loop  # why: numba loads only when a tuning runs
+    from engine.closedloop import closed_loop  # why: numba loads only when a tuning runs
     plant = {"noise_std": NOISE, "noise_seed": 1, **(plant_params or {})}
     ctrl = {"mode": mode, **(controller_params or {}), **gains}
     out = {}
