@@ -33,4 +33,5 @@ def test_what_the_start_raised_comes_out_of_client_in_one_line():
         with pytest.raises(OSError) as e:
             st.client()
     said = str(e.value)
-    assert said.startswith(f"--scheduler tcp://127.0.0.1:{port}: cannot connect") and "\n" not in said
+    assert said.startswith(f"--scheduler tcp://127.0.0.1:{port}: cannot connect")
+    assert "\n" not in said
