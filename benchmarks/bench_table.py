@@ -51,7 +51,7 @@ def old_write(out, rows, cols, meta):
     files = ref.files(rows, cols, meta)
     for name, data in files.items():
         (out / name).write_bytes(data)
-    return {n: table._digest(out / n) for n in ("runs.csv", "runs.parquet", "summary.csv")}
+    return {n: table.digest(out / n) for n in ("runs.csv", "runs.parquet", "summary.csv")}
 
 
 def timed(fn, *args):

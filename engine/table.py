@@ -294,7 +294,7 @@ def write(out_dir, rows, metric_cols, meta, extra=None):
     cols, typed = frame(rows, metric_cols)
     names = {k: v.format(tag) for k, v in NAMES.items()}
     summ = _summary(typed, len(rows), metric_cols)
-    earlier = _listed(out / names["summary_json"])
+    earlier = listed(out / names["summary_json"])
     with StagedFiles(out) as st:
         try:
             summ_cols = list(summ[0]) if summ else ["metric"]
@@ -305,7 +305,7 @@ def write(out_dir, rows, metric_cols, meta, extra=None):
                      "summary_csv": _put(st, names["summary_csv"], lambda f: f.write(
                          csv_text(summ, summ_cols).encode()))}
             names.update(extra(st, tag) if extra else {})
-            files.update({k: _digest(st.path(n), n) for k, n in names.items() if k not in files
+            files.update({k: digest(st.path(n), n) for k, n in names.items() if k not in files
                           and k != "summary_json"})
             doc = {**meta, "files": files,
                    "summary": [{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
@@ -328,8 +328,9 @@ def remove_temps(out):
             p.unlink(missing_ok=True)
 
 
-def _listed(summary_json):
-    """The files an earlier sweep's summary.json names (none if it is missing or unreadable)."""
+def listed(summary_json):
+    """The files an earlier manifest names (a sweep's summary.json, pmp compare's comparison.json;
+    none if it is missing or unreadable)."""
     try:
         doc = json.loads(summary_json.read_text(encoding="utf-8"))
         return {e["name"] for e in doc["files"].values() if "/" not in e["name"]}
@@ -369,7 +370,8 @@ def _failed(out, e, rows, cols, earlier, summary_name):
     return text + f"the {len(rows)} rows are in {unsaved}"
 
 
-def _digest(path, name=None):
+def digest(path, name=None):
+    """{name, bytes, sha256} of a file as a manifest lists it (summary.json, pmp compare's)."""
     data = Path(path).read_bytes()
     return {"name": name or Path(path).name, "bytes": len(data),
             "sha256": hashlib.sha256(data).hexdigest()}

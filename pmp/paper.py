@@ -243,7 +243,7 @@ def write_results(cmp, out_dir):
     write are removed. One writer at a time (the folder's `.comparison.lock`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    earlier = table._listed(out / MANIFEST)
+    earlier = table.listed(out / MANIFEST)
     with SetLock(out, "comparison"), StagedFiles(out) as st:
         for tmp in out.glob(".*.tmp"):  # a killed comparison's staged files (under the lock)
             if tmp.name[1:].split(".tmp")[0].rsplit(".", 1)[0] in (*RESULT_NAMES, *MC_NAMES):
@@ -254,7 +254,7 @@ def write_results(cmp, out_dir):
             names = ["comparison.csv", *figures(cmp, out, staged=st)]
             if cmp.monte_carlo is not None:
                 names += cmp.monte_carlo.write(out, staged=st)
-            doc = {"complete": True, "files": {n: table._digest(st.path(n), n) for n in names}}
+            doc = {"complete": True, "files": {n: table.digest(st.path(n), n) for n in names}}
             with st.open(MANIFEST, "w", encoding="utf-8") as f:
                 f.write(json.dumps(doc, indent=1) + "\n")
         except OSError as e:
