@@ -69,10 +69,15 @@ class Column:
 
     @classmethod
     def of(cls, rows, name):
-        try:  # every row has it: one C-level pass
-            return cls(list(map(itemgetter(name), rows)))
-        except KeyError:
-            return cls([r.get(name) for r in rows])
+        return cls(values(rows, name))
+
+
+def values(rows, name):
+    """`name`'s value in each row, None where a row lacks it."""
+    try:  # every row has it: one C-level pass
+        return list(map(itemgetter(name), rows))
+    except KeyError:
+        return [r.get(name) for r in rows]
 
 
 def _kind(types):

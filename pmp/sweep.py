@@ -183,16 +183,17 @@ def figures(staged, tag, rows, cols, grids):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # why: after the backend is chosen
     written = {}
-    ok = ~np.fromiter(map(bool, table.Column.of(rows, "error").values), bool, len(rows))
-    controller = np.fromiter(table.Column.of(rows, "controller").values, object, len(rows))
+    ok = ~np.fromiter(map(bool, table.values(rows, "error")), bool, len(rows))
+    controller = np.fromiter(table.values(rows, "controller"), object, len(rows))
     labels = sorted(set(controller[ok])) or [""]
+    panels = [(label, ok & (controller == label)) for label in labels]
     heat = _grid_masks(rows, ok, grids) if len(grids) == 2 else None
     for metric in cols:
-        col = table.Column.of(rows, metric)
+        select = _floats(table.values(rows, metric))
         fig, axes = plt.subplots(1, len(labels), figsize=(3.6 * len(labels) + 1, 3.2),
                                  squeeze=False)
-        for ax, label in zip(axes[0], labels):
-            x = col.select(ok & (controller == label))
+        for ax, (label, at) in zip(axes[0], panels):
+            x = select(at)
             ax.hist(x[np.isfinite(x)], bins=min(40, max(5, len(x) // 10)), color="tab:blue")
             ax.set_title(label or "runs", fontsize=9)
             ax.set_xlabel(metric)
@@ -201,7 +202,7 @@ def figures(staged, tag, rows, cols, grids):
         if heat:
             gx, gy = grids
             fig, ax = plt.subplots(figsize=(5.5, 4.2))
-            im = ax.pcolormesh(gx.values, gy.values, _grid_means(col.select(ok), *heat),
+            im = ax.pcolormesh(gx.values, gy.values, _grid_means(select(ok), *heat),
                                shading="nearest")
             fig.colorbar(im, ax=ax, label=metric)
             ax.set_xlabel(gx.name)
@@ -211,11 +212,22 @@ def figures(staged, tag, rows, cols, grids):
     return written
 
 
+def _floats(values):
+    """select(mask): np.array(the values where mask is true, dtype=float). np.array converts each
+    value by itself, so the whole column is converted once, unless a value it cannot take is in
+    it (then only those selected are)."""
+    try:
+        every = np.array(values, dtype=float)
+    except (TypeError, ValueError):
+        return lambda mask: np.array([v for v, keep in zip(values, mask) if keep], dtype=float)
+    return lambda mask: every[mask]
+
+
 def _grid_masks(rows, ok, grids):
     """For each value of each of the two grids, which runs without an error were at it
     (np.isclose: a grid value's float may not be the drawn one to the bit)."""
     return tuple([np.isclose(at, v) for v in g.values]
-                 for g in grids for at in [table.Column.of(rows, g.name).select(ok)])
+                 for g in grids for at in [_floats(table.values(rows, g.name))(ok)])
 
 
 def _grid_means(x, at_x, at_y):

@@ -68,12 +68,14 @@ def _grid_rows(grids, draws):
     return rows
 
 
-@pytest.mark.parametrize("grid", [True, False])
-def test_figures_are_the_row_by_row_pngs(tmp_path, grid):
+@pytest.mark.parametrize("grid, text", [(True, False), (False, False), (True, True)])
+def test_figures_are_the_row_by_row_pngs(tmp_path, grid, text):
     grids = ([sw.parse_grid("plant.d=1.0:1.2:3"), sw.parse_grid("controller.mu=2:8:4")]
              if grid else [])
     rows = _grid_rows([sw.parse_grid("plant.d=1.0:1.2:3"),
                        sw.parse_grid("controller.mu=2:8:4")], 9)
+    if text:  # a failed run's metric that is no number: left out, as before
+        rows = [{**r, "max_percent": "n/a"} if r["error"] else r for r in rows]
     pngs = {}
     for name, fn in (("new", ps.figures), ("old", figures_row_by_row)):
         (tmp_path / name).mkdir()
@@ -84,6 +86,14 @@ def test_figures_are_the_row_by_row_pngs(tmp_path, grid):
         ["hist_rms_um", "hist_max_percent"] + (["heatmap_rms_um", "heatmap_max_percent"]
                                                if grid else []))
     assert pngs["new"] == pngs["old"]
+
+
+def test_floats_selects_as_np_array_of_the_selected_values():
+    mask = np.array([True, False, True, True, False])
+    for values in ([1.5, "n/a", 2, None, "1,5"], [1.5, 2.5, True, None, 4]):
+        got = ps._floats(values)(mask)
+        assert got.dtype == float and got.tolist()[:2] == [1.5, float(values[2])]
+        assert np.isnan(got[2]) and len(got) == 3
 
 
 def test_grid_means_are_the_mean_at_each_point_nan_where_none():
