@@ -15,6 +15,8 @@ runs.incomplete.* with its figures *.incomplete.png (exit 130 / 143).
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import signal
 import sys
 import time
@@ -164,7 +166,9 @@ def _report(rows, meta, cols, paths, stream):
     print(f"{meta['runs']} of {meta['runs_planned']} runs ({state}) on {meta.get('workers', 0)} "
           f"worker(s) in {meta['wall_s']:.1f} s: {meta['passed']} passed, {meta['failed']} "
           "failed", file=stream)
-    for s in table.summary(rows, cols):
+    # the summary just written (summary.json: NaN as null), not computed again
+    for s in json.loads(paths["summary_json"].read_text(encoding="utf-8"))["summary"]:
+        s = {k: math.nan if v is None else v for k, v in s.items()}
         if s["controller"] == "all":
             print(f"  {s['metric']:>24s}: median {s['q50']:.4g}  5-95 % {s['q05']:.4g} .. "
                   f"{s['q95']:.4g}  max {s['max']:.4g}", file=stream)
