@@ -162,6 +162,7 @@ class Batch:
         self.loop_wall = 0.0  # s in the compiled calls (benchmarks/bench_engine.py)
         self.token = object()  # whose the thread's run buffers last were (engine/scratch.py)
         self.arguments = None  # the loop and its arguments (engine/batch_args.py), at step
+        self.figures = None  # what the metrics read (engine/batch_rows.py), at step
 
     def typed(self, run):
         """The run's values as Scenario.with_parameters types them (ScenarioError if refused):
@@ -234,7 +235,9 @@ def step(batch, runs, columns, metrics):
     batch.arguments.loop(bufs, batch.sc.n_steps, *out)
     batch.loop_wall += time.perf_counter() - t1
     try:
-        figures = batch_rows.figures(batch, bufs)
+        if batch.figures is None:
+            batch.figures = batch_rows.Figures(batch)
+        figures = batch.figures(bufs)
     except batch_rows.Unfigured as e:
         raise Unbatched(str(e)) from None
     return batch_rows.rows(batch, runs, figures, metrics, (time.perf_counter() - t0) / R)

@@ -10,6 +10,7 @@ engine.sweep.run_one to the bit (docs/scale.md, "Batched runs").
 """
 from __future__ import annotations
 
+import functools
 import itertools
 
 import numba
@@ -24,53 +25,68 @@ class Unfigured(Exception):
     """No figures for these runs here (engine.batch.Unbatched says why)."""
 
 
-def figures(batch, bufs):
-    """[(max_percent, rms_um, max_abs_um)] of each [expect], each an array over the runs, as
-    Result.metrics_for gives them."""
-    sc, plan, n = batch.sc, batch.lay.plan, batch.sc.n_steps
+class Figures:
+    """What the figures of a batch's [expect]s read, found once: each one's columns (desired,
+    actual or the error; the span's) and skip. The span of a column the loop never writes (the
+    reference) is every run's: numpy's max - min of the filled buffer's samples, once."""
 
-    def signal(name):
-        col, off = plan.column(name)
-        return bufs[:, 1 + off:1 + off + n, col]
+    def __init__(self, batch):
+        sc, plan, self.n = batch.sc, batch.lay.plan, batch.sc.n_steps
+        self.expects = []  # (error column, actual column or None, span column, k0, span)
+        for x in sc.expect:
+            desired = x.desired
+            if desired is None and sc.reference is not None and x.error is None:
+                desired = sc.reference.name
+            k0 = int(round(sc.skip_seconds(x) / sc.step_size))
+            if self.n - k0 <= 0:
+                raise Unfigured("nothing left after the skip")
+            d = plan.column(x.error if x.error is not None else desired)
+            a = None if x.error is not None else plan.column(x.actual)
+            r = plan.column(x.span or desired or (sc.reference.name if sc.reference else None))
+            span = None
+            if r[0] not in batch.lay.written:
+                col, off = r
+                samples = batch.buf[1 + off + k0:1 + off + self.n, col]
+                span = np.max(samples) - np.min(samples)
+            self.expects.append((x.index, d, a, r, k0, span))
 
-    out = []
-    for x in sc.expect:
-        desired = x.desired
-        if desired is None and sc.reference is not None and x.error is None:
-            desired = sc.reference.name
-        k0 = int(round(sc.skip_seconds(x) / sc.step_size))
-        if n - k0 <= 0:
-            raise Unfigured("nothing left after the skip")
-        d = signal(x.error if x.error is not None else desired)[:, k0:]
-        a = d if x.error is not None else signal(x.actual)[:, k0:]
-        r = signal(x.span or desired or (sc.reference.name if sc.reference else None))[:, k0:]
-        R = len(bufs)
-        squares = scratch.array(("squares", x.index), d.shape)[0]
-        span, mabs = np.empty(R), np.empty(R)
-        _errors(d, a, x.error is None, r, squares, span, mabs)
-        if not np.all(span > 0.0):
-            raise Unfigured("a reference without span")
-        rms = np.sqrt(np.mean(squares, axis=1))  # numpy's pairwise sum of each run's row
-        out.append((100.0 * mabs / span, rms, mabs))
-    return out
+    def __call__(self, bufs):
+        """[(max_percent, rms_um, max_abs_um)] of each [expect], each an array over the runs,
+        as Result.metrics_for gives them."""
+        n, R, out = self.n, len(bufs), []
+        for index, (dc, do), a, (rc, ro), k0, fixed in self.expects:
+            d = bufs[:, 1 + do + k0:1 + do + n, dc]
+            squares = scratch.array(("squares", index), d.shape)[0]
+            span, mabs = np.empty(R), np.empty(R)
+            if fixed is not None:
+                span[:] = fixed
+            r = d if fixed is not None else bufs[:, 1 + ro + k0:1 + ro + n, rc]
+            _errors(d, d if a is None else bufs[:, 1 + a[1] + k0:1 + a[1] + n, a[0]],
+                    a is not None, r, fixed is None, squares, span, mabs)
+            if not np.all(span > 0.0):
+                raise Unfigured("a reference without span")
+            rms = np.sqrt(np.mean(squares, axis=1))  # numpy's pairwise sum of each run's row
+            out.append((100.0 * mabs / span, rms, mabs))
+        return out
 
 
 @numba.njit(cache=True, nogil=True)
-def _errors(d, a, subtract, r, squares, span, mabs):
+def _errors(d, a, subtract, r, spans, squares, span, mabs):
     """Of each run i: e = d[i] - a[i] (d[i] if not subtract), squares[i] = e * e, mabs[i] =
-    max |e| and span[i] = max r[i] - min r[i], NaN if a NaN is among them (as numpy's max and
-    min: exact in any order)."""
+    max |e| and (if spans) span[i] = max r[i] - min r[i], NaN if a NaN is among them (as
+    numpy's max and min: exact in any order)."""
     for i in range(d.shape[0]):
-        hi = lo = r[i, 0]
-        nan = False
-        for j in range(r.shape[1]):
-            v = r[i, j]
-            if v > hi:
-                hi = v
-            elif v < lo:
-                lo = v
-            nan |= v != v
-        span[i] = np.nan if nan else hi - lo
+        if spans:
+            hi = lo = r[i, 0]
+            nan = False
+            for j in range(r.shape[1]):
+                v = r[i, j]
+                if v > hi:
+                    hi = v
+                elif v < lo:
+                    lo = v
+                nan |= v != v
+            span[i] = np.nan if nan else hi - lo
         m = 0.0
         nan = False
         for j in range(d.shape[1]):
@@ -112,4 +128,16 @@ def rows(batch, runs, figured, metrics, wall):
                                   for where, bound, col, label, miss in missed if miss[i])
     names += ["passed", "shortfalls", "error", "wall_s"]
     columns += [(~failed).tolist(), shortfalls, itertools.repeat(""), itertools.repeat(wall)]
-    return [dict(zip(names, row)) for row in zip(*columns)]
+    return list(map(_row_maker(tuple(names)), *columns))
+
+
+@functools.lru_cache(maxsize=64)
+def _row_maker(names):
+    """The function of a row's values (in the order of `names`) that makes its dict: a dict
+    display with the names as constant keys, made and sized at once (0.8 us a sweep row of
+    11 keys against 1.7 us for dict(zip(names, values)))."""
+    if not all(type(n) is str for n in names):
+        return lambda *values: dict(zip(names, values))
+    params = ", ".join(f"v{i}" for i in range(len(names)))
+    items = ", ".join(f"{n!r}: v{i}" for i, n in enumerate(names))  # repr: a string literal
+    return eval(f"lambda {params}: {{{items}}}", {})  # noqa: S307 - the text is made here

@@ -247,7 +247,7 @@ class _Layout:
                                 plan.column(f"{name}.{var}")[0]) for var in fm.initial])
         # the batched loop's text too (engine/batch.py)
         self.steps, self.nargs, self.pre = steps, nargs, tuple(cells.pre)
-        self.rereadable = cells.rereadable()
+        self.rereadable, self.written = cells.rereadable(), cells.written()
         # a native library of the engine cache, else numba's dispatcher (engine/native.py)
         self.loop = loopgen.Loop(loopgen.source(steps, nargs, self.pre))
         self.warm = False  # the loop has run once in this process (compiled or loaded)

@@ -122,6 +122,10 @@ class Cells:
         self._reads.append((row, col, (row, col) in self._written))
         return f"buf[k + {row}, {col}]"
 
+    def written(self):
+        """The buffer columns the loop writes (every other one holds what it was filled with)."""
+        return frozenset(col for _, col in self._written)
+
     def rereadable(self):
         """Whether a buffer the loop has stepped can be stepped again for another run as it is,
         without its first filling again: every cell the loop reads is one it never writes or one

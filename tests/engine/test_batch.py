@@ -94,7 +94,9 @@ def test_noise_seeds_and_stds_skips_and_several_expects_read_as_one_by_one(track
     sc = dataclasses.replace(tracking, expect=(
         dataclasses.replace(tracking.expect[0], index=0, max_abs_um=2.275),
         Expectation(index=1, error="controller.e", span="controller.r", skip=0.023,
-                    rms_um=0.0795)))
+                    rms_um=0.0795),
+        Expectation(index=2, desired="controller.r", actual="plant.y", span="plant.y",
+                    skip=0.0, max_percent=7.0)))  # a span the loop writes: each run's own
     runs = sw.plan(sc, [sw.parse_grid("plant.noise_std=0:0.04:3"),
                         sw.parse_grid("plant.noise_seed=1:2147483647:3")], 4,
                    [sw.parse_vary("plant.d=normal(1.0988,0.02)")], seed=2)
@@ -102,6 +104,7 @@ def test_noise_seeds_and_stds_skips_and_several_expects_read_as_one_by_one(track
     assert len(want) == 36 and 0 < sum(r["passed"] for r in want) < 36
     assert {r["plant.noise_seed"] for r in want} == {1, 1073741824, 2147483647}
     assert len({r["expect[1].rms_um"] for r in want}) == 36  # every run its own numbers
+    assert len({r["expect[2].max_percent"] for r in want}) == 36
     assert _table(sw.run_batch(sc, runs, "fast", sw.METRICS)) == want
     b = batch.Batch(sc, runs)
     assert b.columns(runs)[1]["plant.noise_seed"] == [r.values["plant.noise_seed"] for r in runs]
@@ -154,3 +157,12 @@ def test_two_batches_in_turns_in_one_thread_each_fill_their_buffers(tracking, mo
     assert _table(got[id(a)]) == _table(_one_by_one(tracking, runs))
     assert _table(got[id(b)]) == _table(_one_by_one(other, runs))
     assert got[id(a)][0]["rms_um"] != got[id(b)][0]["rms_um"]
+
+
+def test_a_row_is_made_with_its_names_as_given():
+    names = ("index", "plant.d", "it's", 'a "b" \\ c', "ü\n", "index2")
+    make = batch.batch_rows._row_maker(names)
+    row = make(1, 2.5, True, "x", None, 3)
+    assert row == dict(zip(names, (1, 2.5, True, "x", None, 3))) and tuple(row) == names
+    odd = batch.batch_rows._row_maker(("a", 1))  # a name not a string: dict(zip) as it is
+    assert odd(5, 6) == {"a": 5, 1: 6}
