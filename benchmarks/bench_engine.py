@@ -13,6 +13,7 @@ Dask workers: ratios measured side by side in one run (docs/scale.md).
    - sweeps: --batch-runs runs of 0.06 s one by one (engine.sweep.run_one) against batched
      (engine.batch, one compiled call a sub-batch) and against one fast run of the same steps;
      the batched runs' time beyond their compiled calls against those calls; the same rows;
+   - the same runs' tasks in a Dask worker and in this process, in turns (CPU, page faults);
    - a --mc-plants Monte Carlo (`pmp sweep --monte-carlo N --workers 1`, 0 skips it).
 
 1. One core, tracking/sine_100hz_ibw_mrac.toml with its duration replaced by --duration (so the
@@ -304,6 +305,37 @@ def sweeps(runs, repeat):
           f"one: {same}")
 
 
+def _task_cpu(sc, runs):
+    """(CPU s of this thread, page faults) of run_task over these runs: a worker's task."""
+    import resource  # why: POSIX only, here
+    c, f = time.thread_time(), resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+    sw.run_task(sc, sw.Task(runs), "fast", tuple(sw.DEFAULT_METRICS))
+    return time.thread_time() - c, resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - f
+
+
+def worker_cpu(runs, rounds=2):
+    """The same 2,000-run tasks in a Dask worker and in this process, in turns task by task."""
+    sc = Scenario.load(SCENARIO, build_dir=ensure_fmus(("PmpPlant", "PmpController")))
+    tasks = sw.batches(sw.plan(sc, (), runs, [sw.parse_vary("plant.d=normal(1.0988,0.02)")],
+                               seed=1), 1)
+    with sw.client(1) as c:
+        base = c.scatter(sc, broadcast=True, hash=False)
+        c.submit(_task_cpu, base, tasks[0][:10], pure=False).result()  # the loop loaded
+        _task_cpu(sc, tasks[0][:10])
+        here, there = [], []
+        for _ in range(rounds):
+            for t in tasks:
+                here.append(_task_cpu(sc, t))
+                there.append(c.submit(_task_cpu, base, t, pure=False).result())
+    n = rounds * runs
+    cpu = {k: (sum(x for x, _ in v) / n * 1e6, sum(f for _, f in v) / len(v))
+           for k, v in (("here", here), ("there", there))}
+    print(f"0e. {runs} of those runs in tasks of {len(tasks[0])}, in turns in one Dask worker and "
+          f"in this process (load average {os.getloadavg()[0]:.1f}): the task's thread CPU "
+          f"{cpu['there'][0]:.1f} us a run in the worker ({cpu['there'][1]:.0f} page faults a "
+          f"task) against {cpu['here'][0]:.1f} us here ({cpu['here'][1]:.0f})")
+
+
 def _timed(f):
     t = time.perf_counter()
     f()
@@ -339,6 +371,7 @@ def main(argv=None):
         startup(a.repeat)
         results(a.repeat)
         sweeps(a.batch_runs, a.repeat)
+        worker_cpu(min(a.batch_runs, 20000))
         if a.mc_plants:
             monte_carlo(a.mc_plants)
     one_core(sc.with_duration(a.duration), a.repeat)
