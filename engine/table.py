@@ -119,7 +119,7 @@ def frame(rows, metric_cols):
 
 def _specials():
     """The characters that make this Python's csv.writer (excel dialect) quote a field: ',', '"'
-    and the line end, and '\\r' from Python 3.12 on."""
+    and the line end, and '\\r' too from CPython 3.11.9 and 3.12.3 on (gh-67044): asked of it."""
     found = ""
     for c in map(chr, range(128)):
         buf = io.StringIO()
