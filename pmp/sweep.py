@@ -19,6 +19,7 @@ import json
 import math
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -141,6 +142,8 @@ def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", met
             table.remove_temps(out)
             try:
                 client = st.client()
+                # the figures' import while the workers run (this process mostly waits on them)
+                threading.Thread(target=_pyplot, name="pmp-pyplot", daemon=True).start()
                 meta["workers"] = len(client.scheduler_info().get("workers", {}))
                 rows, complete, reason = sw.execute(
                     client, sc, runs, engine, metrics,
@@ -178,14 +181,20 @@ def _report(rows, meta, cols, paths, stream):
     print("written: " + ", ".join(str(p) for p in paths.values()), file=stream)
 
 
+def _pyplot():
+    """matplotlib's pyplot on its headless backend (figures' import: 0.4-0.8 s)."""
+    import matplotlib  # why: figures only (and a headless backend before pyplot loads)
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # why: after the backend is chosen
+    return plt
+
+
 def figures(staged, tag, rows, cols, grids):
     """hist_<metric>[.incomplete].png (one panel per controller) and, for a 2-D grid,
     heatmap_<metric>[.incomplete].png (the mean over the draws at each grid point), staged with
     the table (engine.table.write: one unit); returns {key: file name}. The data as columns
     (engine.table.Column): masks, not a pass over the rows per panel or grid point."""
-    import matplotlib  # why: figures only (and a headless backend before pyplot loads)
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # why: after the backend is chosen
+    plt = _pyplot()
     written = {}
     ok = ~np.fromiter(map(bool, table.values(rows, "error")), bool, len(rows))
     controller = np.fromiter(table.values(rows, "controller"), object, len(rows))
