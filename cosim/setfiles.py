@@ -11,6 +11,7 @@ import itertools
 import math
 import os
 import re
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -101,15 +102,29 @@ def _write_file(fmt, result, st, name):
 class _Digesting:
     """A write-only file that hashes what passes through it: the manifest's digest without
     reading the file back (for writers that never seek: the CSV's, cosim/matfile.py's). Takes
-    bytes or any contiguous buffer (a recording's column as it is in memory)."""
+    bytes or any contiguous buffer (a recording's column as it is in memory). A large block is
+    hashed in a thread while it is written (hashlib and the write both leave the GIL): a 200 s
+    .mat's 368 MB cost the hash's time plus the write's, now about the longer of the two."""
 
     def __init__(self, f):
         self._f, self._h, self._n = f, hashlib.sha256(), 0
+        self._hashing = None  # the thread hashing the last large block (blocks in order)
 
     def write(self, data):
-        self._h.update(data)
-        self._n += memoryview(data).nbytes
+        self._wait()
+        n = memoryview(data).nbytes
+        self._n += n
+        if n >= THREADED_HASH:
+            self._hashing = threading.Thread(target=self._h.update, args=(data,))
+            self._hashing.start()
+        else:
+            self._h.update(data)
         return self._f.write(data)
+
+    def _wait(self):
+        if self._hashing is not None:
+            self._hashing.join()
+            self._hashing = None
 
     def tell(self):
         return self._n
@@ -118,7 +133,11 @@ class _Digesting:
         return self._f.flush()
 
     def digest(self):
+        self._wait()
         return {"bytes": self._n, "sha256": self._h.hexdigest()}
+
+
+THREADED_HASH = 1 << 20  # bytes from which a block is hashed beside its write
 
 
 def _digest(path):
