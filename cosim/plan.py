@@ -229,17 +229,19 @@ class Plan:
         self.ncols = len(self.nodes)
 
     # --- the columns nothing steps ------------------------------------------------------------
-    def reference_samples(self):
-        """r[k] for k = 0..N (N + 1 values: the last feeds r[k+1] at k = N-1), or None; a
-        ScenarioError naming the time of the first value that is not finite (an overflow of
-        finite parameters, e.g. offset = amplitude = 1e308: reported here, not warned about)."""
+    def reference_samples(self, k0=0, k1=None):
+        """r[k] for k = k0..k1-1 (default 0..N: N + 1 values, the last feeds r[k+1] at k = N-1),
+        or None; a ScenarioError naming the time of the first value that is not finite (an
+        overflow of finite parameters, e.g. offset = amplitude = 1e308: reported here, not warned
+        about)."""
         sc = self.sc
         if sc.reference is None:
             return None
+        k1 = sc.n_steps + 1 if k1 is None else k1
         with np.errstate(over="ignore", invalid="ignore"):
-            r = sc.reference.signal.sample(sc.n_steps + 1, sc.step_size, sc.duration)
+            r = sc.reference.signal.sample_range(k0, k1, sc.step_size, sc.duration)
         if not np.all(np.isfinite(r)):
-            bad = int(np.argmax(~np.isfinite(r)))
+            bad = k0 + int(np.argmax(~np.isfinite(r)))
             raise ScenarioError(sc.source, "reference", f"not finite at t = "
                                 f"{bad * sc.step_size:g} s (expected finite values: lower the "
                                 "amplitude or offset)")
@@ -248,17 +250,26 @@ class Plan:
     def fill(self, buf, r):
         """Write into the buffer what no FMU produces: the reference r[k] (row 0 = r[0]), r[k+1]
         and the held inputs (every row)."""
+        self.fill_rows(buf, r, 0, self.sc.n_steps + 3)
+
+    def fill_rows(self, buf, r, a, b, lo=0):
+        """fill() for buffer rows a..b-1 only, r holding the reference's samples from r[lo] on (lo
+        <= max(a - 1, 0), through r[min(b, N + 1) - 1]): a long fast run's rows are filled in parts
+        beside its loop (engine/feed.py), the same values as fill's."""
         N = self.sc.n_steps
         for n in self.nodes:
-            if n.kind == Kind.REF:
-                buf[1:N + 2, n.col] = r
-                buf[0, n.col] = r[0]
-            elif n.kind == Kind.AHEAD:
-                buf[1:N + 1, n.col] = r[1:]
-                buf[N + 1, n.col] = r[N]
-                buf[0, n.col] = r[0]
+            if n.kind == Kind.REF:  # row j holds r[j - 1]
+                j0, j1 = max(a, 1), min(b, N + 2)
+                buf[j0:j1, n.col] = r[j0 - 1 - lo:j1 - 1 - lo]
+            elif n.kind == Kind.AHEAD:  # row j holds r[j], and row N + 1 r[N] (held)
+                j0, j1 = max(a, 1), min(b, N + 1)
+                buf[j0:j1, n.col] = r[j0 - lo:j1 - lo]
+                if a <= N + 1 < b:
+                    buf[N + 1, n.col] = r[N - lo]
             elif n.kind == Kind.CONST:
-                buf[:, n.col] = n.value
+                buf[a:b, n.col] = n.value
+            if a == 0 and n.kind in (Kind.REF, Kind.AHEAD):  # row 0: r[0] (lo is 0 then)
+                buf[0, n.col] = r[0]
 
     def hold_feedthrough(self, buf):
         """The stop-time row (scenario key stop_time_row): buffer row N + 1 already holds every

@@ -57,7 +57,13 @@ class Reference:
 
     def sample(self, n: int, h: float, duration: float | None = None) -> np.ndarray:
         """r[k] = r(k*h), k = 0..n-1 (times as exact multiples of h, never accumulated)."""
-        return np.asarray(self(np.arange(n) * h, duration), dtype=float)
+        return self.sample_range(0, n, h, duration)
+
+    def sample_range(self, k0: int, k1: int, h: float, duration: float | None = None):
+        """r[k] for k = k0..k1-1: sample(n)[k0:k1] to the bit, every reference being a function
+        of t alone evaluated element by element (a long run samples its reference in parts
+        beside its loop: engine/feed.py)."""
+        return np.asarray(self(np.arange(k0, k1) * h, duration), dtype=float)
 
     @property
     def period(self) -> float:

@@ -33,6 +33,9 @@ from fmus.pmp_model import DT
 from fmus.pmp_model.recording import load_recording
 
 from . import loopgen, models
+from .feed import Feed
+
+FEED_STEPS = loopgen.CHUNK  # runs longer than this draw their inputs beside the loop (feed.py)
 
 INPUTS = {"PmpPlant": ("u",), "PmpController": ("r", "y", "r_next"), "PmpDaq": ()}
 OUTPUTS = {"PmpPlant": ("y", "w"), "PmpController": ("u", "ym", "kc", "e"),
@@ -127,7 +130,7 @@ def _noise(seed, n):
 class _Fmu:
     """One FMU of the scenario as kernel arguments, initial outputs and its lines of the loop."""
 
-    def __init__(self, j, f, sc):
+    def __init__(self, j, f, sc, feed=None):
         self.j, self.spec, self.kind = j, f, f.model.model_name
         self.args, self.initial, self.mode = [], {}, None
         try:
@@ -143,7 +146,8 @@ class _Fmu:
         self.args = _fresh(args)
         self.initial = dict(initial)
         if self.kind == "PmpPlant":
-            noise = _noise(seed, sc.n_steps + 2)
+            noise = _noise(seed, sc.n_steps + 2) if feed is None or seed is None else \
+                feed.noise(seed, sc.n_steps + 2)
             self.args.append(noise)
             self.initial["y"] = models.initial_y(self.args, noise)
         elif self.kind == "PmpController":
@@ -253,14 +257,17 @@ class _Layout:
         self.warm = False  # the loop has run once in this process (compiled or loaded)
         self._filled = {}
 
-    def buffer(self, sc):
+    def buffer(self, sc, feed=None):
         """A fresh run buffer with the reference and the held inputs in it, column-major: each
         signal's samples are contiguous, so copying the recording out of it (Result.from_run,
         one column a signal) takes half the time (20,000 steps: 1.07 -> 0.52 ms), and the loop
         steps it as fast (77 vs 79 ns a step)."""
         if sc.n_steps > loopgen.CHUNK:  # a long run: filled for itself (a copy costs as much)
             filled = np.zeros((sc.n_steps + 2, self.plan.ncols), order="F")
-            _fill(filled, sc, self.plan)
+            if feed is None:
+                _fill(filled, sc, self.plan)
+            else:  # beside the loop (engine/feed.py)
+                feed.reference(self.plan, filled)
             return filled
         try:
             key = (sc.reference and sc.reference.signal, sc.duration)
@@ -297,8 +304,9 @@ def _carried(plan, fmus):
 _layouts = {}
 
 
-def _prepare(sc, record):
-    """(layout, kernel arguments, buffer, scenario as recorded, its _Fmu objects) of one run."""
+def _prepare(sc, record, feed=None):
+    """(layout, kernel arguments, buffer, scenario as recorded, its _Fmu objects) of one run; with
+    a Feed, a long run's noise and reference are left to it."""
     if record not in ("all", "metrics"):
         raise ValueError(f"record={record!r}: accepted are 'all' and 'metrics'")
     key = _structure(sc)
@@ -306,7 +314,7 @@ def _prepare(sc, record):
     if why is not None:
         raise ValueError(f"{sc.source}: the fast engine cannot run it: {why}")
     rec_sc = sc if record == "all" else dataclasses.replace(sc, record=())
-    fmus = [_Fmu(j, f, sc) for j, f in enumerate(sc.fmus)]
+    fmus = [_Fmu(j, f, sc, feed) for j, f in enumerate(sc.fmus)]
     lkey = (key, record, tuple((fm.kind, len(fm.args), fm.mode) for fm in fmus))
     lay = _layouts.get(lkey)
     if lay is None:
@@ -314,7 +322,7 @@ def _prepare(sc, record):
             _layouts.clear()
         lay = _layouts[lkey] = _Layout(sc, rec_sc, fmus)
     memory.check_run(sc.n_steps, lay.plan.ncols, sc.source)  # before, not at the OOM killer
-    buf = lay.buffer(sc)
+    buf = lay.buffer(sc, feed)
     args = []
     for fm, cells in zip(fmus, lay.cells):
         args.extend(fm.args)
@@ -344,9 +352,34 @@ def run(sc, record="all", progress=None, **_):
 
 def _run(sc, record):
     started = time.perf_counter()
-    lay, args, buf, rec_sc, _ = _prepare(sc, record)
-    loop, plan = lay.loop, lay.plan
-    N, k = sc.n_steps, 0
+    # a long run's noise and reference are drawn by a thread beside the loop (engine/feed.py)
+    feed = Feed(sc.n_steps + 3) if sc.n_steps > FEED_STEPS else None
+    try:
+        lay, args, buf, rec_sc, _ = _prepare(sc, record, feed)
+        if feed is not None:
+            feed.start()
+        k, loop_wall, stopped, error = _step(sc, lay, args, buf, feed)
+    finally:
+        if feed is not None:
+            feed.close()
+    wall = time.perf_counter() - started
+    # record="metrics": the samples the bounds need and a brief metadata (a sweep makes thousands)
+    res = Result.from_run(rec_sc, lay.plan, buf, k, complete=stopped is None, stopped=stopped,
+                          wall=wall, loop_wall=loop_wall, brief=record == "metrics")
+    res.metadata["engine"] = "fast"
+    res.metadata["record"] = record
+    if error is not None:  # worded as the master's (cosim.master.Master.run)
+        error.args = (f"{getattr(error, 'what', 'interrupted')} at t = {k * sc.step_size:.4g} s: "
+                      f"{k} of {sc.n_steps} samples recorded",)
+        error.result = res
+        raise error
+    return res
+
+
+def _step(sc, lay, args, buf, feed):
+    """(samples done, s in the loop's calls, the signal that stopped it or None, its
+    KeyboardInterrupt) of stepping the run's buffer to the end or to Ctrl-C / SIGTERM."""
+    loop, N, k, waited = lay.loop, sc.n_steps, 0, 0.0
     if not lay.warm:  # compile (or load) for these argument types outside the timing
         loop(buf, 0, 0, *args)
         lay.warm = True
@@ -358,22 +391,15 @@ def _run(sc, record):
     with trap or contextlib.nullcontext():
         try:
             while k < N:
-                k = loop(buf, k, min(N, k + loopgen.CHUNK), *args)
+                k1 = min(N, k + loopgen.CHUNK)
+                if feed is not None:  # its rows through k1 + 1: r[k1], noise[k1], held inputs
+                    waited += feed.wait(k1 + 2)
+                k = loop(buf, k, k1, *args)
                 if trap is not None:
                     trap.raise_if_caught()
+            if feed is not None:
+                waited += feed.wait(N + 3)  # the recording's last rows
         except KeyboardInterrupt as e:
             error = e
     stopped = None if error is None else getattr(error, "signame", "KeyboardInterrupt")
-    loop_wall = time.perf_counter() - t0
-    wall = time.perf_counter() - started
-    # record="metrics": the samples the bounds need and a brief metadata (a sweep makes thousands)
-    res = Result.from_run(rec_sc, plan, buf, k, complete=stopped is None, stopped=stopped,
-                          wall=wall, loop_wall=loop_wall, brief=record == "metrics")
-    res.metadata["engine"] = "fast"
-    res.metadata["record"] = record
-    if error is not None:  # worded as the master's (cosim.master.Master.run)
-        error.args = (f"{getattr(error, 'what', 'interrupted')} at t = {k * sc.step_size:.4g} s: "
-                      f"{k} of {N} samples recorded",)
-        error.result = res
-        raise error
-    return res
+    return k, time.perf_counter() - t0 - waited, stopped, error

@@ -469,3 +469,26 @@ def test_stop_time_row_of_a_loop_whose_input_reads_a_state_output_ahead(scenario
         assert yc[n] == y[n]  # held: no y[N + 1] without a step N
     else:
         np.testing.assert_array_equal(yc, y)
+
+
+def test_the_plan_fills_a_buffer_in_parts_as_it_fills_it_whole(scenario):
+    """Plan.fill_rows over any split of the rows (a long fast run's feed, engine/feed.py) writes
+    what Plan.fill writes, reading the reference's samples from the part's own start."""
+    from cosim import Plan
+    from cosim.plan import Kind
+    plan = Plan(scenario(loop_text(duration=0.0123)))
+    N = plan.sc.n_steps
+    kinds = {n.kind for n in plan.nodes}
+    assert {Kind.REF, Kind.AHEAD} <= kinds
+    r = plan.reference_samples()
+    whole = np.full((N + 3, plan.ncols), -7.0)
+    plan.fill(whole, r)
+    for cuts in ([0, 1, 2, 57, N, N + 1, N + 2, N + 3], [0, 100, N + 3], [0, N + 3]):
+        parts = np.full_like(whole, -7.0)
+        for a, b in zip(cuts, cuts[1:]):
+            lo = max(a - 1, 0)
+            plan.fill_rows(parts, plan.reference_samples(lo, min(b, N + 1)), a, b, lo)
+        assert np.array_equal(parts, whole), cuts
+    ref = [n.col for n in plan.nodes if n.kind == Kind.REF][0]
+    assert whole[0, ref] == r[0] and np.array_equal(whole[1:N + 2, ref], r)
+    assert np.all(whole[N + 2, ref] == -7.0)  # row N + 2 is the master's, not the reference's

@@ -117,3 +117,26 @@ def test_make_reference_checks_parameters(tmp_path):
     assert ref.file == tmp_path / "a.csv"
     assert ref.describe() == {"kind": "csv", "file": str(tmp_path / "a.csv"), "time_column": "t",
                               "value_column": "r", "extrapolate": "error"}
+
+
+@pytest.mark.parametrize("ref", [
+    Sine(amplitude=18, frequency=100), Triangle(amplitude=18, frequency=50),
+    DampedSine(amplitude=18, frequency=1, amplitude_end=2, frequency_end=100),
+    DampedTriangle(amplitude=18, frequency=1, amplitude_end=2, frequency_end=100),
+    Chirp(amplitude=18, frequency=1, frequency_end=3000), Step(final=10, time=0.7),
+    Constant(value=2.5)], ids=lambda r: r.kind)
+def test_a_reference_sampled_in_parts_is_sampled_whole_to_the_bit(ref):
+    # cut as a long run's feed cuts it (engine/feed.py), and elsewhere
+    n, cuts = 450_001, [0, 1, 199_999, 200_000, 377_777, 450_001]
+    whole = ref.sample(n, H, 45.0)
+    parts = np.concatenate([ref.sample_range(a, b, H, 45.0) for a, b in zip(cuts, cuts[1:])])
+    assert parts.dtype == whole.dtype and np.array_equal(parts, whole)
+
+
+def test_a_csv_trajectory_sampled_in_parts_is_sampled_whole(tmp_path):
+    f = tmp_path / "traj.csv"
+    f.write_text("t,r\n" + "".join(f"{k * 0.37:.6g},{(k * 7919) % 31}\n" for k in range(100)))
+    ref = CsvTrajectory(file=f)
+    whole = ref.sample(300_001, H)
+    parts = np.concatenate([ref.sample_range(a, b, H) for a, b in [(0, 12_345), (12_345, 300_001)]])
+    assert np.array_equal(parts, whole)

@@ -177,8 +177,8 @@ def test_a_signal_stops_the_run_between_chunks_with_the_samples_so_far(fmu_dir, 
     whole = fast.run(sc)
     real = fast._prepare
 
-    def prepare(sc, record):  # the layout's loop, signalling this process after 3 chunks
-        lay, args, buf, rec_sc, fmus = real(sc, record)
+    def prepare(sc, record, feed=None):  # the layout's loop, signalling this process after 3 chunks
+        lay, args, buf, rec_sc, fmus = real(sc, record, feed)
         lay, inner, calls = copy.copy(lay), lay.loop, []
 
         def loop(buf, k0, k1, *a):
