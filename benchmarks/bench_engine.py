@@ -261,6 +261,39 @@ def results(repeat):
             print(f"   {label:13s} 1 s {w[1][0]:6.3f} s, 200 s {w[200][0]:6.3f} s: the 199 s at "
                   f"{199 / (w[200][0] - w[1][0]):6.0f}x real time, {199 / cpu:6.0f}x of CPU "
                   f"time (the 200 s loop alone {loop.group(1) if loop else '?'}x)")
+    beside(repeat)
+
+
+def beside(repeat):
+    """What the second core takes on in a 200 s run, in this process, in turns: its inputs drawn
+    beside the loop (engine/feed.py) against up front, and the .mat hashed beside its write
+    (cosim.setfiles._Digesting) against in line; wall and CPU, best of repeat."""
+    from cosim import setfiles
+    from fmus.pmp_model.files import StagedFiles
+    sc = Scenario.load(SCENARIO, build_dir=ensure_fmus(("PmpPlant", "PmpController")))
+    sc = sc.with_duration(200.0)
+    ways = {"beside": (fast.FEED_STEPS, setfiles.THREADED_HASH),
+            "up front / in line": (math.inf, math.inf)}
+    got = {way: [] for way in ways}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeat):
+            for way, (feed_steps, threaded_hash) in ways.items():
+                fast.FEED_STEPS, setfiles.THREADED_HASH = feed_steps, threaded_hash
+                w, c = time.perf_counter(), time.process_time()
+                res = fast.run(sc)
+                w1, c1 = time.perf_counter(), time.process_time()
+                with StagedFiles(tmp) as st:
+                    setfiles._write_file("mat", res, st, "run.mat")
+                got[way].append((w1 - w, c1 - c, time.perf_counter() - w1,
+                                 time.process_time() - c1))
+                del res
+        fast.FEED_STEPS, setfiles.THREADED_HASH = ways["beside"]
+    print(f"   a 200 s run in this process, best of {repeat} in turns (load average "
+          f"{os.getloadavg()[0]:.1f}): fast.run, then its .mat (368 MB) written and hashed")
+    for way, rows in got.items():
+        run_w, run_c, mat_w, mat_c = (min(col) for col in zip(*rows))
+        print(f"     inputs and hash {way:18s} fast.run {run_w:6.3f} s (CPU {run_c:6.3f} s), "
+              f".mat {mat_w:6.3f} s (CPU {mat_c:6.3f} s)")
 
 
 def _batched(sc, plan):
