@@ -49,11 +49,12 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from cosim import Scenario, run
+from cosim import Scenario, run, setfiles
 from engine import batch, fast, jit, models
 from engine import sweep as sw
 from fmus.build import ensure_fmus
 from fmus.pmp_model import Controller, RBWPlant, simulate_closed_loop
+from fmus.pmp_model.files import StagedFiles
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "tracking" / "sine_100hz_ibw_mrac.toml"
@@ -268,8 +269,6 @@ def beside(repeat):
     """What the second core takes on in a 200 s run, in this process, in turns: its inputs drawn
     beside the loop (engine/feed.py) against up front, and the .mat hashed beside its write
     (cosim.setfiles._Digesting) against in line; wall and CPU, best of repeat."""
-    from cosim import setfiles
-    from fmus.pmp_model.files import StagedFiles
     sc = Scenario.load(SCENARIO, build_dir=ensure_fmus(("PmpPlant", "PmpController")))
     sc = sc.with_duration(200.0)
     ways = {"beside": (fast.FEED_STEPS, setfiles.THREADED_HASH),

@@ -114,7 +114,7 @@ class _Digesting:
         self._wait()
         n = memoryview(data).nbytes
         self._n += n
-        if n >= THREADED_HASH:
+        if n >= THREADED_HASH and CORES > 1:
             self._hashing = threading.Thread(target=self._h.update, args=(data,))
             self._hashing.start()
         else:
@@ -137,7 +137,8 @@ class _Digesting:
         return {"bytes": self._n, "sha256": self._h.hexdigest()}
 
 
-THREADED_HASH = 1 << 20  # bytes from which a block is hashed beside its write
+THREADED_HASH = 1 << 20  # bytes from which a block is hashed beside its write ...
+CORES = os.cpu_count() or 1  # ... where there is a core for it
 
 
 def _digest(path):

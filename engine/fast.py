@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import os
 import time
 from pathlib import Path
 
@@ -36,6 +37,7 @@ from . import loopgen, models
 from .feed import Feed
 
 FEED_STEPS = loopgen.CHUNK  # runs longer than this draw their inputs beside the loop (feed.py)
+CORES = os.cpu_count() or 1  # ... where there is a core beside the loop's
 
 INPUTS = {"PmpPlant": ("u",), "PmpController": ("r", "y", "r_next"), "PmpDaq": ()}
 OUTPUTS = {"PmpPlant": ("y", "w"), "PmpController": ("u", "ym", "kc", "e"),
@@ -353,7 +355,7 @@ def run(sc, record="all", progress=None, **_):
 def _run(sc, record):
     started = time.perf_counter()
     # a long run's noise and reference are drawn by a thread beside the loop (engine/feed.py)
-    feed = Feed(sc.n_steps + 3) if sc.n_steps > FEED_STEPS else None
+    feed = Feed(sc.n_steps + 3) if sc.n_steps > FEED_STEPS and CORES > 1 else None
     try:
         lay, args, buf, rec_sc, _ = _prepare(sc, record, feed)
         if feed is not None:
