@@ -229,17 +229,19 @@ class Plan:
         self.ncols = len(self.nodes)
 
     # --- the columns nothing steps ------------------------------------------------------------
-    def reference_samples(self, k0=0, k1=None):
+    def reference_samples(self, k0=0, k1=None, sample=None):
         """r[k] for k = k0..k1-1 (default 0..N: N + 1 values, the last feeds r[k+1] at k = N-1),
         or None; a ScenarioError naming the time of the first value that is not finite (an
         overflow of finite parameters, e.g. offset = amplitude = 1e308: reported here, not warned
-        about)."""
+        about). `sample(signal, k0, k1, h, duration)` samples it (default: the signal's
+        sample_range; engine/feed.py gives a memo)."""
         sc = self.sc
         if sc.reference is None:
             return None
         k1 = sc.n_steps + 1 if k1 is None else k1
+        sample = sample or (lambda signal, *a: signal.sample_range(*a))
         with np.errstate(over="ignore", invalid="ignore"):
-            r = sc.reference.signal.sample_range(k0, k1, sc.step_size, sc.duration)
+            r = sample(sc.reference.signal, k0, k1, sc.step_size, sc.duration)
         if not np.all(np.isfinite(r)):
             bad = k0 + int(np.argmax(~np.isfinite(r)))
             raise ScenarioError(sc.source, "reference", f"not finite at t = "

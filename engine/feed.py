@@ -18,6 +18,7 @@ A run of one chunk or less (a sweep's) draws them up front as before (engine/fas
 """
 from __future__ import annotations
 
+import functools
 import threading
 import time
 
@@ -25,7 +26,23 @@ import numpy as np
 
 from fmus.pmp_model.plant import NOISE_BLOCK, noise_block
 
-from . import loopgen
+from . import loopgen, models
+
+
+def _part(signal, k0, k1, h, duration):
+    """signal.sample_range, memoised for a hashable reference (runs of one scenario in a process
+    sample the same parts: as engine.fast memoises a short run's whole reference)."""
+    try:
+        return _part_cached(signal, k0, k1, h, duration)
+    except TypeError:  # unhashable (a CSV trajectory's arrays)
+        return signal.sample_range(k0, k1, h, duration)
+
+
+@functools.lru_cache(maxsize=64)  # 64 parts of a chunk: at most 100 MB
+def _part_cached(signal, k0, k1, h, duration):
+    r = signal.sample_range(k0, k1, h, duration)
+    r.flags.writeable = False
+    return r
 
 
 class Feed:
@@ -37,7 +54,7 @@ class Feed:
         if chunk % NOISE_BLOCK:
             raise ValueError(f"engine.feed: a chunk of {chunk} rows is not whole noise blocks")
         self.rows, self.chunk = rows, chunk
-        self._fills = []
+        self._fills, self._drawn = [], []
         self._done, self._error, self._stopped = 0, None, False
         self._cond = threading.Condition()
         self._thread = None
@@ -45,8 +62,12 @@ class Feed:
     def noise(self, seed, n):
         """The plant's n noise samples (engine.models.noise's values): block 0 now, the others
         by the thread."""
+        memo = models.noise_memo(seed, n)
+        if memo is not None:  # drawn by an earlier run of this process
+            return memo
         out = np.empty(n)
         out[:min(n, NOISE_BLOCK)] = noise_block(seed, 0, min(n, NOISE_BLOCK))
+        self._drawn.append((seed, n, out))
 
         def fill(a, b):
             for blk in range(max(a // NOISE_BLOCK, 1), -(-min(b, n) // NOISE_BLOCK)):
@@ -61,7 +82,7 @@ class Feed:
 
         def fill(a, b):
             lo = max(a - 1, 0)
-            plan.fill_rows(buf, plan.reference_samples(lo, min(b, N + 1)), a, b, lo)
+            plan.fill_rows(buf, plan.reference_samples(lo, min(b, N + 1), _part), a, b, lo)
         self._fills.append(fill)
 
     def start(self):
@@ -79,6 +100,8 @@ class Feed:
                 with self._cond:
                     self._done = b
                     self._cond.notify_all()
+            for seed, n, out in self._drawn:  # the next run of this process takes them
+                models.remember_noise(seed, n, out)
         except BaseException as e:  # noqa: BLE001 - raised in the loop's thread by wait()
             with self._cond:
                 self._error = e

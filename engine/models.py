@@ -154,6 +154,30 @@ def _controller(params):
     return Controller.from_parameters(**params)
 
 
-@functools.lru_cache(maxsize=64)
+# (seed, n) -> the samples, the 64 latest; writable as before (a read-only array is another type
+# to numba: its dispatcher would compile the loop again for it), never written
+_NOISE = {}
+NOISE_MEMO = 64
+
+
 def noise(seed, n):
-    return np.ascontiguousarray(noise_samples(seed, 0, n), dtype=np.float64)
+    """The plant's n noise samples of `seed` (noise_samples), memoised: the runs of a scenario in
+    one process draw the same ones."""
+    got = _NOISE.get((seed, n))
+    if got is None:
+        got = remember_noise(seed, n, np.ascontiguousarray(noise_samples(seed, 0, n),
+                                                           dtype=np.float64))
+    return got
+
+
+def noise_memo(seed, n):
+    """noise(seed, n) if it is memoised, else None (engine/feed.py draws it beside the loop)."""
+    return _NOISE.get((seed, n))
+
+
+def remember_noise(seed, n, samples):
+    """Memoise samples as noise(seed, n) (the caller drew them so); returns them."""
+    if len(_NOISE) >= NOISE_MEMO:
+        del _NOISE[next(iter(_NOISE))]
+    _NOISE[(seed, n)] = samples
+    return samples
