@@ -32,6 +32,7 @@ import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import errno  # noqa: E402
 import functools  # noqa: E402
+import gc  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
 import tomllib  # noqa: E402
@@ -256,5 +257,15 @@ def main(argv=None):
             signal.signal(signal.SIGTERM, previous)
 
 
+def console():
+    """The `pmp` executable: main(), and then the process ends. Its objects are frozen out of the
+    cyclic collector first (gc.freeze): the interpreter's last collection walks every object a
+    large command leaves behind (a 100,000-run sweep: about 1 s here) only to free memory that the
+    process gives back as it exits. atexit handlers still run (temp files, logging)."""
+    code = main()
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())

@@ -5,6 +5,7 @@ import argparse
 import json
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -244,3 +245,17 @@ def test_compare_and_pipeline_take_the_build_folder_from_the_environment(tmp_pat
         paper.compare(out_dir=tmp_path / "out")
     assert info.value.args[0] == tmp_path / "fmus"
     assert built == [(tmp_path / "fmus", ["PmpPlant", "PmpController"])]
+
+
+def test_the_pmp_executable_is_main_then_its_objects_frozen_out_of_the_last_collection(tmp_path):
+    # console() (the `pmp` script's entry, pyproject.toml) returns main()'s code after gc.freeze:
+    # the interpreter's final collection then skips what a large command left behind
+    code = ("import gc, sys\nfrom pmp.cli import console\n"
+            "sys.argv = ['pmp', 'check', sys.argv[1]]\n"
+            "got = console()\nprint(got, gc.get_freeze_count() > 1000)\n")
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "nothing")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.stdout.split() == ["2", "True"], (p.stdout, p.stderr)  # a missing path: exit 2
+    assert "nothing" in p.stderr and p.stderr.count("\n") == 1
+    scripts = tomllib.loads((Path(__file__).parents[2] / "pyproject.toml").read_text())
+    assert scripts["project"]["scripts"]["pmp"] == "pmp.cli:console"
