@@ -236,9 +236,9 @@ def _import_s():
 
 
 def startup(repeat):
-    run = ["run", SCENARIO, "--engine", "fast", "--no-write", "-q"]
+    cmd = ["run", SCENARIO, "--engine", "fast", "--no-write", "-q"]
     version, _, version_cpu = _pmp(["--version"], repeat)
-    run_s, out, run_cpu = _pmp(run, repeat)
+    run_s, out, run_cpu = _pmp(cmd, repeat)
     print(f"0a. start-up, fresh processes, best of {repeat} (target: 1 s each; load average "
           f"{os.getloadavg()[0]:.1f}; CPU: user + system)")
     print(f"   import pmp.cli                         {_import_s():6.3f} s")
