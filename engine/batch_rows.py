@@ -32,7 +32,8 @@ class Figures:
 
     def __init__(self, batch):
         sc, plan, self.n = batch.sc, batch.lay.plan, batch.sc.n_steps
-        self.expects = []  # (error column, actual column or None, span column, k0, span)
+        # (index, error column, actual column or None, span column, k0, fixed span or None)
+        self.expects = []
         for x in sc.expect:
             desired = x.desired
             if desired is None and sc.reference is not None and x.error is None:
