@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
 import os
 import time
 from pathlib import Path
@@ -34,7 +33,7 @@ from fmus.pmp_model import DT
 from fmus.pmp_model.recording import load_recording
 
 from . import loopgen, models
-from .feed import Feed
+from .feed import Feed, sampled
 
 FEED_STEPS = loopgen.CHUNK  # runs longer than this draw their inputs beside the loop (feed.py)
 CORES = os.cpu_count() or 1  # ... where there is a core beside the loop's
@@ -190,26 +189,11 @@ def _lines(kind, o, nargs, read, write, mode=None):
     return []
 
 
-def _reference(signal, n, h, duration):
-    """Reference.sample, memoised for hashable references (a sweep samples the same one)."""
-    try:
-        return _reference_cached(signal, n, h, duration)
-    except TypeError:  # unhashable (a CSV trajectory's arrays)
-        return signal.sample(n, h, duration)
-
-
-@functools.lru_cache(maxsize=32)
-def _reference_cached(signal, n, h, duration):
-    r = np.asarray(signal.sample(n, h, duration), dtype=float)
-    r.flags.writeable = False
-    return r
-
-
 def _fill(buf, sc, plan):
     """The reference, r[k+1] and the held inputs, as the master fills them (cosim.Plan.fill)."""
     r = None
     if sc.reference is not None:
-        r = _reference(sc.reference.signal, sc.n_steps + 1, sc.step_size, sc.duration)
+        r = sampled(sc.reference.signal, 0, sc.n_steps + 1, sc.step_size, sc.duration)
         if not np.all(np.isfinite(r)):
             bad = int(np.argmax(~np.isfinite(r)))
             raise ValueError(f"{sc.source}: reference: not finite at t = {bad * sc.step_size:g} s")
@@ -354,8 +338,9 @@ def run(sc, record="all", progress=None, **_):
 
 def _run(sc, record):
     started = time.perf_counter()
-    # a long run's noise and reference are drawn by a thread beside the loop (engine/feed.py)
-    feed = Feed(sc.n_steps + 3) if sc.n_steps > FEED_STEPS and CORES > 1 else None
+    # a long run's noise and reference are drawn by a thread beside the loop (engine/feed.py),
+    # its rows those of the buffer (N + 2) and of the noise (N + 2 samples)
+    feed = Feed(sc.n_steps + 2) if sc.n_steps > FEED_STEPS and CORES > 1 else None
     try:
         lay, args, buf, rec_sc, _ = _prepare(sc, record, feed)
         if feed is not None:
@@ -400,7 +385,7 @@ def _step(sc, lay, args, buf, feed):
                 if trap is not None:
                     trap.raise_if_caught()
             if feed is not None:
-                waited += feed.wait(N + 3)  # the recording's last rows
+                waited += feed.wait(N + 2)  # the recording's last rows
         except KeyboardInterrupt as e:
             error = e
     stopped = None if error is None else getattr(error, "signame", "KeyboardInterrupt")

@@ -29,17 +29,18 @@ from fmus.pmp_model.plant import NOISE_BLOCK, noise_block
 from . import loopgen, models
 
 
-def _part(signal, k0, k1, h, duration):
-    """signal.sample_range, memoised for a hashable reference (runs of one scenario in a process
-    sample the same parts: as engine.fast memoises a short run's whole reference)."""
+def sampled(signal, k0, k1, h, duration):
+    """signal.sample_range(k0, k1, ...), memoised for a hashable reference: the runs of one
+    scenario in a process sample the same reference (a sweep's short runs as a whole, engine.fast;
+    a long run's parts, here). Read-only."""
     try:
-        return _part_cached(signal, k0, k1, h, duration)
+        return _sampled(signal, k0, k1, h, duration)
     except TypeError:  # unhashable (a CSV trajectory's arrays)
         return signal.sample_range(k0, k1, h, duration)
 
 
-@functools.lru_cache(maxsize=64)  # 64 parts of a chunk: at most 100 MB
-def _part_cached(signal, k0, k1, h, duration):
+@functools.lru_cache(maxsize=64)  # at most 64 chunks of a long run: 100 MB
+def _sampled(signal, k0, k1, h, duration):
     r = signal.sample_range(k0, k1, h, duration)
     r.flags.writeable = False
     return r
@@ -82,7 +83,7 @@ class Feed:
 
         def fill(a, b):
             lo = max(a - 1, 0)
-            plan.fill_rows(buf, plan.reference_samples(lo, min(b, N + 1), _part), a, b, lo)
+            plan.fill_rows(buf, plan.reference_samples(lo, min(b, N + 1), sampled), a, b, lo)
         self._fills.append(fill)
 
     def start(self):
