@@ -226,14 +226,9 @@ def figures(staged, tag, rows, cols, grids):
 
 
 def _floats(values):
-    """select(mask): np.array(the values where mask is true, dtype=float). np.array converts each
-    value by itself, so the whole column is converted once, unless a value it cannot take is in
-    it (then only those selected are)."""
-    try:
-        every = np.array(values, dtype=float)
-    except (TypeError, ValueError):
-        return lambda mask: np.array([v for v, keep in zip(values, mask) if keep], dtype=float)
-    return lambda mask: every[mask]
+    """select(mask): np.array(the values where mask is true, dtype=float): engine.table.Column's
+    select (the whole column converted once where it holds floats only)."""
+    return table.Column(values).select
 
 
 def _grid_masks(rows, ok, grids):
