@@ -169,7 +169,7 @@ def _write_csv(result, f):
         return buf.getvalue()
 
     starts = iter(range(0, max(table.num_rows, 1), CSV_CHUNK))
-    workers = min(2, os.cpu_count() or 1)
+    workers = min(2, CORES)
     with ThreadPoolExecutor(workers) as pool:
         ahead = collections.deque(pool.submit(chunk, s) for s in itertools.islice(starts, workers))
         while ahead:  # bounded look-ahead: memory stays a few chunks
