@@ -3,7 +3,8 @@
 The runs and their values come from engine/sweep_plan.py (`plan`, `parse_grid`, `parse_vary`,
 `spread`: re-exported here). This module runs them: a run's table row (`run_one`), a task's runs
 (`run_batch`, fast runs batched by engine/batch.py; `warm`, a worker's first task), the Dask
-client (engine/cluster.py's `client`, `probe_scheduler`, `Starting`: re-exported) and the tasks' fan-out and collection (`batches`, `execute`, `collect`; `Task`, `Rows` cross the
+client (engine/cluster.py's `client`, `probe_scheduler`, `Starting`: re-exported) and the
+tasks' fan-out and collection (`batches`, `execute`, `collect`; `Task`, `Rows` cross the
 scheduler as one pickle each). A failing run, or a task lost as a whole, is a row with its error;
 the table is the same whatever the number of workers or the order they finish in.
 """
@@ -232,10 +233,10 @@ def execute(client, sc, runs, engine="fast", metrics=DEFAULT_METRICS, progress=N
 
 
 def collect(client, futures, total, lost, progress=None):
-    """(rows, reason) of Dask tasks ({future: its runs}, each returning a list of rows) as they
-    complete; reason is None when every task came back. A task that fails as a whole gives
-    lost(its runs, exception) instead. Ctrl-C cancels the rest and keeps the rows so far.
-    `progress(done, total, failed)` is called as rows arrive."""
+    """(rows, reason) of Dask tasks ({future: its runs}, each returning a list of rows, or Rows:
+    run_task's) as they complete; reason is None when every task came back. A task that fails
+    as a whole gives lost(its runs, exception) instead. Ctrl-C cancels the rest and keeps the
+    rows so far. `progress(done, total, failed)` is called as rows arrive."""
     from dask.distributed import as_completed  # why: dask is needed only where a sweep runs
     rows, failed, reason = [], 0, None
     try:
