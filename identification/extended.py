@@ -15,11 +15,10 @@ from fmus.pmp_model.linear import LinearBlock
 from . import adequacy, plantsim, structure
 from .fitness import PARAMETER_NAMES
 from .outputs import bw_output
+from .params import EXTENDED
 
 METHOD = ("structure selection (held-out output error over creep/asymmetry/order/delay), "
           "scipy.optimize.least_squares (trf) of every parameter of the chosen structure jointly")
-EXTENDED_NAMES = ("d2", "fp1", "fp2", "delay", "creep_gain", "creep_tau", "creep_gain2",
-                  "creep_tau2", "creep_gain3", "creep_tau3")
 
 
 def fit_extended(model, sine, head, sweep, seeds, fit_bouc_wen, wide=None):
@@ -42,7 +41,7 @@ def fit_extended(model, sine, head, sweep, seeds, fit_bouc_wen, wide=None):
     model.linear_candidates_ = [{k: r[k] for k in ("poles", "delay", "held_out_rms_um",
                                                    "estimation_rms_um")} for r in lin_rows]
     model.bw_ = {k: values[k] for k in PARAMETER_NAMES}
-    model.extended_ = {k: values[k] for k in EXTENDED_NAMES if k in values}
+    model.extended_ = {k: values[k] for k in EXTENDED if k in values}
     model.fn_, model.zeta_ = values["fn"], values["zeta"]
     model.linear_ = LinearBlock.plant(values["fn"], values["zeta"], values.get("fp1", 0.0),
                                       values.get("fp2", 0.0), st.delay, sine.dt)

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from fmus.pmp_model._check import shown  # numpy scalars as numbers in messages
 from fmus.pmp_model.bouc_wen import check_bw_parameters
+from fmus.pmp_model.creep import CREEP_NAMES
 from fmus.pmp_model.files import dumps_toml, write_text_atomic
 from fmus.pmp_model.linear import LinearBlock
 from fmus.pmp_model.plant import RBWPlant
@@ -191,10 +192,9 @@ def from_dict(d, into, source="<dict>"):
     return into
 
 
-EXTENDED = ("d2", "fp1", "fp2", "delay", "creep_gain", "creep_tau", "creep_gain2", "creep_tau2",
-            "creep_gain3", "creep_tau3")
+EXTENDED = ("d2", "fp1", "fp2", "delay") + CREEP_NAMES
 # the creep modes [controller] repeats (PmpController's inverse creep, docs/model.md)
-CONTROLLER_CREEP = EXTENDED[4:]
+CONTROLLER_CREEP = CREEP_NAMES
 
 
 def read_extended(table):
