@@ -210,12 +210,12 @@ class RBWIdentification:
         else:
             self._alternate(head, sweep, seeds)
         self.timings_["bouc_wen_and_linear"] = time.perf_counter() - t0
-        notes = bound_warnings("Bouc-Wen fit (CMTPDE)", self.bw_result_.x, self.bw_bounds)
+        what = ("Bouc-Wen fit (CMTPDE)", self.bw_result_.x, self.bw_bounds)
         if self.structure == "rbw":
-            self.warnings_ += notes
+            self.warnings_ += bound_warnings(*what)
         else:  # only a start: structure selection refits d..gamma and says its own bounds
-            for note in notes:
-                self._say(f"note: {note.split(': the bound')[0]} (a start; refitted)")
+            for note in bound_warnings(*what, tail=" (a start; refitted)"):
+                self._say(f"note: {note}")
         if self.refine and self.structure == "rbw":
             ts = time.perf_counter()
             self._say(f"output-error refinement of all six parameters on {len(sine.u)} + "

@@ -55,18 +55,20 @@ def check_stable(linear, r, res):
             "(popsize, maxiter)")
 
 
-def bound_warnings(what, x, bounds, names=PARAMETER_NAMES, rtol=1e-3):
+ON_BOUND = ": the bound, not the data, set it (widen the bounds or check the data)"
+
+
+def bound_warnings(what, x, bounds, names=PARAMETER_NAMES, rtol=1e-3, tail=ON_BOUND):
     """One line per parameter of x on a bound of its search: within rtol of the search span
     (CMTPDE redraws a component that leaves the bounds, so it presses against a bound without
-    reaching it exactly)."""
+    reaching it exactly); tail: what the line says of it after the bound."""
     out = []
     for name, v, (lo, hi) in zip(names, x, bounds):
         tol = rtol * (hi - lo)
         for side, b in (("lower", lo), ("upper", hi)):
             if abs(float(v) - b) <= tol:
                 out.append(f"{what}: {name} = {float(v):.6g} ended on its {side} search bound "
-                           f"{b:g}: the bound, not the data, set it (widen the bounds or check "
-                           "the data)")
+                           f"{b:g}{tail}")
     return out
 
 
