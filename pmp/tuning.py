@@ -66,12 +66,18 @@ def tuning_cost(mode, gains, plant_params=None, controller_params=None):
                tracking_rms(mode, doubled, plant_params, controller_params))
 
 
+def loop_parameters(mode, gains, plant_params=None, controller_params=None):
+    """(plant, controller) parameters of one closed loop: the plant with the rig's sensor noise
+    (NOISE, seeded) unless plant_params say otherwise, the controller in `mode` with `gains`."""
+    return ({"noise_std": NOISE, "noise_seed": 1, **(plant_params or {})},
+            {"mode": mode, **(controller_params or {}), **gains})
+
+
 def tracking_rms(mode, gains, plant_params=None, controller_params=None):
     """RMS tracking error of one controller on the tuning reference."""
     from engine.closedloop import closed_loop  # why: numba loads only when a tuning runs
     r = tuning_reference()
-    plant = {"noise_std": 0.01, "noise_seed": 1, **(plant_params or {})}
-    ctrl = {"mode": mode, **(controller_params or {}), **gains}
+    plant, ctrl = loop_parameters(mode, gains, plant_params, controller_params)
     with np.errstate(all="ignore"):  # a diverging trial gain set just scores badly
         # the fast engine: simulate_closed_loop compiled, the same samples (tests/engine)
         out = closed_loop(plant, ctrl, r[:-1], r[1:])
@@ -128,8 +134,7 @@ def reference_figures(mode, gains, plant_params=None, controller_params=None):
     """{label: (MAX %, RMS um)} of one controller on each comparison reference, the first period
     skipped (as the scenarios' metrics), on the plant with the comparison's sensor noise."""
     from engine.closedloop import closed_loop  # why: numba loads only when a tuning runs
-    plant = {"noise_std": NOISE, "noise_seed": 1, **(plant_params or {})}
-    ctrl = {"mode": mode, **(controller_params or {}), **gains}
+    plant, ctrl = loop_parameters(mode, gains, plant_params, controller_params)
     out = {}
     with np.errstate(all="ignore"):
         for label, (r, f) in comparison_references().items():
