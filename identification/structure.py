@@ -38,6 +38,7 @@ BOUNDS = {"d2": (-0.02, 0.02), "fn": FN_BOUNDS, "zeta": ZETA_BOUNDS,
           "fp1": (100.0, 50000.0), "fp2": (100.0, 50000.0),
           "creep_gain": (-0.3, 0.5), "creep_gain2": (-0.3, 0.5), "creep_gain3": (-0.3, 0.5)}
 FN_STARTS = (300.0, 1000.0, 3000.0)
+REJECT = 3.0  # the linear stage: no longer delay once one predicts the held-out part 3x worse
 LINEAR_NAMES = ("fn", "zeta", "fp1", "fp2")  # G: its resonance, then the extra real poles
 CREEP_SUFFIXES = ("", "2", "3")  # PmpPlant's creep modes: creep_gain, creep_gain2, ...
 
@@ -158,7 +159,7 @@ class LinearProblem(_Residuals):
         if part == "fit":  # (causal, as OutputErrorProblem's)
             self.w, self.y = self.w[:cut], self.y[:cut]
         idx = np.arange(len(self.w))
-        self.mask = idx < cut if part == "fit" else idx >= cut
+        self.mask = idx >= cut if part == "judge" else np.ones(len(self.w), bool)
         self.n = int(self.mask.sum())
         self.poles, self.delay, self.dt = poles, delay, dt
         self.names = list(LINEAR_NAMES[:2 + poles])
@@ -213,9 +214,6 @@ def select_linear(w_sweep, y_sweep, dt=DT):
             best = min(best, held)
     chosen = parsimonious([r for r in rows if not r["pinned"]] or rows)
     return rows, (chosen["poles"], chosen["delay"]), chosen["x"]
-
-
-REJECT = 3.0
 
 
 def linear_pinned(x):
