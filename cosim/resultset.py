@@ -35,7 +35,7 @@ from fmus.pmp_model.files import (StagedFiles, WriteError, check_output_dir, spe
                                   write_text_atomic)
 
 from .errors import FMUError
-from .setfiles import _digest, _write_file, jsonable, mat_name_problem, write_problems
+from .setfiles import _write_file, file_digest, jsonable, mat_name_problem, write_problems
 
 FORMATS = ("csv", "mat")
 INCOMPLETE = ".incomplete"
@@ -321,7 +321,7 @@ def read_set(path, load_data=True):
             raise OutputError(f"{f}: is {special_kind(f)}, not a regular file: the set is refused")
         if not f.is_file():
             raise OutputError(f"{f}: missing from the set {manifest.name} lists")
-        if _digest(f) != {"bytes": entry["bytes"], "sha256": entry["sha256"]}:
+        if file_digest(f) != {"bytes": entry["bytes"], "sha256": entry["sha256"]}:
             raise OutputError(f"{f}: does not match {manifest.name} (another run's file, or "
                               "changed since): the set is refused")
     if not load_data:

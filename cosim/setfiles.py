@@ -94,12 +94,12 @@ def _field_names(x):
 def _write_file(fmt, result, st, name):
     """One data file of the set, staged; returns its manifest entry (name, bytes, sha256)."""
     with st.open(name) as f:  # read_set checks every file's digest: hashed as it is written
-        out = _Digesting(f)
+        out = Digesting(f)
         (_write_csv if fmt == "csv" else _write_mat)(result, out)
     return {"name": name, **out.digest()}
 
 
-class _Digesting:
+class Digesting:
     """A write-only file that hashes what passes through it: the manifest's digest without
     reading the file back (for writers that never seek: the CSV's, cosim/matfile.py's). Takes
     bytes or any contiguous buffer (a recording's column as it is in memory). A large block is
@@ -141,7 +141,8 @@ THREADED_HASH = 1 << 20  # bytes from which a block is hashed beside its write .
 CORES = os.cpu_count() or 1  # ... where there is a core for it
 
 
-def _digest(path):
+def file_digest(path):
+    """{bytes, sha256} of a file as a manifest lists it (read in blocks)."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):

@@ -20,7 +20,6 @@ writer, the same bytes (tests/engine/test_table.py holds the row-by-row writer a
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import itertools
 import json
@@ -30,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.setfiles import Digesting, file_digest
 from fmus.pmp_model.files import StagedFiles, WriteError, atomic_open
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
@@ -263,25 +263,9 @@ def _write_text(f, pieces):
 def _put(staged, name, write):
     """Stage the file `name`, written by write(handle); returns its digest (summary.json's)."""
     with staged.open(name) as fh:
-        hashed = _Hashed(fh)
+        hashed = Digesting(fh)
         write(hashed)
-    return hashed.digest(name)
-
-
-class _Hashed:
-    """A file handle whose writes are counted and hashed as they go (summary.json's digests,
-    without reading the files back)."""
-
-    def __init__(self, fh):
-        self.fh, self.sha, self.bytes = fh, hashlib.sha256(), 0
-
-    def write(self, data):
-        self.fh.write(data)
-        self.sha.update(data)
-        self.bytes += memoryview(data).nbytes
-
-    def digest(self, name):
-        return {"name": name, "bytes": self.bytes, "sha256": self.sha.hexdigest()}
+    return {"name": name, **hashed.digest()}
 
 
 NAMES = {"csv": "runs{}.csv", "parquet": "runs{}.parquet", "summary_csv": "summary{}.csv",
@@ -377,6 +361,4 @@ def _failed(out, e, rows, cols, earlier, summary_name):
 
 def digest(path, name=None):
     """{name, bytes, sha256} of a file as a manifest lists it (summary.json, pmp compare's)."""
-    data = Path(path).read_bytes()
-    return {"name": name or Path(path).name, "bytes": len(data),
-            "sha256": hashlib.sha256(data).hexdigest()}
+    return {"name": name or Path(path).name, **file_digest(path)}

@@ -50,7 +50,7 @@ def test_other_values_and_an_empty_recording_go_through_scipy():
 
 def test_the_digest_is_of_the_bytes_written(tmp_path):
     f = io.BytesIO()
-    d = setfiles._Digesting(f)
+    d = setfiles.Digesting(f)
     col = np.arange(5.0)
     d.write(b"abc")
     d.write(memoryview(col))

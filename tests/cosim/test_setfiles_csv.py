@@ -18,7 +18,7 @@ def test_chunked_csv_equals_one_write_csv(n):
     t, data = np.arange(n) * 1e-4, rng.standard_normal((n, 3)) * 10.0 ** rng.integers(-9, 9, 3)
     names = ["plant.y", "controller.u", "e"]
     res = types.SimpleNamespace(t=t, names=names, signals=dict(zip(names, data.T)))
-    got = setfiles._Digesting(io.BytesIO())
+    got = setfiles.Digesting(io.BytesIO())
     setfiles._write_csv(res, got)
     ref = io.BytesIO()
     pa_csv.write_csv(pa.table({"t": t, "plant.y": data[:, 0], "controller.u": data[:, 1],
