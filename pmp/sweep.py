@@ -121,17 +121,18 @@ def sweep(scenario, grids=(), monte_carlo=0, vary=(), seed=0, engine="fast", met
     if not worker_wait > 0:
         raise ValueError(f"--worker-wait {worker_wait}: seconds > 0")
     check_output_dir(out_dir, ("runs.csv", "runs.parquet", "summary.csv", "summary.json"))
-    # names and values checked on the first run's plan before anything starts (the same checks
-    # as the whole plan's: plan types every grid value and overrides run 0)
-    sw.plan(sc, grids, 1 if isinstance(monte_carlo, int) and monte_carlo > 1 else monte_carlo,
-            vary, seed)
+    # names and values checked before anything starts: a grid's plan is drawn here whole; of a
+    # Monte Carlo's, first the first draw's (the same checks: plan types every grid value and
+    # overrides run 0), the rest while the cluster starts
+    drawn = not (isinstance(monte_carlo, int) and monte_carlo > 1)
+    runs = sw.plan(sc, grids, monte_carlo if drawn else 1, vary, seed)
     cols = sw.metric_columns(sc, metrics)
     out = Path(out_dir)
     # the cluster starts, and its worker loads the loop, while the whole plan is drawn (100,000
     # runs: 1.4 s) and while the table is written (its shutdown, 0.5 s)
-    with _sigterm_as_interrupt(), \
-            sw.Starting(workers, scheduler, worker_wait, say=_say, warm=(sw.warm, sc, engine)) as st:
-        runs = sw.plan(sc, grids, monte_carlo, vary, seed)
+    starting = sw.Starting(workers, scheduler, worker_wait, say=_say, warm=(sw.warm, sc, engine))
+    with _sigterm_as_interrupt(), starting as st:
+        runs = runs if drawn else sw.plan(sc, grids, monte_carlo, vary, seed)
         meta = {"scenario": str(scenario), "seed": seed, "engine": engine,
                 "runs_planned": len(runs), "grid": {g.name: list(g.values) for g in grids},
                 "monte_carlo": monte_carlo, "metrics": cols,
