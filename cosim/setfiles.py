@@ -138,7 +138,9 @@ class Digesting:
 
 
 THREADED_HASH = 1 << 20  # bytes from which a block is hashed beside its write ...
-CORES = os.cpu_count() or 1  # ... where there is a core for it
+# ... where there is a core for it: the cores this process may run on (a container's or taskset's
+# limit), not the host's
+CORES = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def file_digest(path):

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import os
 import time
 from pathlib import Path
 
@@ -28,6 +27,7 @@ import numpy as np
 
 from cosim import Plan, Result, memory
 from cosim.master import SignalTrap
+from cosim.setfiles import CORES
 from cosim.plan import Kind
 from fmus.pmp_model import DT
 from fmus.pmp_model.recording import load_recording
@@ -35,8 +35,8 @@ from fmus.pmp_model.recording import load_recording
 from . import loopgen, models
 from .feed import Feed, sampled
 
-FEED_STEPS = loopgen.CHUNK  # runs longer than this draw their inputs beside the loop (feed.py)
-CORES = os.cpu_count() or 1  # ... where there is a core beside the loop's
+FEED_STEPS = loopgen.CHUNK  # runs longer than this draw their inputs beside the loop (feed.py),
+# where there is a core beside the loop's (setfiles.CORES: the cores this process may run on)
 
 INPUTS = {"PmpPlant": ("u",), "PmpController": ("r", "y", "r_next"), "PmpDaq": ()}
 OUTPUTS = {"PmpPlant": ("y", "w"), "PmpController": ("u", "ym", "kc", "e"),
